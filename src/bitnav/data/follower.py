@@ -1,0 +1,119 @@
+"""Reconstruct lattice actions from reference-path waypoints.
+
+R2R's train split publishes waypoints but no actions. :func:`follow_waypoints` drives an
+ideal agent on the 15 degree / 0.25 m lattice through the waypoints, one target at a
+time: an intermediate waypoint counts as reached within ``waypoint_radius`` metres, and
+the episode ends with STOP within ``goal_radius`` of the last one.
+
+Two steering policies:
+
+- ``greedy`` (default): among the primitives "n turns one way, then one forward step"
+  (|n| <= 11), take the first action of the one with the best reward, progress toward the
+  target measured in steps minus ``primitive_cost`` per action. This is the rule of
+  Habitat's greedy geodesic follower, which produced the official actions, with
+  straight-line distance in place of geodesic distance (no scene meshes here).
+- ``threshold``: turn toward the target while the heading error exceeds
+  ``turn_threshold_deg``, otherwise step forward.
+
+``bitnav data check-follower`` measures both against the official actions of a split;
+docs/data.md gives the sweep that chose the defaults.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from ..errors import InputError
+from ..features.actions import FORWARD, STOP, TURN_LEFT, TURN_RIGHT, Kinematics
+
+POLICIES = ("greedy", "threshold")
+
+
+@dataclass(frozen=True)
+class FollowerConfig:
+    policy: str = "greedy"
+    primitive_cost: float = 0.0125  # greedy: reward cost per action of a primitive (in steps)
+    turn_threshold_deg: float = 10.0  # threshold: re-aim when the heading error exceeds this
+    waypoint_radius: float = 0.5  # an intermediate waypoint is reached within this (m)
+    goal_radius: float = 0.5  # stop within this distance of the last waypoint (m)
+    max_steps: int = 1000  # safety bound on the episode length
+    step_length: float = 0.25
+    turn_angle_deg: float = 15.0
+
+    def __post_init__(self):
+        if self.policy not in POLICIES:
+            raise InputError(f"unknown follower policy {self.policy!r} (choose from {', '.join(POLICIES)})")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _wrap(a: float) -> float:
+    """Wrap an angle to (-pi, pi]."""
+    a = math.fmod(a + math.pi, 2 * math.pi)
+    if a <= 0:
+        a += 2 * math.pi
+    return a - math.pi
+
+
+def _greedy_turn(u, v, theta, tu, tv, alpha, d, cost) -> int:
+    """Signed turn count (left positive) of the best primitive [turn]*|n| + [forward]."""
+    n = np.arange(-11, 12)
+    th = theta + n * alpha
+    dist_now = math.hypot(tu - u, tv - v)
+    dist_after = np.hypot(tu - (u + d * np.cos(th)), tv - (v + d * np.sin(th)))  # (23,)
+    reward = (dist_now - dist_after) / d - cost * (np.abs(n) + 1)
+    return int(n[int(np.argmax(reward))])
+
+
+def follow_waypoints(start_uv, start_theta: float, waypoints_uv,
+                     cfg: FollowerConfig = FollowerConfig()) -> np.ndarray:
+    """Actions (int8, ending with STOP) that take an ideal agent through ``waypoints_uv``.
+
+    Args:
+        start_uv: (2,) start position in the planar frame (forward is (cos, sin) of theta).
+        start_theta: start heading, radians.
+        waypoints_uv: (K, 2) waypoints; a first waypoint equal to the start is harmless.
+    Returns:
+        (T,) int8 actions; at most ``cfg.max_steps`` moves before the STOP.
+    """
+    wp = np.asarray(waypoints_uv, dtype=np.float64)
+    if wp.ndim != 2 or wp.shape[1] != 2 or len(wp) == 0:
+        raise InputError(f"waypoints must have shape (K, 2), got {wp.shape}")
+    if not (np.isfinite(wp).all() and np.isfinite(start_uv).all() and math.isfinite(start_theta)):
+        raise InputError("waypoints or start pose hold NaN or infinite values")
+    kin = Kinematics(cfg.step_length, cfg.turn_angle_deg)
+    alpha, d = kin.turn_angle, kin.step_length
+    thr = math.radians(cfg.turn_threshold_deg)
+    u, v = float(start_uv[0]), float(start_uv[1])
+    k = 0  # heading in turn units relative to the start keeps theta exact
+    targets = [tuple(p) for p in wp]
+    w, last = (1 if len(targets) > 1 else 0), len(targets) - 1
+    actions: list[int] = []
+    while len(actions) < cfg.max_steps:
+        while w < last and math.hypot(targets[w][0] - u, targets[w][1] - v) < cfg.waypoint_radius:
+            w += 1
+        tu, tv = targets[w]
+        if w == last and math.hypot(tu - u, tv - v) < cfg.goal_radius:
+            break
+        theta = start_theta + k * alpha
+        if cfg.policy == "greedy":
+            turn = _greedy_turn(u, v, theta, tu, tv, alpha, d, cfg.primitive_cost)
+        else:
+            err = _wrap(math.atan2(tv - v, tu - u) - theta)
+            turn = 0 if abs(err) <= thr else (1 if err > 0 else -1)
+        if turn > 0:
+            actions.append(TURN_LEFT)
+            k += 1
+        elif turn < 0:
+            actions.append(TURN_RIGHT)
+            k -= 1
+        else:
+            actions.append(FORWARD)
+            u += d * math.cos(theta)
+            v += d * math.sin(theta)
+    actions.append(STOP)
+    return np.asarray(actions, dtype=np.int8)
