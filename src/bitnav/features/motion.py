@@ -60,11 +60,18 @@ class Integrated:
 
 
 def _stack(state: Integrated, feature_set: str, dtype) -> np.ndarray:
-    full = np.column_stack([
-        state.c[:, 0], state.c[:, 1], np.sin(state.theta), np.cos(state.theta),
-        state.d_theta, state.f_fwd, state.f_turn, state.delta_x,
-    ])  # (T, 8)
-    return full[:, _columns(feature_set)].astype(dtype, copy=False)
+    """Only the requested columns are computed, straight into the output dtype."""
+    cols = FEATURE_SETS[feature_set] if feature_set in FEATURE_SETS else _columns(feature_set)
+    get = {
+        "c_x": lambda: state.c[:, 0], "c_y": lambda: state.c[:, 1],
+        "sin_theta": lambda: np.sin(state.theta), "cos_theta": lambda: np.cos(state.theta),
+        "d_theta": lambda: state.d_theta, "f_fwd": lambda: state.f_fwd,
+        "f_turn": lambda: state.f_turn, "delta_x": lambda: state.delta_x,
+    }
+    out = np.empty((len(state.theta), len(cols)), dtype=dtype)  # (T, F)
+    for j, name in enumerate(cols):
+        out[:, j] = get[name]()
+    return out
 
 
 def integrate_actions(actions, kin: Kinematics = Kinematics()) -> Integrated:
@@ -121,7 +128,7 @@ def motion_features_ragged(actions_list: Sequence[Sequence[int]] | Sequence[np.n
     offsets = np.concatenate([[0], np.cumsum(lengths)])
     if len(actions_list) == 0:
         return np.zeros((0, feature_dim(feature_set)), dtype=dtype), offsets
-    a = parse_actions(np.concatenate([np.asarray(x, dtype=np.int64) for x in actions_list]))
+    a = parse_actions(np.concatenate([np.asarray(x) for x in actions_list]))
     seg = np.repeat(np.arange(len(lengths)), lengths)  # (sum T,) trajectory index of each step
     turn = (a == TURN_LEFT).astype(np.int64) - (a == TURN_RIGHT).astype(np.int64)
     k_all = np.cumsum(turn)

@@ -1,0 +1,38 @@
+"""Small helpers shared by the subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def print_json(obj) -> None:
+    json.dump(obj, sys.stdout, indent=2)
+    sys.stdout.write("\n")
+
+
+def print_table(rows: list[tuple[str, object]], title: str | None = None) -> None:
+    """A two-column key/value table on stdout."""
+    if title:
+        print(title)
+    width = max((len(k) for k, _ in rows), default=0)
+    for k, v in rows:
+        if isinstance(v, float):
+            v = f"{v:.4g}"
+        print(f"  {k:<{width}}  {v}")
+
+
+def add_vlnce_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--vlnce", metavar="DIR", default=None,
+                   help="VLN-CE data folder (default: $BITNAV_DATA, else ../shared/data/r2r_vlnce_v1-3)")
+
+
+def positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {v}")
+    return v

@@ -1,0 +1,207 @@
+"""Contrastive groups on disk: one Parquet row per trajectory plus a JSON manifest.
+
+Columns: ``group_id`` (int32), ``variant`` (int16, 0 = the unaugmented source),
+``source_id`` (the path's ``trajectory_id``), ``scene_id``, ``actions`` (list<int8>),
+``length`` (int32) and ``operators`` (the augmentation operators applied, comma-joined).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from tqdm.auto import tqdm
+
+from .. import __version__
+from ..errors import InputError
+from ..features.actions import ACTION_NAMES
+from ..io import atomic_path, write_json
+from .augment import AugmentConfig, augment_group
+from .follower import FollowerConfig
+
+log = logging.getLogger(__name__)
+REQUIRED_COLUMNS = ("group_id", "variant", "actions")
+FORMAT = "bitnav-groups/1"
+
+
+@dataclass
+class GroupTable:
+    """Trajectories of a group file, in file order."""
+
+    group_id: np.ndarray  # (N,) int64
+    variant: np.ndarray  # (N,) int64
+    actions: list[np.ndarray]  # N arrays of int8
+    source_id: list[str] = field(default_factory=list)
+    scene_id: list[str] = field(default_factory=list)
+    operators: list[str] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+    @property
+    def lengths(self) -> np.ndarray:
+        return np.fromiter((len(a) for a in self.actions), dtype=np.int64, count=len(self.actions))
+
+    def subset(self, idx) -> "GroupTable":
+        idx = np.asarray(idx, dtype=np.int64)
+        pick = lambda xs: [xs[i] for i in idx] if xs else []  # noqa: E731
+        return GroupTable(self.group_id[idx], self.variant[idx], pick(self.actions),
+                          pick(self.source_id), pick(self.scene_id), pick(self.operators))
+
+
+@dataclass
+class SourcePath:
+    """One source trajectory that seeds a group."""
+
+    source_id: str
+    actions: np.ndarray
+    scene_id: str = ""
+
+
+def action_mix(actions: Iterable[np.ndarray]) -> dict:
+    """Length statistics and the share of each action over a set of trajectories."""
+    actions = list(actions)
+    lengths = np.array([len(a) for a in actions], dtype=np.float64)
+    counts = np.bincount(np.concatenate(actions).astype(np.int64), minlength=4) if actions else np.zeros(4)
+    total = max(counts.sum(), 1)
+    return {
+        "count": len(actions),
+        "mean_length": float(lengths.mean()) if len(actions) else 0.0,
+        "std_length": float(lengths.std()) if len(actions) else 0.0,
+        "min_length": int(lengths.min()) if len(actions) else 0,
+        "max_length": int(lengths.max()) if len(actions) else 0,
+        "action_share": {ACTION_NAMES[i]: float(counts[i] / total) for i in range(4)},
+    }
+
+
+def content_hash(table: GroupTable) -> str:
+    """SHA-256 over (group_id, variant, actions) of every row, in order."""
+    h = hashlib.sha256()
+    for g, v, a in zip(table.group_id, table.variant, table.actions):
+        h.update(np.array([g, v, len(a)], dtype=np.int64).tobytes())
+        h.update(np.asarray(a, dtype=np.int8).tobytes())
+    return h.hexdigest()
+
+
+def build_groups(sources: Sequence[SourcePath], cfg: AugmentConfig = AugmentConfig(), seed: int = 0,
+                 progress: bool = True) -> tuple[GroupTable, dict]:
+    """Augment every source path into a group of ``cfg.variants`` trajectories.
+
+    Each group draws from its own generator, seeded by (seed, group index), so a group's
+    variants do not depend on the other groups. Groups that cannot be filled (too short a
+    source) are dropped and counted.
+
+    Returns:
+        ``(table, stats)`` with stats holding counts and the action mix of sources and variants.
+    """
+    gid, var, acts, src, scene, ops = [], [], [], [], [], []
+    dropped = []
+    for i, sp in enumerate(tqdm(sources, desc="groups", unit="group", disable=not progress)):
+        group = augment_group(sp.actions, cfg, np.random.default_rng([seed, i]))
+        if len(group) < cfg.variants:
+            dropped.append(sp.source_id)
+            continue
+        g = gid[-1] + 1 if gid else 0
+        for v, (a, names) in enumerate(group):
+            gid.append(g)
+            var.append(v)
+            acts.append(np.asarray(a, dtype=np.int8))
+            src.append(sp.source_id)
+            scene.append(sp.scene_id)
+            ops.append(",".join(names))
+    if not acts:
+        raise InputError("no group could be built (are the source paths empty?)")
+    table = GroupTable(np.asarray(gid, np.int64), np.asarray(var, np.int64), acts, src, scene, ops)
+    stats = {
+        "groups": int(table.group_id.max() + 1),
+        "trajectories": len(table),
+        "variants_per_group": cfg.variants,
+        "dropped_sources": len(dropped),
+        "dropped_source_ids": dropped[:50],
+        "sources": action_mix(a for a, v in zip(table.actions, table.variant) if v == 0),
+        "variants": action_mix(a for a, v in zip(table.actions, table.variant) if v > 0),
+    }
+    if dropped:
+        log.warning("dropped %d source paths that could not fill a group", len(dropped))
+    return table, stats
+
+
+def write_groups(path: str | os.PathLike, table: GroupTable, manifest: dict) -> dict:
+    """Write the Parquet file and ``<path>.manifest.json`` beside it, both atomically."""
+    path = Path(path)
+    arrow = pa.table({
+        "group_id": pa.array(table.group_id, pa.int32()),
+        "variant": pa.array(table.variant, pa.int16()),
+        "source_id": pa.array(table.source_id or [""] * len(table), pa.string()),
+        "scene_id": pa.array(table.scene_id or [""] * len(table), pa.string()),
+        "actions": pa.array([a.tolist() for a in table.actions], pa.list_(pa.int8())),
+        "length": pa.array(table.lengths, pa.int32()),
+        "operators": pa.array(table.operators or [""] * len(table), pa.string()),
+    })
+    manifest = {"format": FORMAT, "bitnav_version": __version__, **manifest,
+                "content_sha256": content_hash(table)}
+    with atomic_path(path) as tmp:
+        pq.write_table(arrow, tmp, metadata_collector=None)
+    write_json(manifest_path(path), manifest)
+    return manifest
+
+
+def manifest_path(path: str | os.PathLike) -> Path:
+    path = Path(path)
+    return path.with_name(path.name + ".manifest.json")
+
+
+def load_manifest(path: str | os.PathLike) -> dict | None:
+    mp = manifest_path(path)
+    return json.loads(mp.read_text()) if mp.exists() else None
+
+
+def read_groups(path: str | os.PathLike) -> GroupTable:
+    """Read a group file written by :func:`write_groups` (or any Parquet with the columns
+    ``group_id``, ``variant``, ``actions``). Bad files raise :class:`InputError`."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: file not found")
+    try:
+        t = pq.read_table(path)
+    except (pa.ArrowException, OSError) as e:
+        raise InputError(f"{path}: not a readable Parquet file ({e})") from None
+    missing = [c for c in REQUIRED_COLUMNS if c not in t.column_names]
+    if missing:
+        raise InputError(f"{path}: missing required column(s) {', '.join(missing)} (is this a bitnav group file?)")
+    if t.num_rows == 0:
+        raise InputError(f"{path}: the file holds no trajectories")
+    acts_col = t.column("actions").combine_chunks()
+    flat = np.asarray(acts_col.flatten().to_numpy(zero_copy_only=False), dtype=np.int64)
+    offsets = np.asarray(acts_col.offsets.to_numpy())
+    bad = (flat < 0) | (flat > 3)
+    if bad.any():
+        row = int(np.searchsorted(offsets, int(np.argmax(bad)), side="right") - 1)
+        raise InputError(f"{path}: row {row}: unknown action id {int(flat[np.argmax(bad)])} (expected 0-3)")
+    lengths = np.diff(offsets)
+    if (lengths == 0).any():
+        raise InputError(f"{path}: row {int(np.argmin(lengths))}: empty trajectory")
+    flat8 = flat.astype(np.int8)
+    actions = [flat8[offsets[i]:offsets[i + 1]] for i in range(len(lengths))]
+    col = lambda name: t.column(name).to_pylist() if name in t.column_names else []  # noqa: E731
+    return GroupTable(
+        group_id=np.asarray(t.column("group_id").to_numpy(), dtype=np.int64),
+        variant=np.asarray(t.column("variant").to_numpy(), dtype=np.int64),
+        actions=actions, source_id=[str(x) for x in col("source_id")],
+        scene_id=[str(x) for x in col("scene_id")], operators=[str(x) for x in col("operators")],
+    )
+
+
+def manifest_header(split: str | None, source: str, seed: int, aug: AugmentConfig,
+                    follower: FollowerConfig | None, inputs: dict) -> dict:
+    """The parameters part of a manifest."""
+    return {"split": split, "source": source, "seed": seed, "augment": aug.to_dict(),
+            "follower": follower.to_dict() if follower else None, "inputs": inputs}

@@ -1,0 +1,52 @@
+"""Source trajectories that seed the groups: VLN-CE paths (gt or follower) or procedural ones."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from ..errors import InputError
+from .check import follow_episode
+from .follower import FollowerConfig
+from .groups import SourcePath
+from .vlnce import group_by_path, load_episodes, load_ground_truth, split_files
+
+SOURCES = ("auto", "gt", "reference")
+
+
+def vlnce_sources(root: str | os.PathLike | None, split: str, source: str = "auto",
+                  follower: FollowerConfig = FollowerConfig(), role: str = "guide",
+                  progress: bool = True) -> tuple[list[SourcePath], str, dict]:
+    """One source trajectory per path (``trajectory_id``) of a split.
+
+    Args:
+        source: ``gt`` uses the official actions (the split must have a gt file),
+            ``reference`` runs the waypoint follower on the reference path (every split),
+            ``auto`` picks ``gt`` where a gt file exists and ``reference`` otherwise.
+    Returns:
+        ``(sources, source_used, inputs)`` where ``inputs`` describes the files read.
+    """
+    if source not in SOURCES:
+        raise InputError(f"unknown --source {source!r} (choose from {', '.join(SOURCES)})")
+    ep_file, gt_file, fmt = split_files(root, split, role)
+    if source == "auto":
+        source = "gt" if gt_file.exists() else "reference"
+    episodes = load_episodes(root, split, role)
+    gts = load_ground_truth(root, split, role) if source == "gt" else {}
+    out = []
+    for tid, eps in tqdm(group_by_path(episodes).items(), desc=f"{split} paths ({source})", unit="path",
+                         disable=not progress):
+        ep = eps[0]
+        if source == "gt":
+            gt = gts.get(ep.episode_id)
+            if gt is None:
+                raise InputError(f"{gt_file}: episode {ep.episode_id}: no ground-truth record")
+            actions = gt.actions
+        else:
+            actions = follow_episode(ep, follower)
+        out.append(SourcePath(source_id=tid, actions=np.asarray(actions, np.int8), scene_id=ep.scene_id))
+    inputs = {"format": fmt, "episodes_file": str(ep_file), "episodes": len(episodes),
+              "paths": len(out), "gt_file": str(gt_file) if source == "gt" else None}
+    return out, source, inputs
