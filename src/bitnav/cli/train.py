@@ -1,0 +1,105 @@
+"""``bitnav train``: contrastive training of the trajectory encoder."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import fields
+from pathlib import Path
+
+from ..errors import InputError
+from ..features.motion import FEATURE_SETS
+from ..models.config import ARCHS, EncoderConfig
+from ..training.config import TrainConfig, load_yaml
+from .common import positive_int, print_table
+
+# flag name -> TrainConfig field, for the options that have their own flag
+_FLAGS = ("epochs", "lr", "weight_decay", "optimizer", "schedule", "warmup_steps", "groups_per_batch",
+          "accum_steps", "tau", "seed", "threads", "max_steps", "length_buckets", "checkpoint_every",
+          "val_max_groups")
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "train", help="train the BITE encoder (or an ablation encoder)",
+        description="Multi-positive InfoNCE training on group batches (B_G whole groups per batch). "
+                    "The run folder gets config.json, train.log, metrics.jsonl, TensorBoard events, "
+                    "resumable checkpoints/ and best/ (the best validation checkpoint, loadable with "
+                    "TrajectoryEncoder.from_pretrained). Option precedence: defaults < --config YAML < flags. "
+                    "Also runs under torchrun (gloo backend).")
+    p.add_argument("--data", help="training group file (.parquet from `bitnav data build`)")
+    p.add_argument("--val", help="validation group file")
+    p.add_argument("--out", help="run folder (default runs/bite)")
+    p.add_argument("--features", choices=sorted(FEATURE_SETS), help="motion feature set (default 7d)")
+    p.add_argument("--arch", choices=ARCHS, help="encoder architecture (default bigru)")
+    p.add_argument("--config", metavar="YAML", help="options from a YAML file (TrainConfig fields)")
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run from its latest checkpoint; "
+                                                       "only --epochs, --max-steps and --threads may change")
+    p.add_argument("--epochs", type=positive_int)
+    p.add_argument("--lr", type=float)
+    p.add_argument("--weight-decay", type=float)
+    p.add_argument("--optimizer", choices=("adamw", "adam", "sgd"))
+    p.add_argument("--schedule", choices=("cosine", "constant"))
+    p.add_argument("--warmup-steps", type=int)
+    p.add_argument("--groups-per-batch", type=positive_int, help="B_G (default 6)")
+    p.add_argument("--accum-steps", type=positive_int, help="batches per optimiser step (default 1)")
+    p.add_argument("--tau", type=float, help="temperature (default 0.07)")
+    p.add_argument("--seed", type=int)
+    p.add_argument("--threads", type=positive_int, help="torch threads per process")
+    p.add_argument("--max-steps", type=positive_int, help="stop after this many optimiser steps")
+    p.add_argument("--length-buckets", type=positive_int, help="batch groups of similar length (default 1: off)")
+    p.add_argument("--checkpoint-every", type=positive_int)
+    p.add_argument("--val-max-groups", type=positive_int, help="validate on the first N groups only")
+    p.add_argument("--bf16", action="store_true", default=None, help="bfloat16 autocast in the forward pass")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_train)
+
+
+def config_from_args(args) -> tuple[TrainConfig, bool]:
+    given = {k: getattr(args, k) for k in _FLAGS if getattr(args, k) is not None}
+    if args.bf16:
+        given["bf16"] = True
+    if args.no_progress:
+        given["progress"] = False
+    if args.resume:
+        stored = Path(args.resume) / "config.json"
+        if not stored.exists():
+            raise InputError(f"{args.resume}: not a run folder (no config.json)")
+        d = json.loads(stored.read_text())["train"]
+        changed = set(given) - {"epochs", "max_steps", "threads", "progress"}
+        if changed or args.data or args.val or args.features or args.arch or args.config:
+            raise InputError("--resume continues the stored configuration; only --epochs, --max-steps "
+                             "and --threads may be given with it")
+        d.update(given)
+        return TrainConfig.from_dict(d), True
+    d: dict = {}
+    if args.config:
+        d.update(load_yaml(args.config))
+    enc = dict(d.pop("encoder", {}) or {})
+    if args.features:
+        enc["feature_set"] = args.features
+    if args.arch:
+        enc["arch"] = args.arch
+    for k in ("data", "val", "out"):
+        if getattr(args, k):
+            d[k] = getattr(args, k)
+    d.update(given)
+    unknown = set(d) - {f.name for f in fields(TrainConfig)}
+    if unknown:
+        raise InputError(f"unknown training option(s): {', '.join(sorted(unknown))}")
+    if not d.get("data"):
+        raise InputError("--data is required (a group file from `bitnav data build`)")
+    d["encoder"] = EncoderConfig.from_dict({**EncoderConfig().to_dict(), **enc})
+    return TrainConfig(**d), False
+
+
+def cmd_train(args) -> dict:
+    from ..training.loop import train
+
+    cfg, resume = config_from_args(args)
+    summary = train(cfg, resume=resume)
+    best = summary.get("best") or {}
+    rows = [("run", summary["run"]), ("steps", summary["global_step"]), ("epochs", summary["epochs_done"]),
+            ("train seconds", summary["train_seconds"])]
+    rows += [(k, best[k]) for k in ("infonce", "recall@1", "recall@5", "recall@9", "map@r") if k in best]
+    print_table(rows, title="training finished")
+    return summary

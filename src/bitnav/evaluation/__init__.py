@@ -1,0 +1,1 @@
+"""Sec. IV: retrieval (Recall@K), probes, ablations and trajectory-QA evaluation."""

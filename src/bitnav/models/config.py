@@ -1,0 +1,62 @@
+"""The encoder's configuration: stored in every checkpoint beside the weights."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+from ..errors import InputError
+from ..features.motion import FEATURE_SETS, feature_dim
+
+ARCHS = ("bigru", "gru", "lstm", "transformer")
+
+
+@dataclass(frozen=True)
+class EncoderConfig:
+    """BITE (``arch="bigru"``) and the ablation encoders share pooling and head.
+
+    The recurrent encoders have ``num_layers`` layers of ``hidden_size`` units per
+    direction (Eq. 9: the Bi-GRU's per-step output is 2 x 256 = 512). The Transformer has
+    ``num_layers`` encoder layers of width ``d_model`` with sinusoidal positions.
+    """
+
+    arch: str = "bigru"
+    feature_set: str = "7d"
+    hidden_size: int = 256  # d_h of Eq. (9)
+    num_layers: int = 2
+    head_hidden: int = 256  # W_1 of Eq. (11): 512 -> 256
+    embed_dim: int = 128  # W_2 of Eq. (11): 256 -> 128
+    d_model: int = 256  # transformer only
+    nhead: int = 4  # transformer only
+    dim_feedforward: int = 512  # transformer only
+    dropout: float = 0.0
+    max_len: int = 4096  # transformer positional table
+    step_length: float = 0.25  # the kinematics the features were computed with
+    turn_angle_deg: float = 15.0
+
+    def __post_init__(self):
+        if self.arch not in ARCHS:
+            raise InputError(f"unknown architecture {self.arch!r} (choose from {', '.join(ARCHS)})")
+        if self.feature_set not in FEATURE_SETS:
+            raise InputError(f"unknown feature set {self.feature_set!r} (choose from {', '.join(FEATURE_SETS)})")
+
+    @property
+    def input_dim(self) -> int:
+        return feature_dim(self.feature_set)
+
+    @property
+    def pooled_dim(self) -> int:
+        """Size of the masked mean-pool h-bar (Eq. 10)."""
+        if self.arch == "transformer":
+            return self.d_model
+        return self.hidden_size * (2 if self.arch == "bigru" else 1)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "EncoderConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise InputError(f"encoder config has unknown keys: {', '.join(sorted(unknown))}")
+        return cls(**d)

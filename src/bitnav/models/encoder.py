@@ -1,0 +1,182 @@
+"""The trajectory encoder E_tau: backbone, masked mean-pool (Eq. 10), head (Eq. 11), L2 norm (Eq. 12)."""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from .. import __version__
+from ..errors import InputError
+from ..features.actions import Kinematics
+from ..features.motion import motion_features_ragged
+from ..io import atomic_path, write_json
+from .backbones import build_backbone
+from .config import EncoderConfig
+
+WEIGHTS_NAME = "model.safetensors"
+CONFIG_NAME = "config.json"
+MODEL_TYPE = "bitnav-trajectory-encoder"
+
+
+@dataclass
+class EncoderOutput:
+    z: torch.Tensor  # (B, embed_dim) L2-normalised embedding, Eq. (12)
+    u: torch.Tensor  # (B, embed_dim) before normalisation, Eq. (11)
+    hidden: torch.Tensor  # (B, head_hidden) sigma(W_1 h-bar + b_1)
+    pooled: torch.Tensor  # (B, pooled_dim) masked mean-pool h-bar, Eq. (10)
+
+
+def masked_mean(h: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+    """Mean of ``h`` (B, T, C) over the first ``lengths[b]`` steps of each row -> (B, C)."""
+    T = h.shape[1]
+    mask = (torch.arange(T, device=h.device)[None, :] < lengths.to(h.device)[:, None]).to(h.dtype)  # (B, T)
+    return (h * mask[..., None]).sum(1) / lengths.to(h.device, h.dtype)[:, None]
+
+
+def pad_features(features: Sequence[np.ndarray] | np.ndarray, offsets: np.ndarray | None = None,
+                 dtype=torch.float32) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pad ragged features into (B, T_max, F) with zeros; return ``(x, lengths)``."""
+    if offsets is not None:
+        flat = torch.from_numpy(np.ascontiguousarray(features))
+        lengths = torch.from_numpy(np.diff(offsets))
+        B, T = len(lengths), int(lengths.max())
+        x = torch.zeros(B, T, flat.shape[1], dtype=dtype)
+        mask = torch.arange(T)[None, :] < lengths[:, None]  # (B, T)
+        x[mask] = flat.to(dtype)
+        return x, lengths
+    seqs = [torch.as_tensor(f, dtype=dtype) for f in features]
+    return nn.utils.rnn.pad_sequence(seqs, batch_first=True), torch.tensor([len(s) for s in seqs])
+
+
+class TrajectoryEncoder(nn.Module):
+    """BITE (``arch="bigru"``) or an ablation encoder, all with the same pool and head."""
+
+    def __init__(self, cfg: EncoderConfig = EncoderConfig()):
+        super().__init__()
+        self.config = cfg
+        self.backbone = build_backbone(cfg)
+        self.head = nn.Sequential(nn.Linear(cfg.pooled_dim, cfg.head_hidden), nn.ReLU(),
+                                  nn.Linear(cfg.head_hidden, cfg.embed_dim))
+
+    # ------------------------------------------------------------------ forward
+    def forward(self, x: torch.Tensor, lengths: torch.Tensor) -> EncoderOutput:
+        """Encode padded motion features.
+
+        Args:
+            x: (B, T, F) motion features, zero-padded after each row's length.
+            lengths: (B,) valid steps per row, each >= 1.
+        """
+        if x.ndim != 3 or x.shape[-1] != self.config.input_dim:
+            raise InputError(f"expected features of shape (B, T, {self.config.input_dim}) for feature set "
+                             f"{self.config.feature_set!r}, got {tuple(x.shape)}")
+        h = self.backbone(x, lengths)  # (B, T, pooled_dim)
+        pooled = masked_mean(h.float(), lengths)  # (B, pooled_dim), Eq. (10)
+        hidden = torch.relu(self.head[0](pooled.to(h.dtype)))  # (B, head_hidden)
+        u = self.head[2](hidden).float()  # (B, embed_dim), Eq. (11)
+        return EncoderOutput(z=F.normalize(u, dim=-1), u=u, hidden=hidden.float(), pooled=pooled)
+
+    @property
+    def kinematics(self) -> Kinematics:
+        return Kinematics(self.config.step_length, self.config.turn_angle_deg)
+
+    def featurize(self, actions_list: Sequence[Sequence[int]]) -> tuple[torch.Tensor, torch.Tensor]:
+        """Actions -> padded features in this encoder's feature set: ``(x, lengths)``."""
+        flat, offsets = motion_features_ragged(actions_list, self.config.feature_set, self.kinematics)
+        return pad_features(flat, offsets)
+
+    @torch.no_grad()
+    def embed_actions(self, actions_list: Sequence[Sequence[int]], batch_size: int = 512,
+                      output: str = "z") -> np.ndarray:
+        """Embed trajectories given as action lists, in input order.
+
+        Args:
+            output: ``z`` (L2-normalised, Eq. 12), ``hidden`` or ``pooled``.
+        Returns:
+            float32 array (N, D).
+        """
+        if len(actions_list) == 0:
+            raise InputError("no trajectories to embed")
+        was_training = self.training
+        self.eval()
+        order = np.argsort([len(a) for a in actions_list], kind="stable")  # similar lengths pad less
+        out = np.empty((len(actions_list), self._output_dim(output)), dtype=np.float32)
+        for s in range(0, len(order), batch_size):
+            idx = order[s:s + batch_size]
+            x, lengths = self.featurize([actions_list[i] for i in idx])
+            out[idx] = getattr(self(x, lengths), output).numpy()
+        self.train(was_training)
+        return out
+
+    def _output_dim(self, output: str) -> int:
+        dims = {"z": self.config.embed_dim, "u": self.config.embed_dim,
+                "hidden": self.config.head_hidden, "pooled": self.config.pooled_dim}
+        if output not in dims:
+            raise InputError(f"unknown encoder output {output!r} (choose from {', '.join(dims)})")
+        return dims[output]
+
+    # ------------------------------------------------------------------ persistence
+    def save_pretrained(self, path: str | os.PathLike, extra: dict | None = None) -> Path:
+        """Write ``config.json`` and ``model.safetensors`` into a folder (Hugging Face layout)."""
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        state = {k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}
+        with atomic_path(path / WEIGHTS_NAME) as tmp:
+            save_file(state, str(tmp), metadata={"format": "pt", "model_type": MODEL_TYPE})
+        write_json(path / CONFIG_NAME, {"model_type": MODEL_TYPE, "bitnav_version": __version__,
+                                        "encoder": self.config.to_dict(), **(extra or {})})
+        return path
+
+    @classmethod
+    def from_pretrained(cls, path: str | os.PathLike, map_location: str = "cpu") -> "TrajectoryEncoder":
+        """Load a folder written by :meth:`save_pretrained`, or a training run folder
+        (its ``best/`` checkpoint). Never unpickles anything."""
+        folder = resolve_checkpoint(path)
+        try:
+            meta = json.loads((folder / CONFIG_NAME).read_text())
+            cfg = EncoderConfig.from_dict(meta["encoder"])
+        except (json.JSONDecodeError, KeyError, TypeError) as e:
+            raise InputError(f"{folder / CONFIG_NAME}: not an encoder config ({e})") from None
+        model = cls(cfg)
+        try:
+            state = load_file(str(folder / WEIGHTS_NAME), device=map_location)
+        except Exception as e:  # safetensors raises its own error types
+            raise InputError(f"{folder / WEIGHTS_NAME}: unreadable weights ({e})") from None
+        expected = model.state_dict()
+        missing = sorted(set(expected) - set(state))
+        unexpected = sorted(set(state) - set(expected))
+        wrong = [k for k in expected if k in state and state[k].shape != expected[k].shape]
+        if missing or unexpected or wrong:
+            detail = "; ".join(filter(None, [
+                f"missing {', '.join(missing[:3])}" if missing else "",
+                f"unexpected {', '.join(unexpected[:3])}" if unexpected else "",
+                f"shape of {wrong[0]} is {tuple(state[wrong[0]].shape)}, config needs "
+                f"{tuple(expected[wrong[0]].shape)}" if wrong else "",
+            ]))
+            raise InputError(f"{folder}: weights do not match config.json ({detail})")
+        model.load_state_dict(state)
+        model.eval()
+        return model
+
+
+def resolve_checkpoint(path: str | os.PathLike) -> Path:
+    """The folder holding config.json + model.safetensors: ``path`` itself or ``path/best``."""
+    path = Path(path)
+    for cand in (path, path / "best"):
+        if (cand / WEIGHTS_NAME).exists() and (cand / CONFIG_NAME).exists():
+            return cand
+    if not path.exists():
+        raise InputError(f"{path}: checkpoint not found")
+    raise InputError(f"{path}: no {CONFIG_NAME} + {WEIGHTS_NAME} here or in {path / 'best'}")
+
+
+def count_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())

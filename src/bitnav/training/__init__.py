@@ -1,0 +1,1 @@
+"""Group-aware batches (Sec. III-B) and the encoder training loop."""

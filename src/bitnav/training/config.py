@@ -1,0 +1,82 @@
+"""Configuration of encoder training: one dataclass, stored in every checkpoint and results file."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+
+import yaml
+
+from ..errors import InputError
+from ..models.config import EncoderConfig
+
+
+@dataclass
+class TrainConfig:
+    data: str = ""  # training group file (.parquet)
+    val: str | None = None  # validation group file
+    out: str = "runs/bite"  # run folder
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    epochs: int = 20
+    groups_per_batch: int = 6  # B_G of Eq. (7): 6 groups x 10 = 60 trajectories
+    accum_steps: int = 1  # batches averaged per optimiser step (global batch = B_G x world x accum)
+    optimizer: str = "adamw"  # adamw | adam | sgd
+    lr: float = 1e-3
+    weight_decay: float = 1e-4
+    momentum: float = 0.9  # sgd only
+    schedule: str = "cosine"  # cosine | constant (both after linear warm-up)
+    warmup_steps: int = 200
+    min_lr_ratio: float = 0.05  # cosine floor, as a fraction of lr
+    grad_clip: float = 1.0  # max global gradient norm; 0 disables
+    tau: float = 0.07  # InfoNCE temperature, Eq. (13)
+    seed: int = 0
+    bf16: bool = False  # bfloat16 autocast for the encoder's forward pass
+    length_buckets: int = 1  # >1: batch groups of similar length (see GroupBatchSampler)
+    threads: int | None = None  # torch threads per process (default: torch's choice)
+    checkpoint_every: int = 200  # optimiser steps between resumable checkpoints
+    keep_checkpoints: int = 2
+    log_every: int = 20
+    val_every: int = 1  # epochs between validations
+    val_max_groups: int | None = None  # validate on the first N groups only (faster)
+    select_metric: str = "recall@9"  # best checkpoint by this validation figure (higher is better)
+    max_steps: int | None = None  # stop after this many optimiser steps in all (budget runs, tests)
+    progress: bool = True
+
+    def __post_init__(self):
+        if isinstance(self.encoder, dict):
+            self.encoder = EncoderConfig.from_dict(self.encoder)
+        if self.optimizer not in ("adamw", "adam", "sgd"):
+            raise InputError(f"unknown optimizer {self.optimizer!r} (choose adamw, adam or sgd)")
+        if self.schedule not in ("cosine", "constant"):
+            raise InputError(f"unknown schedule {self.schedule!r} (choose cosine or constant)")
+        if self.groups_per_batch < 2:
+            raise InputError("groups_per_batch must be at least 2: negatives come from other groups")
+        if self.epochs < 1 or self.accum_steps < 1:
+            raise InputError("epochs and accum_steps must be at least 1")
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["encoder"] = self.encoder.to_dict()
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "TrainConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise InputError(f"unknown training option(s): {', '.join(sorted(unknown))}")
+        return cls(**d)
+
+
+def load_yaml(path: str | Path) -> dict:
+    """Options from a YAML file (a mapping; ``encoder`` may be a nested mapping)."""
+    path = Path(path)
+    try:
+        d = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found") from None
+    except yaml.YAMLError as e:
+        raise InputError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
+    if not isinstance(d, dict):
+        raise InputError(f"{path}: expected a mapping of option: value")
+    return d
