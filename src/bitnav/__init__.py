@@ -13,3 +13,23 @@ The package mirrors the paper's method section:
 """
 
 __version__ = "0.1.0"
+
+
+def embed(checkpoint, trajectories, output: str = "z"):
+    """Embed trajectories in one call.
+
+    Args:
+        checkpoint: a run folder or a saved encoder folder.
+        trajectories: a list of action lists, or a path to a group file / JSON-lines file.
+        output: ``z`` (L2-normalised embedding), ``hidden`` or ``pooled``.
+    Returns:
+        float32 array (N, D), rows in input order.
+    """
+    import os
+
+    from .data.trajectories import read_trajectories
+    from .models.encoder import TrajectoryEncoder
+
+    if isinstance(trajectories, (str, os.PathLike)):
+        trajectories = read_trajectories(trajectories)
+    return TrajectoryEncoder.from_pretrained(checkpoint).embed_actions(list(trajectories), output=output)

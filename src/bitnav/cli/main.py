@@ -28,7 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     data.register(sub)
-    for name in ("train", "evaluate", "embed", "ablate", "align", "bench"):
+    for name in ("train", "evaluate", "ablate", "align", "bench"):
         try:
             mod = __import__(f"bitnav.cli.{name}", fromlist=["register"])
         except ModuleNotFoundError as e:

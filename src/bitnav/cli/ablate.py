@@ -1,0 +1,47 @@
+"""``bitnav ablate``: the feature-set x architecture grid."""
+
+from __future__ import annotations
+
+from ..models.config import ARCHS, EncoderConfig
+from ..training.config import TrainConfig, load_yaml
+from .common import positive_int
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "ablate", help="train and compare the feature-set x architecture grid",
+        description="Trains every cell of {2d,3d,5d,7d} x {bigru,gru,lstm,transformer} with the same "
+                    "optimiser, batches and step budget, evaluates each on the same validation groups, "
+                    "and writes ablation.json, ablation.md, arch_loss.png (Fig. 3) and "
+                    "feature_recall.png (Fig. 5). Finished cells are kept, so an interrupted grid resumes. "
+                    "Default budget (fits 2 CPU cores, about 1 minute a cell): 300 steps of 6 groups, "
+                    "validation on the first 300 groups.")
+    p.add_argument("--data", required=True, help="training group file")
+    p.add_argument("--val", required=True, help="validation group file")
+    p.add_argument("--out", default="runs/ablate", help="ablation folder (default runs/ablate)")
+    p.add_argument("--features", nargs="+", default=["2d", "3d", "5d", "7d"], choices=["2d", "3d", "5d", "7d"])
+    p.add_argument("--archs", nargs="+", default=list(ARCHS), choices=list(ARCHS))
+    p.add_argument("--steps", type=positive_int, default=300, help="optimiser steps per cell (default 300)")
+    p.add_argument("--val-max-groups", type=positive_int, default=300)
+    p.add_argument("--config", metavar="YAML", help="base training options (TrainConfig fields)")
+    p.add_argument("--threads", type=positive_int)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_ablate)
+
+
+def cmd_ablate(args) -> dict:
+    from ..evaluation.ablation import markdown_table, run_grid
+
+    d = load_yaml(args.config) if args.config else {}
+    enc = EncoderConfig.from_dict({**EncoderConfig().to_dict(), **(d.pop("encoder", {}) or {})})
+    d.update(data=args.data, val=args.val, max_steps=args.steps, val_max_groups=args.val_max_groups,
+             epochs=d.get("epochs", 1000), warmup_steps=d.get("warmup_steps", min(50, args.steps // 5)),
+             checkpoint_every=d.get("checkpoint_every", 100), length_buckets=d.get("length_buckets", 8),
+             progress=not args.no_progress)
+    if args.threads:
+        d["threads"] = args.threads
+    base = TrainConfig(**{**d, "encoder": enc})
+    result = run_grid(base, args.out, tuple(args.features), tuple(args.archs))
+    print(markdown_table(result["cells"]))
+    print(f"wrote {args.out}/ablation.json, ablation.md, arch_loss.png, feature_recall.png")
+    return result

@@ -1,0 +1,115 @@
+"""``bitnav eval ...`` and ``bitnav embed``: evaluation of a trained encoder."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..data.groups import load_manifest, read_groups
+from ..data.trajectories import read_trajectories
+from ..errors import InputError
+from ..io import atomic_path, write_json
+from ..models.encoder import TrajectoryEncoder, resolve_checkpoint
+from .common import positive_int, print_json
+
+
+def register(sub) -> None:
+    p = sub.add_parser("eval", help="evaluate an encoder: retrieval, probes, trajectory QA",
+                       description="Evaluation stage (paper Sec. IV).")
+    esub = p.add_subparsers(dest="eval_command", metavar="SUBCOMMAND", required=True)
+    r = esub.add_parser("retrieval", help="Recall@K / MAP@R over a group file, beside the end-pose baseline",
+                        description="Exact cosine nearest neighbours over the whole pool (the query "
+                                    "excluded). recall@K divides by min(K, positives); recall@K_paper is "
+                                    "Eq. (18) literally (divided by 9 whatever K, so recall@1_paper <= 1/9). "
+                                    "Also: hit@K, precision@1, map@r, the test InfoNCE loss, and the same "
+                                    "figures for nearest neighbours on the dead-reckoned end pose.")
+    r.add_argument("--checkpoint", required=True, help="run folder or saved encoder folder")
+    r.add_argument("--data", required=True, help="group file (.parquet)")
+    r.add_argument("--json", metavar="OUT.json", help="write the results here")
+    r.add_argument("--groups-per-batch", type=positive_int, default=6, help="batch shape of the test loss")
+    r.add_argument("--max-groups", type=positive_int, default=None, help="evaluate the first N groups only")
+    r.set_defaults(func=cmd_retrieval)
+
+    pr = esub.add_parser("probe", help="linear probes for Q1/Q2 on z and on the pooled vector",
+                         description="Logistic regression fitted on held-out random trajectories reads "
+                                     "the paper's queries (Q1 final heading, Q2 most frequent action) from "
+                                     "the frozen embedding z and from the pooled vector h-bar; scored on the "
+                                     "Sec. IV-C evaluation set.")
+    pr.add_argument("--checkpoint", required=True)
+    pr.add_argument("--queries", nargs="+", default=["q1", "q2"])
+    pr.add_argument("--n-train", type=positive_int, default=4000)
+    pr.add_argument("--json", metavar="OUT.json")
+    pr.set_defaults(func=cmd_probe)
+
+    import importlib.util
+
+    if importlib.util.find_spec("bitnav.cli.qa") is not None:
+        from . import qa
+        qa.register(esub)
+
+    e = sub.add_parser("embed", help="embed trajectories with a trained encoder",
+                       description="Writes one L2-normalised embedding per trajectory, in input order, as "
+                                   "a float32 .npy array. Input: a group file (.parquet) or JSON lines with "
+                                   "an 'actions' list per line.")
+    e.add_argument("--checkpoint", required=True)
+    e.add_argument("--trajectories", required=True, help=".parquet group file or .jsonl")
+    e.add_argument("--out", required=True, help="output .npy")
+    e.add_argument("--output", choices=("z", "hidden", "pooled"), default="z",
+                   help="z: the embedding (default); hidden: the head's 256-D layer; pooled: h-bar")
+    e.set_defaults(func=cmd_embed)
+
+
+def _check_features(model: TrajectoryEncoder, path) -> None:
+    manifest = load_manifest(path)
+    if manifest and manifest.get("features") and manifest["features"] != model.config.feature_set:
+        raise InputError(f"{path}: built for feature set {manifest['features']}, checkpoint uses "
+                         f"{model.config.feature_set}")
+
+
+def cmd_retrieval(args) -> dict:
+    from ..evaluation.encoder_eval import end_pose_baseline, evaluate_encoder
+
+    model = TrajectoryEncoder.from_pretrained(args.checkpoint)
+    table = read_groups(args.data)
+    if args.max_groups:
+        table = table.subset(np.flatnonzero(np.isin(table.group_id, np.unique(table.group_id)[:args.max_groups])))
+    bite = evaluate_encoder(model, table, groups_per_batch=args.groups_per_batch)
+    base = end_pose_baseline(table)
+    result = {"checkpoint": str(resolve_checkpoint(args.checkpoint)), "data": str(args.data),
+              "data_manifest_sha256": (load_manifest(args.data) or {}).get("content_sha256"),
+              "encoder": model.config.to_dict(), **bite, "end_pose_baseline": base}
+    keys = ["recall@1", "recall@5", "recall@9", "recall@1_paper", "recall@5_paper", "recall@9_paper",
+            "hit@1", "hit@5", "hit@9", "precision@1", "map@r"]
+    print(f"retrieval over {bite['pool']} trajectories ({len(np.unique(table.group_id))} groups)")
+    print(f"  {'metric':<16}{'encoder':>10}{'end pose':>10}")
+    for k in keys:
+        print(f"  {k:<16}{bite[k]:>10.4f}{base[k]:>10.4f}")
+    print(f"  {'infonce':<16}{bite['infonce']:>10.4f}")
+    if args.json:
+        write_json(args.json, result)
+    return result
+
+
+def cmd_probe(args) -> dict:
+    from ..evaluation.probes import linear_probe
+
+    model = TrajectoryEncoder.from_pretrained(args.checkpoint)
+    result = {"checkpoint": str(resolve_checkpoint(args.checkpoint)),
+              **linear_probe(model, tuple(args.queries), n_train=args.n_train)}
+    print(f"linear probe accuracy (train {result['n_train']}, test {result['n_test']})")
+    print(f"  {'query':<12}{'z':>8}{'pooled':>8}{'majority':>10}")
+    for q in args.queries:
+        print(f"  {q:<12}{result['z'][q]:>8.3f}{result['pooled'][q]:>8.3f}{result['majority'][q]:>10.3f}")
+    if args.json:
+        write_json(args.json, result)
+    return result
+
+
+def cmd_embed(args) -> dict:
+    model = TrajectoryEncoder.from_pretrained(args.checkpoint)
+    trajs = read_trajectories(args.trajectories)
+    emb = model.embed_actions(trajs, output=args.output)
+    with atomic_path(args.out) as tmp:
+        with open(tmp, "wb") as f:
+            np.save(f, emb)
+    print(f"wrote {args.out}: {emb.shape[0]} x {emb.shape[1]} ({args.output})")
+    return {"out": args.out, "shape": list(emb.shape)}

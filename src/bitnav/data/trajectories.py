@@ -1,0 +1,50 @@
+"""Reading user trajectories: a group file (.parquet) or JSON lines with an ``actions`` list."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError
+from ..features.actions import parse_actions
+
+
+def read_jsonl_trajectories(path: str | os.PathLike) -> list[np.ndarray]:
+    """One JSON object per line with an ``actions`` list (ids or names). Blank lines are
+    skipped; a bad line is reported with its number."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(f"{path}: file not found")
+    out = []
+    with open(path, encoding="utf-8") as f:
+        for n, line in enumerate(f, 1):
+            if not line.strip():
+                continue
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError as e:
+                raise InputError(f"{path}:{n}: not valid JSON ({e.msg})") from None
+            if not isinstance(rec, dict) or not isinstance(rec.get("actions"), list):
+                raise InputError(f"{path}:{n}: expected an object with an 'actions' list")
+            try:
+                a = parse_actions(rec["actions"])
+            except InputError as e:
+                raise InputError(f"{path}:{n}: {e}") from None
+            if a.size == 0:
+                raise InputError(f"{path}:{n}: empty trajectory")
+            out.append(a)
+    if not out:
+        raise InputError(f"{path}: no trajectories in the file")
+    return out
+
+
+def read_trajectories(path: str | os.PathLike) -> list[np.ndarray]:
+    """Trajectories from a group file (``.parquet``) or a JSON-lines file, in file order."""
+    path = Path(path)
+    if path.suffix == ".parquet":
+        from .groups import read_groups
+        return read_groups(path).actions
+    return read_jsonl_trajectories(path)

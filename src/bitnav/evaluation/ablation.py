@@ -1,0 +1,116 @@
+"""The ablation grid of Sec. IV-A/B: feature set x architecture, at a fixed step budget.
+
+Every cell trains with the same optimiser, schedule, seed, batches and step budget, then
+is evaluated on the same validation groups (test InfoNCE loss and Recall@K). Outputs in
+the ablation folder: one run folder per cell, ``ablation.json``, ``ablation.md`` and two
+figures: ``arch_loss.png`` (test loss by architecture, Fig. 3) and
+``feature_recall.png`` (Recall@K by feature set for the Bi-GRU, Fig. 5).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import logging
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from ..io import atomic_path, write_json, write_text
+from ..models.config import ARCHS, EncoderConfig
+from ..training.config import TrainConfig
+
+log = logging.getLogger(__name__)
+FEATURE_ORDER = ("2d", "3d", "5d", "7d")
+
+
+def run_grid(base: TrainConfig, out: str | Path, features=FEATURE_ORDER, archs=ARCHS, resume: bool = True) -> dict:
+    """Train and evaluate every (feature set, architecture) cell; cells already finished
+    (``results.json`` present) are read back, so an interrupted grid continues."""
+    from ..training.loop import train
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cells = []
+    for fs in features:
+        for arch in archs:
+            run_dir = out / f"{arch}_{fs}"
+            cfg = copy.deepcopy(base)
+            cfg.encoder = replace(base.encoder, arch=arch, feature_set=fs)
+            cfg.out = str(run_dir)
+            done = run_dir / "results.json"
+            t0 = time.perf_counter()
+            if resume and done.exists() and json.loads(done.read_text()).get("best"):
+                summary = json.loads(done.read_text())
+            else:
+                partial = resume and (run_dir / "checkpoints" / "latest.json").exists()
+                summary = train(cfg, resume=partial)
+            best = summary["best"] or {}
+            cells.append({"features": fs, "arch": arch, "steps": summary["global_step"],
+                          "train_seconds": summary["train_seconds"], "wall_seconds": round(time.perf_counter() - t0, 1),
+                          **{k: best.get(k) for k in ("infonce", "recall@1", "recall@5", "recall@9",
+                                                     "recall@1_paper", "recall@5_paper", "recall@9_paper",
+                                                     "map@r", "precision@1")}})
+            log.info("ablation %s/%s: loss %.4f R@9 %.4f", arch, fs, best.get("infonce", float("nan")),
+                     best.get("recall@9", float("nan")))
+    result = {"config": base.to_dict(), "cells": cells}
+    write_json(out / "ablation.json", result)
+    write_text(out / "ablation.md", markdown_table(cells))
+    plot_ablation(cells, out)
+    return result
+
+
+def markdown_table(cells: list[dict]) -> str:
+    lines = ["| features | arch | test InfoNCE | R@1 | R@5 | R@9 | MAP@R | train s |",
+             "|---|---|---|---|---|---|---|---|"]
+    for c in cells:
+        f = lambda k: "-" if c.get(k) is None else f"{c[k]:.4f}"  # noqa: E731
+        lines.append(f"| {c['features']} | {c['arch']} | {f('infonce')} | {f('recall@1')} | {f('recall@5')} | "
+                     f"{f('recall@9')} | {f('map@r')} | {c['train_seconds']:.0f} |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_ablation(cells: list[dict], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    feats = [f for f in FEATURE_ORDER if any(c["features"] == f for c in cells)]
+    archs = [a for a in ARCHS if any(c["arch"] == a for c in cells)]
+    get = {(c["features"], c["arch"]): c for c in cells}
+
+    fig, ax = plt.subplots(figsize=(6.5, 3.8), dpi=120)
+    w = 0.8 / max(1, len(feats))
+    for i, fs in enumerate(feats):
+        vals = [get.get((fs, a), {}).get("infonce") or np.nan for a in archs]
+        ax.bar(np.arange(len(archs)) + i * w, vals, w, label=fs)
+    ax.set_xticks(np.arange(len(archs)) + w * (len(feats) - 1) / 2)
+    ax.set_xticklabels(archs)
+    ax.set_ylabel("test InfoNCE loss (lower is better)")
+    ax.axhline(np.log(9), color="gray", ls=":", lw=1, label="log 9 (perfect groups)")
+    ax.set_title("Architecture comparison")
+    ax.legend(fontsize=7, title="features", title_fontsize=7)
+    fig.tight_layout()
+    with atomic_path(out / "arch_loss.png") as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+
+    arch = "bigru" if "bigru" in archs else archs[0]
+    fig, ax = plt.subplots(figsize=(6.5, 3.8), dpi=120)
+    ks = ("recall@1", "recall@5", "recall@9")
+    w = 0.8 / len(ks)
+    for i, k in enumerate(ks):
+        vals = [get.get((fs, arch), {}).get(k) or np.nan for fs in feats]
+        ax.bar(np.arange(len(feats)) + i * w, vals, w, label=k)
+    ax.set_xticks(np.arange(len(feats)) + w)
+    ax.set_xticklabels(feats)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("Recall@K (normalised)")
+    ax.set_title(f"Retrieval by feature set ({arch})")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    with atomic_path(out / "feature_recall.png") as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)

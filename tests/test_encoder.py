@@ -1,0 +1,102 @@
+import numpy as np
+import pytest
+import torch
+from torch import nn
+
+from bitnav.errors import InputError
+from bitnav.models import ARCHS, EncoderConfig, TrajectoryEncoder
+from bitnav.models.backbones import reverse_within_length
+from bitnav.models.encoder import count_parameters
+
+
+def _batch(rng, B=7, F=7, lo=3, hi=40):
+    lengths = torch.tensor(rng.integers(lo, hi, size=B))
+    x = torch.zeros(B, int(lengths.max()), F)
+    for b, n in enumerate(lengths):
+        x[b, :n] = torch.tensor(rng.normal(size=(int(n), F)), dtype=torch.float32)
+    return x, lengths
+
+
+def test_parameter_counts_are_reported_exactly():
+    m = TrajectoryEncoder(EncoderConfig())
+    # 2 layers x 2 directions: 3 gates x (in*256 + 256*256 + 2*256), in = 7 then 512
+    assert count_parameters(m.backbone) == 1_589_760
+    assert count_parameters(m.head) == 164_224  # 512*256+256 + 256*128+128
+    assert count_parameters(m.backbone.to_torch_gru()) == 1_589_760
+
+
+def test_bigru_matches_packed_bidirectional_gru():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    m = TrajectoryEncoder(EncoderConfig()).eval()
+    x, lengths = _batch(rng)
+    ref = m.backbone.to_torch_gru()
+    packed = nn.utils.rnn.pack_padded_sequence(x, lengths, batch_first=True, enforce_sorted=False)
+    out, _ = ref(packed)
+    out, _ = nn.utils.rnn.pad_packed_sequence(out, batch_first=True, total_length=x.shape[1])
+    with torch.no_grad():
+        ours = m.backbone(x, lengths)
+    mask = torch.arange(x.shape[1])[None] < lengths[:, None]
+    assert (ours - out)[mask].abs().max() < 1e-5
+
+
+@pytest.mark.parametrize("arch", ARCHS)
+def test_padding_never_changes_an_embedding(arch):
+    torch.manual_seed(1)
+    rng = np.random.default_rng(1)
+    m = TrajectoryEncoder(EncoderConfig(arch=arch)).eval()
+    x, lengths = _batch(rng)
+    with torch.no_grad():
+        batch_z = m(x, lengths).z
+        for b in range(len(lengths)):
+            alone = m(x[b:b + 1, :lengths[b]], lengths[b:b + 1]).z
+            assert (alone - batch_z[b]).abs().max() < 1e-5
+        # more padding, garbage in it: same result
+        x2 = torch.cat([x, torch.randn(x.shape[0], 9, x.shape[2]) * 100], dim=1)
+        mask = torch.arange(x2.shape[1])[None] >= lengths[:, None]
+        x2[mask] = 1e3
+        assert (m(x2, lengths).z - batch_z).abs().max() < 1e-5
+
+
+def test_outputs_are_normalised_and_shaped():
+    m = TrajectoryEncoder(EncoderConfig()).eval()
+    z = m.embed_actions([[1, 2, 1, 0], [3, 3, 1, 1, 1, 0], [1]])
+    assert z.shape == (3, 128) and np.allclose(np.linalg.norm(z, axis=1), 1, atol=1e-5)
+    assert m.embed_actions([[1, 2]], output="pooled").shape == (1, 512)
+    assert m.embed_actions([[1, 2]], output="hidden").shape == (1, 256)
+
+
+def test_reverse_within_length_is_an_involution():
+    x = torch.arange(2 * 5).float().view(2, 5, 1)
+    lengths = torch.tensor([3, 5])
+    r = reverse_within_length(x, lengths)
+    assert r[0, :, 0].tolist() == [2, 1, 0, 3, 4] and r[1, :, 0].tolist() == [9, 8, 7, 6, 5]
+    assert torch.equal(reverse_within_length(r, lengths), x)
+
+
+def test_save_and_load_round_trip(tmp_path):
+    m = TrajectoryEncoder(EncoderConfig(arch="gru", feature_set="5d"))
+    m.save_pretrained(tmp_path / "enc")
+    m2 = TrajectoryEncoder.from_pretrained(tmp_path / "enc")
+    assert m2.config == m.config
+    a = [[1, 2, 1, 3, 0]]
+    np.testing.assert_array_equal(m.embed_actions(a), m2.embed_actions(a))
+
+
+def test_mismatched_checkpoint_is_a_clear_error(tmp_path):
+    import json
+    m = TrajectoryEncoder(EncoderConfig())
+    m.save_pretrained(tmp_path / "enc")
+    meta = json.loads((tmp_path / "enc" / "config.json").read_text())
+    meta["encoder"]["hidden_size"] = 128
+    (tmp_path / "enc" / "config.json").write_text(json.dumps(meta))
+    with pytest.raises(InputError, match="weights do not match config.json"):
+        TrajectoryEncoder.from_pretrained(tmp_path / "enc")
+    with pytest.raises(InputError, match="checkpoint not found"):
+        TrajectoryEncoder.from_pretrained(tmp_path / "nothing")
+
+
+def test_wrong_feature_width_is_rejected():
+    m = TrajectoryEncoder(EncoderConfig(feature_set="7d"))
+    with pytest.raises(InputError, match="feature set"):
+        m(torch.zeros(2, 5, 5), torch.tensor([5, 5]))

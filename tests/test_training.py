@@ -1,0 +1,96 @@
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+import yaml
+from safetensors.torch import load_file
+
+from bitnav.cli.main import main
+from bitnav.models import TrajectoryEncoder
+from bitnav.training.config import TrainConfig
+from bitnav.training.loop import train
+
+TINY = {"hidden_size": 16, "head_hidden": 16, "embed_dim": 8}
+
+
+@pytest.fixture(scope="module")
+def groups(tmp_path_factory):
+    d = tmp_path_factory.mktemp("g")
+    main(["data", "build", "--procedural", "48", "--variants", "4", "--out", str(d / "train.parquet"), "--seed", "1"])
+    main(["data", "build", "--procedural", "12", "--variants", "4", "--out", str(d / "val.parquet"), "--seed", "2"])
+    return d
+
+
+def _cfg(groups, out, **kw):
+    base = dict(data=str(groups / "train.parquet"), val=str(groups / "val.parquet"), out=str(out), epochs=2,
+                groups_per_batch=4, warmup_steps=2, checkpoint_every=3, progress=False, encoder=TINY)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def _weights(run):
+    return load_file(str(run / "best" / "model.safetensors")) if (run / "best").exists() else None
+
+
+def _max_diff(a, b):
+    return max(float((a[k] - b[k]).abs().max()) for k in a)
+
+
+def test_cli_train_writes_the_run_folder(groups, tmp_path):
+    cfg_file = tmp_path / "c.yaml"
+    cfg_file.write_text(yaml.safe_dump({"encoder": TINY, "groups_per_batch": 4, "warmup_steps": 2}))
+    out = tmp_path / "run"
+    summary = main(["train", "--data", str(groups / "train.parquet"), "--val", str(groups / "val.parquet"),
+                    "--out", str(out), "--config", str(cfg_file), "--epochs", "2", "--no-progress", "--arch", "lstm"])
+    assert summary["epochs_done"] == 2 and summary["best"]["recall@9"] > 0
+    for f in ("config.json", "metrics.jsonl", "train.log", "results.json", "best/model.safetensors",
+              "checkpoints/latest.json"):
+        assert (out / f).exists(), f
+    assert list((out / "tensorboard").glob("events.*"))
+    rows = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert any(r["split"] == "val" and "recall@9" in r for r in rows)
+    stored = json.loads((out / "best" / "config.json").read_text())
+    assert stored["train"]["encoder"]["arch"] == "lstm" and stored["encoder"]["hidden_size"] == 16
+    enc = TrajectoryEncoder.from_pretrained(out)
+    assert enc.config.arch == "lstm"
+
+
+def test_resume_reaches_the_same_weights(groups, tmp_path):
+    full = train(_cfg(groups, tmp_path / "a", length_buckets=2))
+    part = train(_cfg(groups, tmp_path / "b", length_buckets=2), interrupt_after=5)
+    assert part["interrupted"]
+    resumed = train(_cfg(groups, tmp_path / "b", length_buckets=2), resume=True)
+    assert resumed["global_step"] == full["global_step"]
+    assert _max_diff(_weights(tmp_path / "a"), _weights(tmp_path / "b")) == 0.0
+
+
+def test_two_processes_match_one_with_the_same_global_batch(groups, tmp_path):
+    """torchrun with 2 gloo ranks x 4 groups == 1 process accumulating 2 x 4 groups."""
+    common = ["--data", str(groups / "train.parquet"), "--epochs", "1", "--groups-per-batch", "4",
+              "--warmup-steps", "2", "--no-progress", "--threads", "1"]
+    cfg_file = tmp_path / "tiny.yaml"
+    cfg_file.write_text(yaml.safe_dump({"encoder": TINY}))
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    one = subprocess.run([sys.executable, "-m", "bitnav", "train", *common, "--config", str(cfg_file),
+                          "--accum-steps", "2", "--out", str(tmp_path / "one")], capture_output=True, text=True, env=env)
+    assert one.returncode == 0, one.stderr[-2000:]
+    two = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port",
+                          "29533", "-m", "bitnav", "train", *common, "--config", str(cfg_file),
+                          "--out", str(tmp_path / "two")], capture_output=True, text=True, env=env)
+    assert two.returncode == 0, two.stderr[-2000:]
+    r1 = json.loads((tmp_path / "one" / "results.json").read_text())
+    r2 = json.loads((tmp_path / "two" / "results.json").read_text())
+    assert r1["global_step"] == r2["global_step"] == 48 // 8
+    assert _max_diff(_weights(tmp_path / "one"), _weights(tmp_path / "two")) < 1e-5
+
+
+def test_bad_training_inputs(groups, tmp_path):
+    for args, msg in [
+        (["train", "--out", str(tmp_path / "x")], "--data is required"),
+        (["train", "--data", str(tmp_path / "missing.parquet"), "--out", str(tmp_path / "x")], "file not found"),
+        (["train", "--resume", str(tmp_path / "nothing")], "not a run folder"),
+    ]:
+        r = subprocess.run([sys.executable, "-m", "bitnav", *args], capture_output=True, text=True)
+        assert r.returncode == 2 and msg in r.stderr and "Traceback" not in r.stderr, r.stderr
