@@ -80,7 +80,7 @@ class TrajectoryEncoder(nn.Module):
                              f"{self.config.feature_set!r}, got {tuple(x.shape)}")
         h = self.backbone(x, lengths)  # (B, T, pooled_dim)
         pooled = masked_mean(h.float(), lengths)  # (B, pooled_dim), Eq. (10)
-        hidden = torch.relu(self.head[0](pooled.to(h.dtype)))  # (B, head_hidden)
+        hidden = torch.relu(self.head[0](pooled))  # (B, head_hidden)
         u = self.head[2](hidden).float()  # (B, embed_dim), Eq. (11)
         return EncoderOutput(z=F.normalize(u, dim=-1), u=u, hidden=hidden.float(), pooled=pooled)
 

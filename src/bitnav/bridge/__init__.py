@@ -1,0 +1,1 @@
+"""Sec. III-E: the projector, token injection and the language-model backends."""

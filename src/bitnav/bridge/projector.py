@@ -1,0 +1,138 @@
+"""The multimodal projector of Eq. (16): Linear -> GELU -> Linear into the LM's token space.
+
+Its input is one of the frozen encoder's outputs, chosen by ``input``:
+
+- ``z``      -- the 128-D embedding of Eq. (12), what the paper's text says;
+- ``hidden`` -- the 256-D hidden layer of the head, sigma(W_1 h-bar + b_1); the only
+  reading under which the paper's W_1 in R^{1024 x 256} and its count of 4,461,568
+  parameters hold (for a 4096-D model);
+- ``pooled`` -- the 512-D masked mean-pool h-bar of Eq. (10).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import torch
+from safetensors.torch import load_file, save_file
+from torch import nn
+
+from .. import __version__
+from ..errors import InputError
+from ..io import atomic_path, write_json
+
+PROJECTOR_INPUTS = ("z", "hidden", "pooled")
+PROJECTOR_TYPES = ("mlp2x_gelu", "linear")
+WEIGHTS_NAME = "projector.safetensors"
+CONFIG_NAME = "projector_config.json"
+
+
+@dataclass(frozen=True)
+class ProjectorConfig:
+    input: str = "pooled"  # which encoder output feeds the projector (see module docstring)
+    in_dim: int = 512
+    hidden_dim: int = 1024  # W_1 rows of Eq. (16)
+    out_dim: int = 4096  # the language model's hidden size (4096 for Qwen3-VL-8B)
+    type: str = "mlp2x_gelu"
+    lm_name: str = ""  # identity of the language model it was trained for
+    encoder_sha256: str = ""  # digest of the encoder weights it was trained on
+
+    def __post_init__(self):
+        if self.input not in PROJECTOR_INPUTS:
+            raise InputError(f"unknown projector input {self.input!r} (choose from {', '.join(PROJECTOR_INPUTS)})")
+        if self.type not in PROJECTOR_TYPES:
+            raise InputError(f"unknown projector type {self.type!r} (choose from {', '.join(PROJECTOR_TYPES)})")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ProjectorConfig":
+        known = {f.name for f in fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in known})
+
+
+def build_projector(cfg: ProjectorConfig) -> nn.Module:
+    """Projector factory; an unknown type is an error, never a silent default."""
+    if cfg.type == "mlp2x_gelu":
+        return nn.Sequential(nn.Linear(cfg.in_dim, cfg.hidden_dim), nn.GELU(), nn.Linear(cfg.hidden_dim, cfg.out_dim))
+    if cfg.type == "linear":
+        return nn.Linear(cfg.in_dim, cfg.out_dim)
+    raise InputError(f"unknown projector type {cfg.type!r}")
+
+
+class TrajectoryProjector(nn.Module):
+    """e_traj = W_2 GELU(W_1 x + b_1) + b_2 (Eq. 16), x the selected encoder output."""
+
+    def __init__(self, cfg: ProjectorConfig):
+        super().__init__()
+        self.config = cfg
+        self.mlp = build_projector(cfg)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if x.shape[-1] != self.config.in_dim:
+            raise InputError(f"projector expects {self.config.in_dim}-D input ({self.config.input}), got {x.shape[-1]}-D")
+        return self.mlp(x)  # (..., out_dim)
+
+    def num_parameters(self) -> int:
+        return sum(p.numel() for p in self.parameters())
+
+    def save_pretrained(self, path: str | os.PathLike, extra: dict | None = None) -> Path:
+        path = Path(path)
+        path.mkdir(parents=True, exist_ok=True)
+        with atomic_path(path / WEIGHTS_NAME) as tmp:
+            save_file({k: v.detach().contiguous().cpu() for k, v in self.state_dict().items()}, str(tmp),
+                      metadata={"format": "pt"})
+        write_json(path / CONFIG_NAME, {"bitnav_version": __version__, "projector": self.config.to_dict(), **(extra or {})})
+        return path
+
+    @classmethod
+    def from_pretrained(cls, path: str | os.PathLike) -> "TrajectoryProjector":
+        path = Path(path)
+        for cand in (path, path / "best"):
+            if (cand / WEIGHTS_NAME).exists() and (cand / CONFIG_NAME).exists():
+                path = cand
+                break
+        else:
+            raise InputError(f"{path}: no {CONFIG_NAME} + {WEIGHTS_NAME} here or in {path / 'best'}")
+        try:
+            cfg = ProjectorConfig.from_dict(json.loads((path / CONFIG_NAME).read_text())["projector"])
+        except (json.JSONDecodeError, KeyError, TypeError) as e:
+            raise InputError(f"{path / CONFIG_NAME}: not a projector config ({e})") from None
+        proj = cls(cfg)
+        state = load_file(str(path / WEIGHTS_NAME))
+        expected = proj.state_dict()
+        if set(state) != set(expected) or any(state[k].shape != expected[k].shape for k in expected):
+            raise InputError(f"{path}: projector weights do not match {CONFIG_NAME}")
+        proj.load_state_dict(state)
+        return proj
+
+
+def projector_for(encoder_cfg, input: str, lm_hidden: int, lm_name: str, hidden_dim: int = 1024,
+                  encoder_sha256: str = "", type: str = "mlp2x_gelu") -> TrajectoryProjector:
+    """A fresh projector wired between an encoder config and a language model."""
+    dims = {"z": encoder_cfg.embed_dim, "hidden": encoder_cfg.head_hidden, "pooled": encoder_cfg.pooled_dim}
+    if input not in dims:
+        raise InputError(f"unknown projector input {input!r} (choose from {', '.join(PROJECTOR_INPUTS)})")
+    return TrajectoryProjector(ProjectorConfig(input=input, in_dim=dims[input], hidden_dim=hidden_dim,
+                                               out_dim=lm_hidden, lm_name=lm_name, encoder_sha256=encoder_sha256,
+                                               type=type))
+
+
+def check_compatible(projector: TrajectoryProjector, encoder_cfg, lm_hidden: int, lm_name: str,
+                     encoder_sha256: str | None = None) -> None:
+    """Raise :class:`InputError` when a projector was built for another encoder or model."""
+    cfg = projector.config
+    dims = {"z": encoder_cfg.embed_dim, "hidden": encoder_cfg.head_hidden, "pooled": encoder_cfg.pooled_dim}
+    if cfg.out_dim != lm_hidden:
+        raise InputError(f"projector outputs {cfg.out_dim}-D tokens for {cfg.lm_name or 'another model'}, "
+                         f"but {lm_name} has hidden size {lm_hidden}")
+    if cfg.lm_name and lm_name and cfg.lm_name != lm_name:
+        raise InputError(f"projector was trained for language model {cfg.lm_name!r}, not {lm_name!r}")
+    if cfg.in_dim != dims[cfg.input]:
+        raise InputError(f"projector takes {cfg.in_dim}-D {cfg.input!r} input, the encoder gives {dims[cfg.input]}-D")
+    if encoder_sha256 and cfg.encoder_sha256 and cfg.encoder_sha256 != encoder_sha256:
+        raise InputError("projector was trained on a different encoder checkpoint (weights digest differs)")

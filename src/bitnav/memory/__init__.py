@@ -1,0 +1,5 @@
+"""Sec. III-E: the streaming trajectory memory."""
+
+from .streaming import TrajectoryMemory
+
+__all__ = ["TrajectoryMemory"]
