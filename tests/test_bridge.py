@@ -1,0 +1,146 @@
+import numpy as np
+import pytest
+import torch
+
+from bitnav.bridge.alignment import TrajectoryLM
+from bitnav.bridge.backends import load_language_model
+from bitnav.bridge.injection import TRAJ_TOKEN
+from bitnav.bridge.projector import ProjectorConfig, TrajectoryProjector, projector_for
+from bitnav.bridge.prompts import user_text
+from bitnav.errors import InputError
+from bitnav.models import EncoderConfig, TrajectoryEncoder
+from lm_helpers import random_image, tiny_llama, tiny_qwen3vl
+
+ENC = EncoderConfig(hidden_size=16, head_hidden=16, embed_dim=8)
+
+
+@pytest.mark.parametrize("inp,expected", [("z", 4_330_496), ("hidden", 4_461_568), ("pooled", 4_723_712)])
+def test_projector_parameter_counts_for_qwen3_vl_8b(inp, expected):
+    p = projector_for(EncoderConfig(), inp, lm_hidden=4096, lm_name="qwen3-vl-8b")
+    assert p.num_parameters() == expected  # "hidden" is the paper's 4,461,568
+
+
+def test_projector_factory_rejects_unknown_types():
+    with pytest.raises(InputError, match="unknown projector type"):
+        ProjectorConfig(type="mlp3x_relu")
+    with pytest.raises(InputError, match="unknown projector input"):
+        projector_for(EncoderConfig(), "u2", 64, "x")
+
+
+def _setup(lm, inp="pooled", seed=0):
+    torch.manual_seed(seed)
+    enc = TrajectoryEncoder(ENC)
+    return TrajectoryLM(enc, projector_for(enc.config, inp, lm.hidden_size, lm.name), lm)
+
+
+def test_injection_equals_a_manual_embedding_splice():
+    lm = tiny_llama()
+    tlm = _setup(lm)
+    prompt = tlm.format_prompt(user_text("bite", "Which way?"))
+    ids = torch.tensor([lm.tokenizer(prompt, add_special_tokens=False)["input_ids"]])
+    pos = int((ids[0] == tlm.injector.token_id).nonzero())
+    e = torch.randn(1, lm.hidden_size)
+    with tlm.injector.inject(e):
+        got = lm.model(input_ids=ids).logits
+    # independent reference: embed the ids (placeholder as any token), overwrite the row
+    emb = lm.embedding.weight[ids.clamp(max=lm.embedding.num_embeddings - 1)].clone()
+    emb[0, pos] = e[0]
+    ref = lm.model(inputs_embeds=emb).logits
+    assert torch.allclose(got, ref, atol=1e-5)
+    assert lm.embedding.num_embeddings == len(lm.tokenizer) - 1  # the table was never resized
+
+
+def test_batched_left_padded_generation_matches_one_by_one():
+    lm = tiny_llama(seed=1)
+    tlm = _setup(lm, seed=1)
+    acts = [[1, 1, 2, 1], [3] * 9 + [1] * 5]
+    qs = ["Where am I?", "How far have I gone from the start, in metres?"]
+    prompts = [tlm.format_prompt(user_text("bite", q)) for q in qs]
+    e = tlm.trajectory_vectors(acts)
+    together = tlm.generate(prompts, e, max_new_tokens=5)
+    alone = [tlm.generate([p], e[i:i + 1], max_new_tokens=5)[0] for i, p in enumerate(prompts)]
+    assert together == alone
+
+
+def test_placeholder_count_and_missing_placeholder_are_errors():
+    lm = tiny_llama()
+    tlm = _setup(lm)
+    plain = tlm.format_prompt("no placeholder here")
+    with pytest.raises(InputError, match="holds no <traj>"):
+        tlm.generate([plain], torch.zeros(1, lm.hidden_size), max_new_tokens=1)
+    two = tlm.format_prompt(f"{TRAJ_TOKEN} and {TRAJ_TOKEN}")
+    with pytest.raises(InputError, match="2 <traj> placeholder"):
+        tlm.generate([two], torch.zeros(1, lm.hidden_size), max_new_tokens=1)
+
+
+def test_projector_for_another_model_is_rejected():
+    lm = tiny_llama()
+    enc = TrajectoryEncoder(ENC)
+    with pytest.raises(InputError, match="hidden size"):
+        TrajectoryLM(enc, projector_for(enc.config, "z", 4096, "qwen3-vl-8b"), lm)
+    other = TrajectoryEncoder(EncoderConfig(hidden_size=8, head_hidden=8, embed_dim=8))
+    with pytest.raises(InputError, match="encoder gives"):
+        TrajectoryLM(other, projector_for(enc.config, "pooled", lm.hidden_size, lm.name), lm)
+
+
+def test_missing_model_paths_are_one_line_errors(tmp_path):
+    for spec, msg in [("hf:" + str(tmp_path / "nope"), "does not exist"), ("qwen3-vl:./missing", "does not exist"),
+                      ("gpt-5", "unknown --lm")]:
+        with pytest.raises(InputError, match=msg):
+            load_language_model(spec)
+
+
+def test_qwen3_vl_prompt_with_image_and_trajectory_token():
+    lm = tiny_qwen3vl()
+    tlm = _setup(lm, inp="z")
+    prompt = tlm.format_prompt(user_text("bite", "Describe the path.", instruction="Go to the kitchen."), n_images=1)
+    assert prompt.index(TRAJ_TOKEN) < prompt.index("<|vision_start|>") < prompt.index("Instruction")  # Eq. (17)
+    e1, e2 = torch.randn(1, lm.hidden_size), torch.randn(1, lm.hidden_size)
+    img = [[random_image(0)]]
+    loss1 = tlm.loss([prompt], ["left"], e1, images=img)["loss"]
+    loss2 = tlm.loss([prompt], ["left"], e2, images=img)["loss"]
+    assert torch.isfinite(loss1) and float(loss1) != float(loss2)  # the soft token reaches the model
+    out = tlm.generate([prompt], e1, images=img, max_new_tokens=3)
+    assert isinstance(out[0], str)
+    # a second image-free prompt in the same batch style works too
+    assert tlm.generate([tlm.format_prompt(user_text("no_history", "Hi?"))], None, max_new_tokens=2)
+
+
+def test_qwen3_vl_backend_loads_from_a_local_folder(tmp_path):
+    lm = tiny_qwen3vl()
+    lm.model.save_pretrained(tmp_path / "q")
+    lm.tokenizer.save_pretrained(tmp_path / "q")
+    lm.image_processor.save_pretrained(tmp_path / "q")
+    loaded = load_language_model("qwen3-vl:" + str(tmp_path / "q"))
+    assert loaded.kind == "qwen3vl" and loaded.hidden_size == 32
+    assert all(not p.requires_grad for p in loaded.model.parameters())
+
+
+def _frozen_check(lm, n_steps=3):
+    tlm = _setup(lm)
+    before_lm = {k: v.clone() for k, v in lm.model.state_dict().items()}
+    before_enc = {k: v.clone() for k, v in tlm.encoder.state_dict().items()}
+    before_proj = {k: v.clone() for k, v in tlm.projector.state_dict().items()}
+    opt = torch.optim.AdamW(tlm.projector.parameters(), lr=1e-3)
+    rng = np.random.default_rng(0)
+    acts = [rng.integers(1, 4, size=20) for _ in range(2)]
+    prompts = [tlm.format_prompt(user_text("bite", "Which way is the robot facing?"))] * 2
+    for _ in range(n_steps):
+        tlm.train_step(opt, prompts, ["left", "right"], acts)
+    assert all(torch.equal(before_lm[k], v) for k, v in lm.model.state_dict().items())
+    assert all(torch.equal(before_enc[k], v) for k, v in tlm.encoder.state_dict().items())
+    assert any(not torch.equal(before_proj[k], v) for k, v in tlm.projector.state_dict().items())
+    with pytest.raises(ValueError, match="only the projector trains"):
+        tlm.train_step(torch.optim.SGD(list(tlm.projector.parameters()) + [next(lm.model.parameters())], lr=0.1),
+                       prompts, ["a", "b"], acts)
+
+
+def test_frozen_means_frozen_tiny():
+    _frozen_check(tiny_llama())
+
+
+@pytest.mark.slow
+def test_frozen_means_frozen_smollm2():
+    lm = load_language_model("smollm2")
+    assert lm.hidden_size == 576
+    _frozen_check(lm, n_steps=2)

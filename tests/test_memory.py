@@ -1,0 +1,59 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from bitnav.errors import InputError
+from bitnav.features import motion_features_from_poses
+from bitnav.memory import TrajectoryMemory
+from bitnav.models import EncoderConfig, TrajectoryEncoder
+
+
+@pytest.mark.parametrize("arch,mode", [("bigru", "exact"), ("gru", "incremental"), ("lstm", "incremental"),
+                                       ("gru", "exact"), ("transformer", "exact")])
+def test_streaming_equals_batch_encoding_of_every_prefix(arch, mode):
+    torch.manual_seed(0)
+    enc = TrajectoryEncoder(EncoderConfig(arch=arch, hidden_size=32, head_hidden=32, embed_dim=16, d_model=32)).eval()
+    mem = TrajectoryMemory(enc, mode)
+    acts = np.random.default_rng(1).integers(0, 4, size=60)
+    for t, a in enumerate(acts, 1):
+        mem.step(int(a))
+        for out in ("z", "pooled"):
+            ref = enc.embed_actions([acts[:t]], output=out)[0]
+            assert np.abs(mem.embedding(out).numpy() - ref).max() < 1e-5
+    mem.reset()
+    assert mem.t == 0
+    with pytest.raises(InputError, match="empty"):
+        mem.embedding()
+
+
+def test_pose_steps_equal_batch_features_from_poses():
+    torch.manual_seed(0)
+    enc = TrajectoryEncoder(EncoderConfig(hidden_size=16, head_hidden=16, embed_dim=8)).eval()
+    rng = np.random.default_rng(0)
+    poses = [(1.0, -2.0, 3.0)]
+    for _ in range(30):  # noisy odometry with slip, wrapped headings
+        x, y, th = poses[-1]
+        th = math.atan2(math.sin(th + rng.normal(0, 0.2)), math.cos(th + rng.normal(0, 0.2)))
+        poses.append((x + rng.normal(0.1, 0.05), y + rng.normal(0, 0.05), th))
+    poses = np.array(poses)
+    mem = TrajectoryMemory(enc)
+    mem.reset(start_pose=poses[0])
+    for p in poses[1:]:
+        mem.step(pose=p)
+    feats = motion_features_from_poses(poses)
+    with torch.no_grad():
+        ref = enc(torch.from_numpy(feats)[None], torch.tensor([len(feats)])).z[0]
+    assert (mem.embedding() - ref).abs().max() < 1e-5
+
+
+def test_mode_and_input_errors():
+    enc = TrajectoryEncoder(EncoderConfig(hidden_size=8, head_hidden=8, embed_dim=8))
+    with pytest.raises(InputError, match="causal encoder"):
+        TrajectoryMemory(enc, "incremental")
+    mem = TrajectoryMemory(enc)
+    with pytest.raises(InputError, match="start_pose"):
+        mem.step(pose=(0, 0, 0))
+    with pytest.raises(InputError):
+        mem.step("jump")
