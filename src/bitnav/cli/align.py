@@ -1,0 +1,82 @@
+"""``bitnav align``: train the projector between a frozen encoder and a frozen LM."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from ..bridge.projector import PROJECTOR_INPUTS
+from ..errors import InputError
+from ..evaluation.queries import QUERIES
+from ..training.config import load_yaml
+from .common import positive_int, print_table
+
+_FLAGS = ("steps", "batch_size", "lr", "seed", "threads", "random_trajectories", "val_trajectories",
+          "val_every", "checkpoint_every", "warmup_steps")
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "align", help="train the projector (encoder and language model stay frozen)",
+        description="Trains the projector of Eq. (16) on trajectory questions with exact answers, loss on the "
+                    "answer tokens only. The run folder gets config.json, train.log, metrics.jsonl, "
+                    "TensorBoard events, resumable checkpoints/ and best/ (projector_config.json + "
+                    "projector.safetensors). Runs under torchrun (gloo).")
+    p.add_argument("--checkpoint", help="frozen encoder: run folder or saved encoder folder")
+    p.add_argument("--lm", help="smollm2 (default), qwen3-vl:PATH_OR_ID or hf:PATH_OR_ID")
+    p.add_argument("--out", help="run folder (default runs/align)")
+    p.add_argument("--projector-input", choices=PROJECTOR_INPUTS, help="encoder output fed to the projector")
+    p.add_argument("--queries", nargs="+", choices=list(QUERIES), help="queries to train on (default: all)")
+    p.add_argument("--train-groups", help="R2R group file whose trajectories join the pool")
+    p.add_argument("--config", metavar="YAML", help="options from a YAML file (AlignConfig fields)")
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue from the latest checkpoint (--steps may change)")
+    p.add_argument("--steps", type=positive_int)
+    p.add_argument("--batch-size", type=positive_int)
+    p.add_argument("--lr", type=float)
+    p.add_argument("--warmup-steps", type=int)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--threads", type=positive_int)
+    p.add_argument("--random-trajectories", type=int)
+    p.add_argument("--val-trajectories", type=int)
+    p.add_argument("--val-every", type=positive_int)
+    p.add_argument("--checkpoint-every", type=positive_int)
+    p.add_argument("--fp32", action="store_true", help="no bfloat16 autocast")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_align)
+
+
+def cmd_align(args) -> dict:
+    from ..bridge.align_train import AlignConfig, align
+
+    given = {k: getattr(args, k) for k in _FLAGS if getattr(args, k) is not None}
+    if args.fp32:
+        given["bf16"] = False
+    if args.no_progress:
+        given["progress"] = False
+    if args.resume:
+        stored = Path(args.resume) / "config.json"
+        if not stored.exists():
+            raise InputError(f"{args.resume}: not an alignment run folder (no config.json)")
+        d = json.loads(stored.read_text())["align"]
+        if set(given) - {"steps", "threads", "progress"} or args.checkpoint or args.lm or args.config:
+            raise InputError("--resume continues the stored configuration; only --steps and --threads may change")
+        d.update(given)
+        cfg, resume = AlignConfig.from_dict(d), True
+    else:
+        d = load_yaml(args.config) if args.config else {}
+        for k, attr in (("checkpoint", "checkpoint"), ("lm", "lm"), ("out", "out"),
+                        ("projector_input", "projector_input"), ("queries", "queries"),
+                        ("train_groups", "train_groups")):
+            if getattr(args, attr):
+                d[k] = getattr(args, attr)
+        d.update(given)
+        if not d.get("checkpoint"):
+            raise InputError("--checkpoint is required (the trained encoder)")
+        cfg, resume = AlignConfig.from_dict(d), False
+    summary = align(cfg, resume=resume)
+    best = summary.get("best") or {}
+    print_table([("run", summary["run"]), ("steps", summary["global_step"]),
+                 ("train seconds", summary["train_seconds"]),
+                 ("projector parameters", summary["projector_parameters"])] +
+                [(f"val {k}", v) for k, v in best.items()], title="alignment finished")
+    return summary

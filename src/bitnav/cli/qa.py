@@ -1,0 +1,72 @@
+"""``bitnav eval qa``: the trajectory-QA evaluation of Sec. IV-C."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..bridge.prompts import SETUPS
+from ..evaluation.queries import QUERIES
+from ..io import write_json, write_text
+from .common import positive_int
+
+
+def register(esub) -> None:
+    p = esub.add_parser(
+        "qa", help="trajectory QA: BITE token vs no history vs text history",
+        description="Asks each query at the end of each trajectory in three setups (bite: one <traj> token; "
+                    "no_history; text_history: all past actions in the prompt). Default trajectories: the "
+                    "paper's protocol, 10 random trajectories of every length 20-124, seed 0. Writes the JSON "
+                    "(accuracy[setup][query] overall and by bin, token counts by step with the Qwen3 tokenizer "
+                    "and the backend's), and beside it qa_table.md (Table I) and the Fig. 7 figures.")
+    p.add_argument("--checkpoint", required=True, help="the frozen encoder")
+    p.add_argument("--projector", required=True, help="alignment run folder or saved projector folder")
+    p.add_argument("--lm", default="smollm2", help="language model spec (default smollm2)")
+    p.add_argument("--json", required=True, metavar="OUT.json")
+    p.add_argument("--trajectories", help="JSON lines with an 'actions' list each (instead of the protocol)")
+    p.add_argument("--queries", nargs="+", default=["q1", "q2"], choices=list(QUERIES))
+    p.add_argument("--setups", nargs="+", default=list(SETUPS), choices=list(SETUPS))
+    p.add_argument("--per-length", type=positive_int, default=10, help="protocol trajectories per length")
+    p.add_argument("--batch-size", type=positive_int, default=16)
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_qa)
+
+
+def cmd_qa(args) -> dict:
+    from ..bridge.align_train import build_model
+    from ..bridge.alignment import TrajectoryLM
+    from ..bridge.backends import qwen3_tokenizer
+    from ..bridge.projector import TrajectoryProjector
+    from ..bridge.prompts import chat
+    from ..data.procedural import evaluation_trajectories
+    from ..data.trajectories import read_jsonl_trajectories
+    from ..evaluation.qa import evaluate_qa, token_counts
+    from ..evaluation.qa_report import plot_accuracy, plot_tokens, table_markdown
+    from ..bridge.align_train import AlignConfig
+
+    trajs = (read_jsonl_trajectories(args.trajectories) if args.trajectories
+             else evaluation_trajectories(per_length=args.per_length))
+    projector = TrajectoryProjector.from_pretrained(args.projector)
+    tlm: TrajectoryLM = build_model(AlignConfig(checkpoint=args.checkpoint, lm=args.lm), projector=projector)
+    res = evaluate_qa(tlm, trajs, tuple(args.queries), tuple(args.setups), args.batch_size,
+                      progress=not args.no_progress)
+    steps = list(range(1, 125))
+    qwen = qwen3_tokenizer()
+    qwen.add_special_tokens({"additional_special_tokens": ["<traj>"]})
+    tokens = {"steps": steps,
+              "qwen3": token_counts(qwen, lambda t: chat(qwen, t), args.queries[0], steps),
+              "backend": token_counts(tlm.lm.tokenizer, tlm.format_prompt, args.queries[0], steps)}
+    out = {"trajectories": len(trajs), "source": args.trajectories or "protocol 20-124 x %d, seed 0" % args.per_length,
+           "lm": args.lm, "checkpoint": args.checkpoint, "projector": args.projector,
+           "projector_config": projector.config.to_dict(), "accuracy": res["accuracy"],
+           "tokens": tokens, "lengths": [len(t) for t in trajs], "per_item": res["per_item"]}
+    write_json(args.json, out)
+    folder = Path(args.json).parent
+    table = table_markdown(res["accuracy"], args.queries)
+    write_text(folder / "qa_table.md", table)
+    plot_tokens(tokens["qwen3"], steps, folder / "qa_tokens.png", "prompt tokens (Qwen3 tokenizer)")
+    for q in args.queries:
+        plot_accuracy(res["per_item"], out["lengths"], q, folder / f"qa_accuracy_{q}.png")
+    print(table)
+    q3 = tokens["qwen3"]
+    print(f"tokens at step 124 (Qwen3): " + ", ".join(f"{s} {v[-1]}" for s, v in q3.items()))
+    return out

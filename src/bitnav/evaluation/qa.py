@@ -1,0 +1,145 @@
+"""Trajectory question answering, Sec. IV-C: three setups side by side.
+
+For every trajectory and query the model answers once, at the end of the trajectory:
+
+- ``bite``: the prompt holds one ``<traj>`` token filled with the projected memory vector;
+- ``no_history``: the question alone;
+- ``text_history``: every past action spelled out before the question.
+
+Answers are generated greedily and read by :func:`parse_answer`, which takes the choice
+that appears first in the reply (``left`` is read as ``turn left`` for q2). Accuracy is
+reported overall and per length bin (15-35, 35-55, 55-75, 75-100, 100-125, as Table I).
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+from typing import Sequence
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from ..bridge.alignment import TrajectoryLM
+from ..bridge.prompts import SETUPS, user_text
+from .queries import answers, get_query
+
+log = logging.getLogger(__name__)
+BINS = ((15, 35), (35, 55), (55, 75), (75, 100), (100, 125))
+_SYNONYMS = {"q2": {"left": "turn left", "right": "turn right", "forwards": "forward"}}
+
+
+def bin_label(lo: int, hi: int) -> str:
+    return f"{lo}-{hi}"
+
+
+def length_bin(n: int) -> str | None:
+    for lo, hi in BINS:
+        if lo <= n < hi:
+            return bin_label(lo, hi)
+    return None
+
+
+def parse_answer(query: str, reply: str) -> str | None:
+    """The choice that a free-text reply names first (None if it names none)."""
+    text = reply.lower()
+    q = get_query(query)
+    cands = {c.lower(): c for c in q.choices}
+    for syn, target in _SYNONYMS.get(query, {}).items():
+        cands.setdefault(syn, target)
+    best, best_pos = None, len(text) + 1
+    for key, choice in sorted(cands.items(), key=lambda kv: -len(kv[0])):  # longer names first
+        m = re.search(r"(?<![\w<>])" + re.escape(key) + r"(?![\w])", text)
+        if m and m.start() < best_pos:
+            best, best_pos = choice, m.start()
+    return best
+
+
+def ask(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], query: str, setup: str,
+        batch_size: int = 16, max_new_tokens: int = 6, progress: bool = True) -> list[str]:
+    """Generated replies of one setup to one query, one per trajectory."""
+    q = get_query(query)
+    replies = []
+    order = np.argsort([len(t) for t in trajectories], kind="stable")  # similar prompt lengths together
+    out: list[str | None] = [None] * len(trajectories)
+    for s in tqdm(range(0, len(order), batch_size), desc=f"{setup}/{query}", unit="batch", disable=not progress):
+        idx = order[s:s + batch_size]
+        trajs = [trajectories[i] for i in idx]
+        prompts = [tlm.format_prompt(user_text(setup, q.question, actions=t)) for t in trajs]
+        e = tlm.trajectory_vectors(trajs) if setup == "bite" else None
+        for i, r in zip(idx, tlm.generate(prompts, e, max_new_tokens=max_new_tokens)):
+            out[i] = r
+    replies = [r or "" for r in out]
+    return replies
+
+
+def score(query: str, trajectories, replies) -> dict:
+    """Accuracy overall and per bin; ties (q2) count any tied answer as right."""
+    _, correct = answers(query, trajectories)
+    parsed = [parse_answer(query, r) for r in replies]
+    right = np.array([p is not None and p in c for p, c in zip(parsed, correct)], dtype=float)
+    lengths = np.array([len(t) for t in trajectories])
+    res = {"overall": float(right.mean()), "n": int(len(right)),
+           "unparsed": float(np.mean([p is None for p in parsed])),
+           "tie_rate": float(np.mean([len(c) > 1 for c in correct]))}
+    for lo, hi in BINS:
+        sel = (lengths >= lo) & (lengths < hi)
+        if sel.any():
+            res[bin_label(lo, hi)] = float(right[sel].mean())
+    return res
+
+
+def evaluate_qa(tlm: TrajectoryLM, trajectories, queries=("q1", "q2"), setups=SETUPS, batch_size: int = 16,
+                max_new_tokens: int = 6, progress: bool = True) -> dict:
+    """``accuracy[setup][query]`` plus per-trajectory correctness for the figures."""
+    acc, per_item = {}, {}
+    for setup in setups:
+        for query in queries:
+            replies = ask(tlm, trajectories, query, setup, batch_size, max_new_tokens, progress)
+            acc.setdefault(setup, {})[query] = score(query, trajectories, replies)
+            _, correct = answers(query, trajectories)
+            per_item.setdefault(setup, {})[query] = [
+                bool((p := parse_answer(query, r)) is not None and p in c) for r, c in zip(replies, correct)]
+            per_item[setup][query + "_replies"] = replies[:20]
+            log.info("%s %s: %.3f", setup, query, acc[setup][query]["overall"])
+    return {"accuracy": acc, "per_item": per_item}
+
+
+def token_counts(tokenizer, format_prompt, query: str, steps: Sequence[int], seed: int = 0) -> dict:
+    """Prompt tokens of each setup after ``t`` steps of a random trajectory, for each t.
+
+    ``format_prompt`` chat-formats a user turn for the tokenizer in question.
+    """
+    rng = np.random.default_rng(seed)
+    acts = rng.integers(1, 4, size=max(steps))
+    q = get_query(query)
+    out = {}
+    for setup in SETUPS:
+        out[setup] = [len(tokenizer(format_prompt(user_text(setup, q.question, actions=acts[:t])),
+                                    add_special_tokens=False)["input_ids"]) for t in steps]
+    return out
+
+
+@torch.no_grad()
+def prefill_latency(tlm: TrajectoryLM, actions, query: str = "q1", repeats: int = 3) -> dict:
+    """Wall time of one prefill (forward over the prompt) for each setup, best of ``repeats``."""
+    import time
+
+    q = get_query(query)
+    res = {}
+    for setup in SETUPS:
+        prompt = tlm.format_prompt(user_text(setup, q.question, actions=actions))
+        ids = torch.tensor([tlm.lm.tokenizer(prompt, add_special_tokens=False)["input_ids"]])
+        e = tlm.trajectory_vectors([actions]) if setup == "bite" else None
+        best = float("inf")
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            if e is not None:
+                with tlm.injector.inject(e):
+                    tlm.lm.model(input_ids=ids)
+            else:
+                tlm.lm.model(input_ids=ids)
+            best = min(best, time.perf_counter() - t0)
+        res[setup] = {"tokens": int(ids.shape[1]), "seconds": best}
+    return res

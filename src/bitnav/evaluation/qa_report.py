@@ -1,0 +1,82 @@
+"""Table I and Fig. 7 from a QA result: a Markdown table and two figures."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..io import atomic_path
+from .qa import BINS, bin_label
+
+SETUP_NAMES = {"bite": "BITE", "no_history": "w/o Hist.", "text_history": "w/ Hist."}
+
+
+def table_markdown(accuracy: dict, queries) -> str:
+    setups = [s for s in ("bite", "no_history", "text_history") if s in accuracy]
+    bins = [bin_label(lo, hi) for lo, hi in BINS]
+    head = "| Steps | " + " | ".join(f"{b} {SETUP_NAMES[s]}" for b in bins for s in setups) + " | overall " + \
+           " | overall ".join(SETUP_NAMES[s] for s in setups) + " |"
+    sep = "|" + "---|" * (1 + len(bins) * len(setups) + len(setups))
+    rows = [head, sep]
+    means = {(b, s): [] for b in bins + ["overall"] for s in setups}
+    for q in queries:
+        cells = []
+        for b in bins + ["overall"]:
+            for s in setups:
+                v = accuracy[s][q].get(b)
+                cells.append("-" if v is None else f"{v:.2f}")
+                if v is not None:
+                    means[(b, s)].append(v)
+        rows.append(f"| {q} | " + " | ".join(cells) + " |")
+    rows.append("| Mean | " + " | ".join(
+        f"{np.mean(means[(b, s)]):.2f}" if means[(b, s)] else "-" for b in bins + ["overall"] for s in setups) + " |")
+    return "\n".join(rows) + "\n"
+
+
+def plot_tokens(tokens: dict, steps, out: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.6), dpi=120)
+    for s, counts in tokens.items():
+        ax.plot(steps, counts, label=f"{SETUP_NAMES.get(s, s)} ({counts[-1]} at step {steps[-1]})")
+    ax.set_xlabel("step")
+    ax.set_ylabel("input tokens per query")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+
+
+def plot_accuracy(per_item: dict, lengths, query: str, out: Path, frac: float = 0.2) -> None:
+    """Accuracy against trajectory length, LOWESS-smoothed (statsmodels, frac 0.2)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from statsmodels.nonparametric.smoothers_lowess import lowess
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.6), dpi=120)
+    x = np.asarray(lengths, dtype=float)
+    for s, items in per_item.items():
+        if query not in items:
+            continue
+        y = np.asarray(items[query], dtype=float)
+        sm = lowess(y, x, frac=frac, return_sorted=True)
+        ax.plot(sm[:, 0], sm[:, 1], label=f"{SETUP_NAMES.get(s, s)} ({y.mean():.2f})")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_xlabel("trajectory length (steps)")
+    ax.set_ylabel("accuracy (LOWESS, frac 0.2)")
+    ax.set_title(f"{query}")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)

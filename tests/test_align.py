@@ -1,0 +1,90 @@
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from bitnav.cli.main import main
+from bitnav.evaluation.qa import length_bin, parse_answer, score
+from bitnav.models import EncoderConfig, TrajectoryEncoder
+from lm_helpers import tiny_llama
+
+
+@pytest.fixture(scope="module")
+def parts(tmp_path_factory):
+    d = tmp_path_factory.mktemp("align")
+    torch.manual_seed(0)
+    TrajectoryEncoder(EncoderConfig(hidden_size=16, head_hidden=16, embed_dim=8)).save_pretrained(d / "enc")
+    lm = tiny_llama(hidden=32)
+    lm.model.save_pretrained(d / "lm")
+    lm.tokenizer.save_pretrained(d / "lm")
+    main(["data", "build", "--procedural", "6", "--out", str(d / "g.parquet")])
+    rng = np.random.default_rng(0)
+    (d / "t.jsonl").write_text("".join(json.dumps({"actions": rng.integers(1, 4, size=n).tolist()}) + "\n"
+                                       for n in (20, 40, 60, 80, 110, 30)))
+    return d
+
+
+def _align_args(parts, out, *extra):
+    return ["align", "--checkpoint", str(parts / "enc"), "--lm", "hf:" + str(parts / "lm"), "--out", str(out),
+            "--steps", "4", "--batch-size", "4", "--random-trajectories", "40", "--val-trajectories", "6",
+            "--val-every", "2", "--checkpoint-every", "2", "--train-groups", str(parts / "g.parquet"),
+            "--queries", "q1", "q2", "net_turn", "--no-progress", "--threads", "1", *extra]
+
+
+def test_align_then_eval_qa(parts, tmp_path):
+    s = main(_align_args(parts, tmp_path / "run"))
+    assert s["global_step"] == 4 and set(s["best"]) == {"q1", "q2", "net_turn", "mean"}
+    for f in ("config.json", "metrics.jsonl", "results.json", "best/projector.safetensors",
+              "best/projector_config.json", "checkpoints/latest.json"):
+        assert (tmp_path / "run" / f).exists(), f
+    resumed = main(["align", "--resume", str(tmp_path / "run"), "--steps", "6", "--no-progress"])
+    assert resumed["global_step"] == 6
+    out = tmp_path / "qa" / "qa.json"
+    r = main(["eval", "qa", "--checkpoint", str(parts / "enc"), "--projector", str(tmp_path / "run"),
+              "--lm", "hf:" + str(parts / "lm"), "--json", str(out), "--trajectories", str(parts / "t.jsonl"),
+              "--no-progress"])
+    on_disk = json.loads(out.read_text())
+    for setup in ("bite", "no_history", "text_history"):
+        for q in ("q1", "q2"):
+            assert "overall" in on_disk["accuracy"][setup][q]
+    tok = on_disk["tokens"]["qwen3"]
+    assert len(set(tok["bite"])) == 1  # one token whatever the length
+    assert tok["text_history"][-1] > 5 * tok["bite"][-1]
+    for f in ("qa_table.md", "qa_tokens.png", "qa_accuracy_q1.png", "qa_accuracy_q2.png"):
+        assert (tmp_path / "qa" / f).exists()
+    assert r["trajectories"] == 6
+
+
+def test_align_under_torchrun_two_processes(parts, tmp_path):
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port",
+                        "29541", "-m", "bitnav", *_align_args(parts, tmp_path / "ddp")], capture_output=True,
+                       text=True, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads((tmp_path / "ddp" / "results.json").read_text())
+    assert res["global_step"] == 4
+
+
+def test_parse_answer_and_scoring():
+    assert parse_answer("q1", "The robot is facing to the left.") == "left"
+    assert parse_answer("q1", "right, then left") == "right"
+    assert parse_answer("q2", "Turn left appears most.") == "turn left"
+    assert parse_answer("q2", "left") == "turn left"
+    assert parse_answer("q1", "I cannot tell.") is None
+    trajs = [np.array([1, 1, 2]), np.array([2, 3, 1])]  # the second ties on q2: every answer is right
+    res = score("q2", trajs, ["forward", "turn right"])
+    assert res["overall"] == 1.0 and res["tie_rate"] == 0.5
+    assert length_bin(20) == "15-35" and length_bin(124) == "100-125" and length_bin(10) is None
+
+
+def test_qa_bad_trajectory_line_is_reported(parts, tmp_path):
+    bad = tmp_path / "bad.jsonl"
+    bad.write_text('{"actions": [1, 1]}\nnot json\n')
+    r = subprocess.run([sys.executable, "-m", "bitnav", "eval", "qa", "--checkpoint", str(parts / "enc"),
+                        "--projector", str(tmp_path / "none"), "--json", str(tmp_path / "o.json"),
+                        "--trajectories", str(bad)], capture_output=True, text=True)
+    assert r.returncode == 2 and "bad.jsonl:2" in r.stderr and "Traceback" not in r.stderr, r.stderr
