@@ -1,0 +1,38 @@
+"""Step the trajectory memory with each action and ask the language model about the path.
+
+    .venv/bin/python examples/memory_loop.py [--encoder models/bite_r2r_7d] [--projector models/projector_smollm2]
+
+Uses SmolLM2-135M-Instruct on the CPU (``--lm qwen3-vl:PATH`` runs Qwen3-VL on a GPU
+machine the same way).
+"""
+
+import argparse
+
+from bitnav.bridge.alignment import TrajectoryLM
+from bitnav.bridge.backends import load_language_model
+from bitnav.bridge.projector import TrajectoryProjector
+from bitnav.bridge.prompts import user_text
+from bitnav.evaluation.queries import QUERIES, answers
+from bitnav.memory import TrajectoryMemory
+from bitnav.models import TrajectoryEncoder
+
+ap = argparse.ArgumentParser()
+ap.add_argument("--encoder", default="models/bite_r2r_7d")
+ap.add_argument("--projector", default="models/projector_smollm2")
+ap.add_argument("--lm", default="smollm2")
+args = ap.parse_args()
+
+encoder = TrajectoryEncoder.from_pretrained(args.encoder)
+model = TrajectoryLM(encoder, TrajectoryProjector.from_pretrained(args.projector), load_language_model(args.lm))
+memory = TrajectoryMemory(encoder)
+
+path = ["forward"] * 6 + ["turn-left"] * 6 + ["forward"] * 8 + ["turn-left"] * 3 + ["forward"] * 4
+question = QUERIES["q1"].question
+for t, action in enumerate(path, 1):
+    memory.step(action)  # one decision step
+    if t % 9 == 0 or t == len(path):
+        e_traj = model.projector(memory.embedding(model.projector.config.input)[None])  # (1, hidden)
+        prompt = model.format_prompt(user_text("bite", question))
+        reply = model.generate([prompt], e_traj)[0]
+        truth = answers("q1", [[{"forward": 1, "turn-left": 2}[a] for a in path[:t]]])[0][0]
+        print(f"step {t:3d}: model says {reply!r:<12} (truth: {truth})")
