@@ -32,7 +32,8 @@ for t, action in enumerate(path, 1):
     memory.step(action)  # one decision step
     if t % 9 == 0 or t == len(path):
         e_traj = model.projector(memory.embedding(model.projector.config.input)[None])  # (1, hidden)
-        prompt = model.format_prompt(user_text("bite", question))
+        actions_so_far = [{"forward": 1, "turn-left": 2}[a] for a in path[:t]]
+        prompt = model.format_prompt(user_text("bite", question, actions=actions_so_far))
         reply = model.generate([prompt], e_traj)[0]
-        truth = answers("q1", [[{"forward": 1, "turn-left": 2}[a] for a in path[:t]]])[0][0]
+        truth = answers("q1", [actions_so_far])[0][0]
         print(f"step {t:3d}: model says {reply!r:<12} (truth: {truth})")

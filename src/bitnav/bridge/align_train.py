@@ -152,7 +152,6 @@ def align(cfg: AlignConfig, resume: bool = False) -> dict:
     pool = trajectory_pool(cfg)
     feats = torch.cat([tlm.encoder_inputs(pool[s:s + 512]) for s in range(0, len(pool), 512)])  # (N, in_dim)
     targets = {q: answers(q, pool)[0] for q in cfg.queries}
-    questions = {q: tlm.format_prompt(user_text("bite", QUERIES[q].question)) for q in cfg.queries}
     val = random_trajectories(cfg.val_trajectories, cfg.random_seed + 1) if cfg.val_trajectories else []
     log.info("alignment pool: %d trajectories embedded in %.0f s; projector %d parameters (%s input)",
              len(pool), time.perf_counter() - t0, proj.num_parameters(), proj.config.input)
@@ -172,7 +171,7 @@ def align(cfg: AlignConfig, resume: bool = False) -> dict:
         n = cfg.batch_size * world
         idx = rng.integers(0, len(pool), size=n)[rank * cfg.batch_size:(rank + 1) * cfg.batch_size]
         qs = rng.choice(list(cfg.queries), size=n)[rank * cfg.batch_size:(rank + 1) * cfg.batch_size]
-        prompts = [questions[q] for q in qs]
+        prompts = [tlm.format_prompt(user_text("bite", QUERIES[q].question, actions=pool[i])) for q, i in zip(qs, idx)]
         answer_text = [targets[q][i] for q, i in zip(qs, idx)]
         for g in opt.param_groups:
             g["lr"] = lr_at(cfg, step, cfg.steps)

@@ -20,26 +20,33 @@ SETUPS = ("bite", "no_history", "text_history")
 _SPOKEN = {0: "stop", 1: "forward", 2: "turn left", 3: "turn right"}
 
 
+def action_line(n: int, action: int) -> str:
+    """The paper's per-step string, ``[Action N] forward``."""
+    return f"[Action {n}] {_SPOKEN[int(action)]}"
+
+
 def history_text(actions: Sequence[int]) -> str:
-    return "Actions so far: " + ", ".join(_SPOKEN[int(a)] for a in actions) + "."
+    """Every action so far, one ``[Action N]`` line each (the text-history baseline)."""
+    return "\n".join(action_line(i, a) for i, a in enumerate(actions, 1))
 
 
 def user_text(setup: str, question: str, actions: Sequence[int] | None = None,
-              instruction: str | None = None, last_action: int | None = None) -> str:
-    """The user turn of one query (before chat formatting; image placeholders excluded)."""
+              instruction: str | None = None) -> str:
+    """The user turn of one query (before chat formatting; image placeholders excluded).
+
+    All setups see the current ``[Action N]`` line and the question, as in the paper's
+    "[Action N] + [Query]" protocol; ``bite`` puts the trajectory token first and
+    ``text_history`` writes out every earlier action as well.
+    """
     if setup not in SETUPS:
         raise InputError(f"unknown setup {setup!r} (choose from {', '.join(SETUPS)})")
-    parts = []
-    if setup == "bite":
-        parts.append(f"Trajectory memory: {TRAJ_TOKEN}")
-    elif setup == "text_history":
-        if actions is None:
-            raise InputError("the text_history setup needs the actions")
-        parts.append(history_text(actions))
+    parts = [TRAJ_TOKEN] if setup == "bite" else []
     if instruction:
         parts.append(f"Instruction: {instruction}")
-    if last_action is not None:
-        parts.append(f"Last action: {_SPOKEN[int(last_action)]}.")
+    if actions is not None and len(actions):
+        parts.append(history_text(actions) if setup == "text_history" else action_line(len(actions), actions[-1]))
+    elif setup == "text_history":
+        raise InputError("the text_history setup needs the actions")
     parts.append(question)
     return "\n".join(parts)
 
@@ -47,10 +54,9 @@ def user_text(setup: str, question: str, actions: Sequence[int] | None = None,
 def chat(tokenizer, text: str, answer: str | None = None) -> str:
     """Chat-formatted prompt (up to the assistant's turn); plain text when no template."""
     if getattr(tokenizer, "chat_template", None):
-        kwargs = {}
         try:
             return tokenizer.apply_chat_template([{"role": "user", "content": text}], tokenize=False,
-                                                 add_generation_prompt=True, enable_thinking=False, **kwargs)
+                                                 add_generation_prompt=True, enable_thinking=False)
         except TypeError:
             return tokenizer.apply_chat_template([{"role": "user", "content": text}], tokenize=False,
                                                  add_generation_prompt=True)
