@@ -52,7 +52,7 @@ def test_align_then_eval_qa(parts, tmp_path):
         for q in ("q1", "q2"):
             assert "overall" in on_disk["accuracy"][setup][q]
     tok = on_disk["tokens"]["qwen3"]
-    assert max(tok["bite"]) - min(tok["bite"]) <= 2  # one token whatever the length; only N's digits grow
+    assert max(tok["bite"]) - min(tok["bite"]) <= 4  # constant but for the [Action N] line (digits, action name)
     assert tok["text_history"][-1] > 5 * tok["bite"][-1]
     for f in ("qa_table.md", "qa_tokens.png", "qa_accuracy_q1.png", "qa_accuracy_q2.png"):
         assert (tmp_path / "qa" / f).exists()
