@@ -21,4 +21,7 @@ demo: .venv/.installed
 test: .venv/.installed
 	$(PY) -m pytest tests
 
-.PHONY: venv demo test
+lint: .venv/.installed
+	.venv/bin/ruff check src tests examples benchmarks
+
+.PHONY: venv demo test lint

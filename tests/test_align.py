@@ -6,11 +6,11 @@ import sys
 import numpy as np
 import pytest
 import torch
+from lm_helpers import tiny_llama
 
 from bitnav.cli.main import main
 from bitnav.evaluation.qa import length_bin, parse_answer, score
 from bitnav.models import EncoderConfig, TrajectoryEncoder
-from lm_helpers import tiny_llama
 
 
 @pytest.fixture(scope="module")

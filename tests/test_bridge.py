@@ -1,15 +1,15 @@
 import numpy as np
 import pytest
 import torch
+from lm_helpers import random_image, tiny_llama, tiny_qwen3vl
 
 from bitnav.bridge.alignment import TrajectoryLM
 from bitnav.bridge.backends import load_language_model
 from bitnav.bridge.injection import TRAJ_TOKEN
-from bitnav.bridge.projector import ProjectorConfig, TrajectoryProjector, projector_for
+from bitnav.bridge.projector import ProjectorConfig, projector_for
 from bitnav.bridge.prompts import user_text
 from bitnav.errors import InputError
 from bitnav.models import EncoderConfig, TrajectoryEncoder
-from lm_helpers import random_image, tiny_llama, tiny_qwen3vl
 
 ENC = EncoderConfig(hidden_size=16, head_hidden=16, embed_dim=8)
 

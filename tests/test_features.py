@@ -4,12 +4,19 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from reference import motion_features_loop
 
 from bitnav.errors import InputError
-from bitnav.features import (FEATURE_SETS, feature_dim, integrate_actions, motion_features,
-                             motion_features_from_poses, motion_features_ragged, parse_action,
-                             parse_actions)
-from reference import motion_features_loop
+from bitnav.features import (
+    FEATURE_SETS,
+    feature_dim,
+    integrate_actions,
+    motion_features,
+    motion_features_from_poses,
+    motion_features_ragged,
+    parse_action,
+    parse_actions,
+)
 
 actions_st = st.lists(st.integers(0, 3), min_size=1, max_size=300)
 

@@ -4,8 +4,14 @@ import json
 import numpy as np
 import pytest
 
-from bitnav.data.vlnce import (gt_poses, group_by_path, habitat_to_planar, heading_from_quaternion,
-                               load_episodes, load_ground_truth)
+from bitnav.data.vlnce import (
+    group_by_path,
+    gt_poses,
+    habitat_to_planar,
+    heading_from_quaternion,
+    load_episodes,
+    load_ground_truth,
+)
 from bitnav.errors import InputError
 from bitnav.features import integrate_actions, motion_features, motion_features_from_poses
 

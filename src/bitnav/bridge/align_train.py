@@ -13,13 +13,14 @@ import hashlib
 import json
 import logging
 import time
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from ..configs import from_known_keys
 from ..data.groups import read_groups
 from ..errors import InputError
 from ..evaluation.probes import random_trajectories
@@ -28,7 +29,7 @@ from ..evaluation.queries import QUERIES, answers
 from ..io import write_json
 from ..models.encoder import WEIGHTS_NAME, TrajectoryEncoder, resolve_checkpoint
 from ..training.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
-from ..training.distributed import average_gradients, barrier, init_from_env, mean_scalar
+from ..training.distributed import average_gradients, barrier, mean_scalar, setup_run
 from ..training.loop import RunLogger, lr_at
 from .alignment import TrajectoryLM
 from .backends import load_language_model
@@ -81,11 +82,7 @@ class AlignConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "AlignConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise InputError(f"unknown alignment option(s): {', '.join(sorted(unknown))}")
-        return cls(**d)
+        return from_known_keys(cls, d, "alignment")
 
 
 def file_sha256(path: Path) -> str:
@@ -126,14 +123,8 @@ def build_model(cfg: AlignConfig, projector=None) -> TrajectoryLM:
 
 def align(cfg: AlignConfig, resume: bool = False) -> dict:
     """Train the projector; returns the summary written to ``out/results.json``."""
-    rank, world = init_from_env()
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
-    run_dir = Path(cfg.out)
+    rank, world, run_dir = setup_run(cfg.out, cfg.threads)
     main_proc = rank == 0
-    if main_proc:
-        run_dir.mkdir(parents=True, exist_ok=True)
-    barrier()
     tlm = build_model(cfg)
     proj = tlm.projector
     opt = torch.optim.AdamW(proj.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)

@@ -2,10 +2,8 @@
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
-from pathlib import Path
 
 from ..data.augment import AugmentConfig
 from ..data.check import check_follower

@@ -9,7 +9,7 @@ from ..data.trajectories import read_trajectories
 from ..errors import InputError
 from ..io import atomic_path, write_json
 from ..models.encoder import TrajectoryEncoder, resolve_checkpoint
-from .common import positive_int, print_json
+from .common import positive_int
 
 
 def register(sub) -> None:

@@ -32,7 +32,7 @@ def register(esub) -> None:
 
 
 def cmd_qa(args) -> dict:
-    from ..bridge.align_train import build_model
+    from ..bridge.align_train import AlignConfig, build_model
     from ..bridge.alignment import TrajectoryLM
     from ..bridge.backends import qwen3_tokenizer
     from ..bridge.projector import TrajectoryProjector
@@ -41,7 +41,6 @@ def cmd_qa(args) -> dict:
     from ..data.trajectories import read_jsonl_trajectories
     from ..evaluation.qa import evaluate_qa, token_counts
     from ..evaluation.qa_report import plot_accuracy, plot_tokens, table_markdown
-    from ..bridge.align_train import AlignConfig
 
     trajs = (read_jsonl_trajectories(args.trajectories) if args.trajectories
              else evaluation_trajectories(per_length=args.per_length))
@@ -68,5 +67,5 @@ def cmd_qa(args) -> dict:
         plot_accuracy(res["per_item"], out["lengths"], q, folder / f"qa_accuracy_{q}.png")
     print(table)
     q3 = tokens["qwen3"]
-    print(f"tokens at step 124 (Qwen3): " + ", ".join(f"{s} {v[-1]}" for s, v in q3.items()))
+    print("tokens at step 124 (Qwen3): " + ", ".join(f"{s} {v[-1]}" for s, v in q3.items()))
     return out

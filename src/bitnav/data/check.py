@@ -9,8 +9,7 @@ import numpy as np
 from ..features.actions import FORWARD, TURN_LEFT, TURN_RIGHT, Kinematics
 from ..features.motion import integrate_actions
 from .follower import FollowerConfig, follow_waypoints
-from .vlnce import (Episode, group_by_path, habitat_to_planar, heading_from_quaternion,
-                    load_episodes, load_ground_truth)
+from .vlnce import Episode, group_by_path, habitat_to_planar, heading_from_quaternion, load_episodes, load_ground_truth
 
 
 def edit_distance(a, b) -> int:

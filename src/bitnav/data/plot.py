@@ -8,7 +8,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..features.motion import integrate_actions
-from ..io import atomic_path
+from ..plotting import pyplot, save_figure
 from .groups import GroupTable
 
 
@@ -17,10 +17,7 @@ def plot_group(table: GroupTable, group: int, out: str | os.PathLike, title: str
 
     Returns a small summary: the variants drawn, their lengths and end positions.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     idx = np.flatnonzero(table.group_id == group)
     if idx.size == 0:
@@ -47,9 +44,6 @@ def plot_group(table: GroupTable, group: int, out: str | os.PathLike, title: str
     src = table.source_id[idx[0]] if table.source_id else ""
     ax.set_title(title or f"group {group} (path {src}): {idx.size} trajectories")
     ax.legend(fontsize=7, loc="best")
-    fig.tight_layout()
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    save_figure(fig, out)
     return {"group": group, "variants": [int(table.variant[i]) for i in idx], "lengths": lengths,
             "end_positions": ends, "out": str(out)}

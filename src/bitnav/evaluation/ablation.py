@@ -16,8 +16,9 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from ..io import atomic_path, write_json, write_text
-from ..models.config import ARCHS, EncoderConfig
+from ..io import write_json, write_text
+from ..models.config import ARCHS
+from ..plotting import pyplot, save_figure
 from ..training.config import TrainConfig
 
 log = logging.getLogger(__name__)
@@ -71,10 +72,7 @@ def markdown_table(cells: list[dict]) -> str:
 
 
 def plot_ablation(cells: list[dict], out: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     import numpy as np
 
     feats = [f for f in FEATURE_ORDER if any(c["features"] == f for c in cells)]
@@ -92,10 +90,7 @@ def plot_ablation(cells: list[dict], out: Path) -> None:
     ax.axhline(np.log(9), color="gray", ls=":", lw=1, label="log 9 (perfect groups)")
     ax.set_title("Architecture comparison")
     ax.legend(fontsize=7, title="features", title_fontsize=7)
-    fig.tight_layout()
-    with atomic_path(out / "arch_loss.png") as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    save_figure(fig, out / "arch_loss.png")
 
     arch = "bigru" if "bigru" in archs else archs[0]
     fig, ax = plt.subplots(figsize=(6.5, 3.8), dpi=120)
@@ -110,7 +105,4 @@ def plot_ablation(cells: list[dict], out: Path) -> None:
     ax.set_ylabel("Recall@K (normalised)")
     ax.set_title(f"Retrieval by feature set ({arch})")
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    with atomic_path(out / "feature_recall.png") as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    save_figure(fig, out / "feature_recall.png")

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import atomic_path
+from ..plotting import pyplot, save_figure
 from .qa import BINS, bin_label
 
 SETUP_NAMES = {"bite": "BITE", "no_history": "w/o Hist.", "text_history": "w/ Hist."}
@@ -35,10 +35,7 @@ def table_markdown(accuracy: dict, queries) -> str:
 
 
 def plot_tokens(tokens: dict, steps, out: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(5.5, 3.6), dpi=120)
     for s, counts in tokens.items():
@@ -48,18 +45,12 @@ def plot_tokens(tokens: dict, steps, out: Path, title: str) -> None:
     ax.set_title(title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    save_figure(fig, out)
 
 
 def plot_accuracy(per_item: dict, lengths, query: str, out: Path, frac: float = 0.2) -> None:
     """Accuracy against trajectory length, LOWESS-smoothed (statsmodels, frac 0.2)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from statsmodels.nonparametric.smoothers_lowess import lowess
 
     fig, ax = plt.subplots(figsize=(5.5, 3.6), dpi=120)
@@ -76,7 +67,4 @@ def plot_accuracy(per_item: dict, lengths, query: str, out: Path, frac: float = 
     ax.set_title(f"{query}")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    with atomic_path(out) as tmp:
-        fig.savefig(tmp, format="png")
-    plt.close(fig)
+    save_figure(fig, out)

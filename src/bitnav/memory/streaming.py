@@ -23,7 +23,6 @@ import math
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from ..errors import InputError
 from ..features.actions import FORWARD, TURN_LEFT, TURN_RIGHT, parse_action

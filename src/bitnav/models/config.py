@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 
+from ..configs import from_known_keys
 from ..errors import InputError
 from ..features.motion import FEATURE_SETS, feature_dim
 
@@ -55,8 +56,4 @@ class EncoderConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "EncoderConfig":
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise InputError(f"encoder config has unknown keys: {', '.join(sorted(unknown))}")
-        return cls(**d)
+        return from_known_keys(cls, d, "encoder")

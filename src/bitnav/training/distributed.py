@@ -8,6 +8,23 @@ import torch
 import torch.distributed as dist
 
 
+def setup_run(out: str, threads: int | None):
+    """Initialise distributed (if launched so), set threads, create the run folder on rank 0.
+
+    Returns ``(rank, world_size, run_dir)``.
+    """
+    from pathlib import Path
+
+    rank, world = init_from_env()
+    if threads:
+        torch.set_num_threads(threads)
+    run_dir = Path(out)
+    if rank == 0:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    barrier()
+    return rank, world, run_dir
+
+
 def init_from_env() -> tuple[int, int]:
     """Initialise the process group when launched by torchrun; return (rank, world_size)."""
     world = int(os.environ.get("WORLD_SIZE", "1"))

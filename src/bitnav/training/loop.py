@@ -20,7 +20,7 @@ from ..models.encoder import TrajectoryEncoder, count_parameters
 from .checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
 from .config import TrainConfig
 from .dataset import FeatureTable
-from .distributed import average_gradients, barrier, init_from_env, mean_scalar
+from .distributed import average_gradients, barrier, mean_scalar, setup_run
 from .sampler import GroupBatchSampler
 
 log = logging.getLogger(__name__)
@@ -95,14 +95,8 @@ def train(cfg: TrainConfig, resume: bool = False, interrupt_after: int | None = 
     that many optimiser steps as if the process had been killed right after a checkpoint
     (for tests of resumption; the schedule does not change).
     """
-    rank, world = init_from_env()
-    if cfg.threads:
-        torch.set_num_threads(cfg.threads)
-    run_dir = Path(cfg.out)
+    rank, world, run_dir = setup_run(cfg.out, cfg.threads)
     main_proc = rank == 0
-    if main_proc:
-        run_dir.mkdir(parents=True, exist_ok=True)
-    barrier()
     _seed_everything(cfg.seed)
     model = TrajectoryEncoder(cfg.encoder)
     opt = build_optimizer(cfg, model.parameters())
