@@ -1,0 +1,46 @@
+"""Timing helpers and the facts every benchmark row carries."""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+
+import numpy as np
+import torch
+
+
+def environment() -> dict:
+    flags = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("flags"):
+                    have = set(line.split(":", 1)[1].split())
+                    flags = " ".join(sorted(x for x in have if x.startswith(("avx512", "amx", "avx2", "fma"))))
+                    break
+    except OSError:
+        pass
+    return {"torch": torch.__version__, "numpy": np.__version__, "python": platform.python_version(),
+            "threads": torch.get_num_threads(), "cpus": os.cpu_count(), "machine": platform.machine(),
+            "cpu_flags": flags, "date": time.strftime("%Y-%m-%d")}
+
+
+def best_of(fn, repeats: int = 5, warmup: int = 1) -> float:
+    """Minimum wall time of ``fn()`` over ``repeats`` runs, in seconds."""
+    for _ in range(warmup):
+        fn()
+    best = float("inf")
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def gemm_gflops(n: int = 2048, dtype=torch.float32, repeats: int = 3) -> float:
+    """Measured matrix-multiply rate (GFLOP/s) of an n x n GEMM in ``dtype``."""
+    a = torch.randn(n, n).to(dtype)
+    b = torch.randn(n, n).to(dtype)
+    t = best_of(lambda: a @ b, repeats)
+    return 2 * n ** 3 / t / 1e9

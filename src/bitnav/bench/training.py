@@ -1,0 +1,103 @@
+"""Encoder training throughput: the real training step against the one a user writes first.
+
+Baseline ("naive"): a packed bidirectional ``nn.GRU`` (the correct way to ignore padding with
+the stock module), float32, batches in random group order padded to their longest member,
+motion features computed and padded inside the loop. Same groups, same model sizes.
+
+Ours: the training step of ``bitnav train``: the per-direction Bi-GRU, features computed
+once before the loop, length-bucketed group batches, in float32 and under bfloat16 autocast.
+Throughput is in valid (non-padded) timesteps per second.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import torch
+from torch import nn
+
+from ..data.groups import GroupTable
+from ..losses.infonce import multi_positive_infonce
+from ..models import EncoderConfig, TrajectoryEncoder
+from ..training.dataset import FeatureTable
+from ..training.sampler import GroupBatchSampler
+from .common import gemm_gflops
+
+
+class PackedBiGRU(nn.Module):
+    """The stock way: one bidirectional nn.GRU over packed sequences."""
+
+    def __init__(self, gru: nn.GRU):
+        super().__init__()
+        self.gru = gru
+
+    def forward(self, x, lengths):
+        packed = nn.utils.rnn.pack_padded_sequence(x, lengths.cpu(), batch_first=True, enforce_sorted=False)
+        out, _ = self.gru(packed)
+        out, _ = nn.utils.rnn.pad_packed_sequence(out, batch_first=True, total_length=x.shape[1])
+        return out
+
+
+def forward_flops_per_step(cfg: EncoderConfig) -> float:
+    """Multiply-adds x 2 of the Bi-GRU per valid timestep (the recurrent layers dominate)."""
+    H, total, in_dim = cfg.hidden_size, 0.0, cfg.input_dim
+    for _ in range(cfg.num_layers):
+        total += 2 * 2 * 3 * (in_dim * H + H * H)  # 2 directions, 3 gates, 2 FLOPs per MAC
+        in_dim = 2 * H
+    return total
+
+
+def _run(model, batches, get_batch, steps, bf16) -> tuple[float, int]:
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+    valid, t_total = 0, 0.0
+    for i, idx in enumerate(batches[: steps + 1]):
+        t0 = time.perf_counter()
+        x, lengths, y = get_batch(idx)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            z = model(x, lengths).z
+        loss = multi_positive_infonce(z.float(), y)["loss"]
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if i > 0:  # the first step warms up allocators and kernels
+            t_total += time.perf_counter() - t0
+            valid += int(lengths.sum())
+    return valid / t_total, valid
+
+
+def bench_training(table: GroupTable, steps: int = 20, groups_per_batch: int = 6, seed: int = 0) -> dict:
+    cfg = EncoderConfig()
+    torch.manual_seed(seed)
+    ours = TrajectoryEncoder(cfg)
+    naive = TrajectoryEncoder(cfg)
+    naive.load_state_dict(ours.state_dict())
+    naive.backbone = PackedBiGRU(ours.backbone.to_torch_gru())
+    ft = FeatureTable(table, cfg.feature_set)
+    plain = list(GroupBatchSampler(ft.group_id, groups_per_batch, seed=seed).batches())
+    bucketed = list(GroupBatchSampler(ft.group_id, groups_per_batch, seed=seed, lengths=ft.lengths,
+                                      length_buckets=8).batches())
+
+    def naive_batch(idx):  # featurise and pad inside the loop, as a first script would
+        x, lengths = naive.featurize([table.actions[i] for i in idx])
+        return x, lengths, torch.from_numpy(table.group_id[idx])
+
+    rows = {}
+    rows["naive_fp32"], _ = _run(naive, plain, naive_batch, steps, False)
+    rows["ours_fp32_unbucketed"], _ = _run(ours, plain, ft.batch, steps, False)
+    rows["ours_fp32"], _ = _run(ours, bucketed, ft.batch, steps, False)
+    rows["ours_bf16"], _ = _run(ours, bucketed, ft.batch, steps, True)
+    pad = lambda bs: float(np.mean([ft.lengths[b].sum() / (len(b) * ft.lengths[b].max()) for b in bs[:steps]]))  # noqa: E731
+    flops = 3 * forward_flops_per_step(cfg)  # forward + backward ~ 3x forward
+    gemm32 = gemm_gflops(2048, torch.float32)
+    gemm16 = gemm_gflops(2048, torch.bfloat16)
+    best = max(rows["ours_fp32"], rows["ours_bf16"])
+    return {
+        "valid_timesteps_per_s": {k: round(v, 1) for k, v in rows.items()},
+        "speedup_vs_naive": {k: round(v / rows["naive_fp32"], 2) for k, v in rows.items()},
+        "valid_fraction": {"random_order": round(pad(plain), 3), "length_buckets_8": round(pad(bucketed), 3)},
+        "useful_gflops": {k: round(v * flops / 1e9, 1) for k, v in rows.items()},
+        "gemm_2048_gflops": {"fp32": round(gemm32, 1), "bf16": round(gemm16, 1)},
+        "best_fraction_of_fp32_gemm": round(best * flops / 1e9 / gemm32, 3),
+        "steps": steps, "batch_trajectories": 10 * groups_per_batch,
+    }

@@ -1,0 +1,62 @@
+"""``bitnav bench``: the benchmark table of the speed issue, as JSON and Markdown."""
+
+from __future__ import annotations
+
+from ..io import write_json
+from .common import add_vlnce_arg, print_json
+
+PARTS = ("training", "streaming", "prompt", "retrieval", "data")
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "bench", help="benchmarks, each a ratio against the obvious alternative in the same run",
+        description="training: valid timesteps/s of the real training step vs a packed nn.GRU float32 step; "
+                    "streaming: per-step latency at t = 10, 124, 1000 (exact Bi-GRU, incremental GRU, "
+                    "re-encoding with nn.GRU); prompt: tokens and prefill latency at step 124, BITE vs text "
+                    "history; retrieval: 36,000-embedding pool, chunked vs full matrix, time and peak memory; "
+                    "data: building the train groups with features. --quick runs everything at a tiny size.")
+    p.add_argument("--json", metavar="OUT.json", help="write all figures here")
+    p.add_argument("--only", nargs="+", choices=PARTS, default=list(PARTS))
+    p.add_argument("--data", help="group file for the training benchmark (default: procedural groups)")
+    p.add_argument("--lm", default="smollm2", help="language model for the prompt benchmark")
+    p.add_argument("--encoder", help="trained encoder for the streaming/prompt benchmarks (default: random init)")
+    p.add_argument("--quick", action="store_true", help="tiny sizes (for tests), not for figures")
+    add_vlnce_arg(p)
+    p.set_defaults(func=cmd_bench)
+
+
+def cmd_bench(args) -> dict:
+    from ..bench.common import environment
+
+    res = {"environment": environment(), "quick": args.quick}
+    enc = None
+    if args.encoder:
+        from ..models import TrajectoryEncoder
+        enc = TrajectoryEncoder.from_pretrained(args.encoder)
+    if "training" in args.only:
+        from ..bench.training import bench_training
+        from ..data.groups import build_groups, read_groups
+        from ..data.procedural import r2r_like_sources
+        table = read_groups(args.data) if args.data else build_groups(
+            r2r_like_sources(60 if args.quick else 600), progress=False)[0]
+        res["training"] = bench_training(table, steps=2 if args.quick else 20)
+    if "streaming" in args.only:
+        from ..bench.streaming import bench_streaming
+        res["streaming"] = bench_streaming((5, 12, 30) if args.quick else (10, 124, 1000), repeats=2 if args.quick else 5,
+                                           bigru=enc if enc is not None and enc.config.arch == "bigru" else None)
+    if "prompt" in args.only:
+        from ..bench.prompt import bench_prompt
+        from ..bridge.backends import load_language_model
+        res["prompt"] = bench_prompt(load_language_model(args.lm), step=124, repeats=1 if args.quick else 3,
+                                     encoder=enc)
+    if "retrieval" in args.only:
+        from ..bench.retrieval import bench_retrieval
+        res["retrieval"] = bench_retrieval(2000 if args.quick else 36000)
+    if "data" in args.only:
+        from ..bench.data import bench_data
+        res["data"] = bench_data(args.vlnce, procedural=50 if args.quick else None)
+    if args.json:
+        write_json(args.json, res)
+    print_json(res)
+    return res
