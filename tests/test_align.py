@@ -69,6 +69,18 @@ def test_align_under_torchrun_two_processes(parts, tmp_path):
     assert res["global_step"] == 4
 
 
+def test_shared_prefix_replies_equal_separate_generation(parts):
+    from bitnav.bridge.align_train import AlignConfig, build_model
+    from bitnav.evaluation.qa import ask, ask_shared_prefix
+
+    tlm = build_model(AlignConfig(checkpoint=str(parts / "enc"), lm="hf:" + str(parts / "lm")))
+    rng = np.random.default_rng(3)
+    trajs = [rng.integers(1, 4, size=n) for n in (21, 37)]
+    shared = ask_shared_prefix(tlm, trajs, ["q1", "q2", "last_turn"], "text_history", progress=False)
+    for q in ("q1", "q2", "last_turn"):
+        assert shared[q] == ask(tlm, trajs, q, "text_history", batch_size=1, progress=False)
+
+
 def test_parse_answer_and_scoring():
     assert parse_answer("q1", "The robot is facing to the left.") == "left"
     assert parse_answer("q1", "right, then left") == "right"

@@ -23,7 +23,8 @@ def register(esub) -> None:
     p.add_argument("--lm", default="smollm2", help="language model spec (default smollm2)")
     p.add_argument("--json", required=True, metavar="OUT.json")
     p.add_argument("--trajectories", help="JSON lines with an 'actions' list each (instead of the protocol)")
-    p.add_argument("--queries", nargs="+", default=["q1", "q2"], choices=list(QUERIES))
+    p.add_argument("--queries", nargs="+", default=list(QUERIES), choices=list(QUERIES),
+                   help="default: all (q1, q2 of the paper and the navigator's queries)")
     p.add_argument("--setups", nargs="+", default=list(SETUPS), choices=list(SETUPS))
     p.add_argument("--per-length", type=positive_int, default=10, help="protocol trajectories per length")
     p.add_argument("--batch-size", type=positive_int, default=16)

@@ -74,6 +74,36 @@ def ask(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], query: str, setup
     return replies
 
 
+@torch.no_grad()
+def ask_shared_prefix(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], queries: Sequence[str], setup: str,
+                      max_new_tokens: int = 6, progress: bool = True) -> dict[str, list[str]]:
+    """Replies to several queries per trajectory, prefilling their common prompt prefix once.
+
+    The prompts of one trajectory differ only after the history (the question comes
+    last), so the key/value cache of their longest common token prefix is computed once
+    and copied for each query; greedy decoding then gives the same replies as separate
+    generation (``tests/test_align.py`` checks it). This is what makes the text-history
+    setup affordable on a CPU.
+    """
+    import copy
+
+    tok, model = tlm.lm.tokenizer, tlm.lm.model
+    out: dict[str, list[str]] = {q: [] for q in queries}
+    for traj in tqdm(trajectories, desc=f"{setup}/shared-prefix", unit="traj", disable=not progress):
+        ids = [tok(tlm.format_prompt(user_text(setup, get_query(q).question, actions=traj)),
+                   add_special_tokens=False)["input_ids"] for q in queries]
+        n = 0
+        while all(len(x) > n + 1 for x in ids) and len({x[n] for x in ids}) == 1:
+            n += 1
+        prefix = model(input_ids=torch.tensor([ids[0][:n]]), use_cache=True)
+        cache = getattr(prefix, "past_key_values", None) or getattr(prefix, "cache", None)
+        for q, x in zip(queries, ids):
+            gen = model.generate(input_ids=torch.tensor([x]), cache=copy.deepcopy(cache), do_sample=False,
+                                 max_new_tokens=max_new_tokens, pad_token_id=tlm.pad_id)
+            out[q].append(tok.decode(gen[0, len(x):], skip_special_tokens=True).strip())
+    return out
+
+
 def score(query: str, trajectories, replies) -> dict:
     """Accuracy overall and per bin; ties (q2) count any tied answer as right."""
     _, correct = answers(query, trajectories)
@@ -95,8 +125,11 @@ def evaluate_qa(tlm: TrajectoryLM, trajectories, queries=("q1", "q2"), setups=SE
     """``accuracy[setup][query]`` plus per-trajectory correctness for the figures."""
     acc, per_item = {}, {}
     for setup in setups:
+        shared = (ask_shared_prefix(tlm, trajectories, queries, setup, max_new_tokens, progress)
+                  if setup == "text_history" and len(queries) > 1 else None)
         for query in queries:
-            replies = ask(tlm, trajectories, query, setup, batch_size, max_new_tokens, progress)
+            replies = shared[query] if shared else ask(tlm, trajectories, query, setup, batch_size,
+                                                       max_new_tokens, progress)
             acc.setdefault(setup, {})[query] = score(query, trajectories, replies)
             _, correct = answers(query, trajectories)
             per_item.setdefault(setup, {})[query] = [
