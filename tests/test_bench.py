@@ -1,7 +1,8 @@
 """The benchmarks run (at a tiny size); they are never timed here."""
 
-from bitnav.cli.main import main
 from lm_helpers import tiny_llama
+
+from bitnav.cli.main import main
 
 
 def test_bench_quick_runs_and_reports_ratios(tmp_path):
