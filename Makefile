@@ -14,9 +14,18 @@ OUT ?= runs/demo
 
 venv: .venv/.installed
 
+# The demo: real val_unseen groups, one drawn, the shipped encoder's retrieval figures,
+# and the streaming memory asking SmolLM2 about a path (when the shipped models exist).
 demo: .venv/.installed
 	$(PY) -m bitnav data build --vlnce $(VLNCE) --split val_unseen --out $(OUT)/val_unseen_groups.parquet
 	$(PY) -m bitnav data show $(OUT)/val_unseen_groups.parquet --group 0 --out $(OUT)/group0.png
+	@if [ -f models/bite_r2r_7d/model.safetensors ]; then \
+	  $(PY) -m bitnav eval retrieval --checkpoint models/bite_r2r_7d --data $(OUT)/val_unseen_groups.parquet \
+	    --json $(OUT)/retrieval.json; \
+	else echo "models/bite_r2r_7d not found: skipping the retrieval step"; fi
+	@if [ -f models/projector_smollm2/projector.safetensors ]; then \
+	  $(PY) examples/memory_loop.py; \
+	else echo "models/projector_smollm2 not found: skipping the language-model step"; fi
 
 test: .venv/.installed
 	$(PY) -m pytest tests
