@@ -40,6 +40,14 @@ def register(sub) -> None:
     pr.add_argument("--json", metavar="OUT.json")
     pr.set_defaults(func=cmd_probe)
 
+    c = esub.add_parser("curve", help="plot a run's training curve",
+                        description="Train loss by step, and validation loss and a metric by step, from the "
+                                    "run folder's metrics.jsonl, as a PNG.")
+    c.add_argument("run", help="training or alignment run folder")
+    c.add_argument("--out", required=True, help="output PNG")
+    c.add_argument("--metric", default="recall@9", help="validation metric to draw (default recall@9)")
+    c.set_defaults(func=cmd_curve)
+
     import importlib.util
 
     if importlib.util.find_spec("bitnav.cli.qa") is not None:
@@ -102,6 +110,14 @@ def cmd_probe(args) -> dict:
     if args.json:
         write_json(args.json, result)
     return result
+
+
+def cmd_curve(args) -> dict:
+    from ..evaluation.curves import plot_curve
+
+    res = plot_curve(args.run, args.out, args.metric)
+    print(f"wrote {args.out}: {res['train_rows']} train rows, {res['val_rows']} validation rows")
+    return res
 
 
 def cmd_embed(args) -> dict:
