@@ -5,10 +5,11 @@ import sys
 import numpy as np
 import pytest
 import torch
+from reference import naive_retrieval_metrics
 
 import bitnav
 from bitnav.cli.main import main
-from bitnav.evaluation.retrieval import naive_retrieval_metrics, retrieval_metrics
+from bitnav.evaluation.retrieval import retrieval_metrics
 from bitnav.models import EncoderConfig, TrajectoryEncoder
 
 TINY = EncoderConfig(hidden_size=16, head_hidden=16, embed_dim=8)

@@ -6,7 +6,6 @@ import numpy as np
 
 from ..data.groups import load_manifest, read_groups
 from ..data.trajectories import read_trajectories
-from ..errors import InputError
 from ..io import atomic_path, write_json
 from ..models.encoder import TrajectoryEncoder, resolve_checkpoint
 from .common import positive_int
@@ -65,12 +64,6 @@ def register(sub) -> None:
                    help="z: the embedding (default); hidden: the head's 256-D layer; pooled: h-bar")
     e.set_defaults(func=cmd_embed)
 
-
-def _check_features(model: TrajectoryEncoder, path) -> None:
-    manifest = load_manifest(path)
-    if manifest and manifest.get("features") and manifest["features"] != model.config.feature_set:
-        raise InputError(f"{path}: built for feature set {manifest['features']}, checkpoint uses "
-                         f"{model.config.feature_set}")
 
 
 def cmd_retrieval(args) -> dict:

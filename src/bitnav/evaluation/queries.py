@@ -118,7 +118,6 @@ QUERIES: dict[str, Query] = {q.name: q for q in [
     Query("last_turn", "Which way was the robot's last turn? Answer left, right or none.",
           ("left", "right", "none"), _last_turn),
 ]}
-PAPER_QUERIES = ("q1", "q2")
 
 
 def get_query(name: str) -> Query:
@@ -132,7 +131,3 @@ def answers(name: str, actions_list: Sequence[Sequence[int]]) -> tuple[list[str]
     q = get_query(name)
     out = [q.answer(np.asarray(a)) for a in actions_list]
     return [c for c, _ in out], [s for _, s in out]
-
-
-def is_correct(prediction: str, correct: frozenset) -> bool:
-    return prediction in correct

@@ -75,30 +75,3 @@ def retrieval_metrics(emb: np.ndarray | torch.Tensor, labels, ks=(1, 5, 9), metr
     out["precision@1"] = float(cat(p1).mean())
     out["map@r"] = float(cat(ap).mean())
     return out
-
-
-def naive_retrieval_metrics(emb, labels, ks=(1, 5, 9), metric: str = "cosine") -> dict[str, float]:
-    """Loop-per-query reference of :func:`retrieval_metrics` (for tests; O(N^2) memory-free)."""
-    x = np.asarray(emb, dtype=np.float64)
-    y = np.asarray(labels)
-    res = {f"recall@{k}": [] for k in ks} | {f"recall@{k}_paper": [] for k in ks} | {f"hit@{k}": [] for k in ks}
-    res["precision@1"], res["map@r"] = [], []
-    for i in range(len(x)):
-        n_pos = int((y == y[i]).sum() - 1)
-        if n_pos == 0:
-            continue
-        if metric == "cosine":
-            sim = x @ x[i]
-        else:
-            sim = -((x - x[i]) ** 2).sum(1)
-        sim[i] = -np.inf
-        order = np.argsort(-sim, kind="stable")
-        rel = (y[order] == y[i]).astype(float)
-        for k in ks:
-            res[f"recall@{k}"].append(rel[:k].sum() / min(k, n_pos))
-            res[f"recall@{k}_paper"].append(rel[:k].sum() / n_pos)
-            res[f"hit@{k}"].append(float(rel[:k].sum() > 0))
-        res["precision@1"].append(rel[0])
-        prec = np.cumsum(rel[:n_pos]) / np.arange(1, n_pos + 1)
-        res["map@r"].append((prec * rel[:n_pos]).sum() / n_pos)
-    return {k: float(np.mean(v)) for k, v in res.items()}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Iterable, Sequence
+from typing import Iterable
 
 import numpy as np
 
@@ -73,8 +73,3 @@ def parse_actions(actions: Iterable[int | str] | np.ndarray) -> np.ndarray:
             raise InputError(f"unknown action id {int(arr[i])} at step {i} (expected 0-3)")
         return arr.astype(np.int8)
     return np.asarray([parse_action(a) for a in actions], dtype=np.int8)
-
-
-def action_string(actions: Sequence[int]) -> str:
-    """Human-readable names, comma separated."""
-    return ", ".join(ACTION_NAMES[int(a)] for a in actions)
