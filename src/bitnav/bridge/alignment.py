@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from typing import Sequence
 
-import numpy as np
 import torch
 
 from ..errors import InputError
@@ -32,6 +31,8 @@ class TrajectoryLM:
         tok = lm.tokenizer
         self.pad_id = tok.pad_token_id if tok.pad_token_id is not None else tok.eos_token_id
         self.eos_id = tok.eos_token_id
+        self.device = next(lm.model.parameters()).device
+        self.projector.to(self.device)  # the encoder stays on the CPU: it is small and sequential
 
     # ---------------------------------------------------------------- vectors
     @torch.no_grad()
@@ -44,7 +45,7 @@ class TrajectoryLM:
         """e_traj (B, H) of Eq. (16); gradients reach the projector only."""
         if encoder_inputs is None:
             encoder_inputs = self.encoder_inputs(actions_list)
-        return self.projector(encoder_inputs)
+        return self.projector(encoder_inputs.to(self.device))
 
     # ---------------------------------------------------------------- text
     def format_prompt(self, text: str, n_images: int = 0) -> str:
@@ -71,8 +72,26 @@ class TrajectoryLM:
                     p = p.replace("<|image_pad|>", "<|placeholder|>" * next(counts), 1)
                 expanded.append(p.replace("<|placeholder|>", "<|image_pad|>"))
             prompts = expanded
-            extra = {"pixel_values": pix["pixel_values"], "image_grid_thw": pix["image_grid_thw"]}
+            extra = {"pixel_values": pix["pixel_values"].to(self.device, self.lm.model.dtype),
+                     "image_grid_thw": pix["image_grid_thw"].to(self.device)}
         return [tok(p, add_special_tokens=False)["input_ids"] for p in prompts], extra
+
+    def _pad(self, rows: list[list[int]], left: bool = False, labels: list[list[int]] | None = None):
+        """Pad token rows into (ids, attention_mask[, labels]) on the model's device."""
+        T = max(len(r) for r in rows)
+        ids = torch.full((len(rows), T), self.pad_id, dtype=torch.long)
+        att = torch.zeros((len(rows), T), dtype=torch.long)
+        lab = torch.full((len(rows), T), -100, dtype=torch.long)
+        for i, r in enumerate(rows):
+            sl = slice(T - len(r), T) if left else slice(0, len(r))
+            ids[i, sl], att[i, sl] = torch.tensor(r), 1
+            if labels is not None:
+                lab[i, sl] = torch.tensor(labels[i])
+        out = (ids.to(self.device), att.to(self.device))
+        return out + (lab.to(self.device),) if labels is not None else out
+
+    def _autocast(self, enabled: bool):
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=enabled)
 
     def _mm_types(self, ids: torch.Tensor) -> dict:
         if self.lm.kind != "qwen3vl":
@@ -97,13 +116,8 @@ class TrajectoryLM:
             ans = tok(a, add_special_tokens=False)["input_ids"] + [self.eos_id]
             rows.append(p + ans)
             labels.append([-100] * len(p) + ans)
-        T = max(len(r) for r in rows)
-        ids = torch.full((len(rows), T), self.pad_id, dtype=torch.long)
-        lab = torch.full((len(rows), T), -100, dtype=torch.long)
-        att = torch.zeros((len(rows), T), dtype=torch.long)
-        for i, (r, l) in enumerate(zip(rows, labels)):  # right padding for teacher forcing
-            ids[i, :len(r)], lab[i, :len(l)], att[i, :len(r)] = torch.tensor(r), torch.tensor(l), 1
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast_bf16):
+        ids, att, lab = self._pad(rows, labels=labels)  # right padding for teacher forcing
+        with self._autocast(autocast_bf16):
             if e_traj is not None:
                 with self.injector.inject(e_traj):
                     out = self.lm.model(input_ids=ids, attention_mask=att, labels=lab, **extra, **self._mm_types(ids))
@@ -134,11 +148,8 @@ class TrajectoryLM:
         """Greedy answers, batched with left padding; ``e_traj`` fills the placeholders."""
         self.projector.eval()
         prompt_ids, extra = self._encode(prompts, images)
-        T = max(len(p) for p in prompt_ids)
-        ids = torch.full((len(prompt_ids), T), self.pad_id, dtype=torch.long)
-        att = torch.zeros_like(ids)
-        for i, p in enumerate(prompt_ids):
-            ids[i, T - len(p):], att[i, T - len(p):] = torch.tensor(p), 1
+        ids, att = self._pad(prompt_ids, left=True)
+        T = ids.shape[1]
         kwargs = dict(input_ids=ids, attention_mask=att, max_new_tokens=max_new_tokens, do_sample=False,
                       pad_token_id=self.pad_id, **extra, **self._mm_types(ids))
         if e_traj is not None:
@@ -146,39 +157,4 @@ class TrajectoryLM:
                 out = self.lm.model.generate(**kwargs)
         else:
             out = self.lm.model.generate(**kwargs)
-        return [self.lm.tokenizer.decode(o[T:], skip_special_tokens=True).strip() for o in out]
-
-    @torch.no_grad()
-    def choice_logprobs(self, prompts: Sequence[str], choices: Sequence[str], e_traj: torch.Tensor | None = None,
-                        autocast_bf16: bool = False) -> np.ndarray:
-        """Log-likelihood of every choice after every prompt: (len(prompts), len(choices))."""
-        out = np.zeros((len(prompts), len(choices)))
-        for j, c in enumerate(choices):
-            rep = None if e_traj is None else e_traj
-            res = self._sequence_logprob(prompts, [c] * len(prompts), rep, autocast_bf16)
-            out[:, j] = res
-        return out
-
-    def _sequence_logprob(self, prompts, answers, e_traj, autocast_bf16) -> np.ndarray:
-        prompt_ids, _ = self._encode(prompts)
-        tok = self.lm.tokenizer
-        rows, starts = [], []
-        for p, a in zip(prompt_ids, answers):
-            rows.append(p + tok(a, add_special_tokens=False)["input_ids"])
-            starts.append(len(p))
-        T = max(len(r) for r in rows)
-        ids = torch.full((len(rows), T), self.pad_id, dtype=torch.long)
-        att = torch.zeros_like(ids)
-        for i, r in enumerate(rows):
-            ids[i, :len(r)], att[i, :len(r)] = torch.tensor(r), 1
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=autocast_bf16):
-            if e_traj is not None:
-                with self.injector.inject(e_traj):
-                    logits = self.lm.model(input_ids=ids, attention_mask=att).logits.float()
-            else:
-                logits = self.lm.model(input_ids=ids, attention_mask=att).logits.float()
-        logp = torch.log_softmax(logits[:, :-1], dim=-1).gather(-1, ids[:, 1:, None])[..., 0]  # (B, T-1)
-        out = np.zeros(len(rows))
-        for i, (r, s) in enumerate(zip(rows, starts)):
-            out[i] = float(logp[i, s - 1:len(r) - 1].sum())
-        return out
+        return [self.lm.tokenizer.decode(o[T:].cpu(), skip_special_tokens=True).strip() for o in out]

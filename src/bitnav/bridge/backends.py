@@ -90,8 +90,16 @@ def _pretrained(loader, where: str, local_only: bool, **kw):
         raise InputError(f"{where}: cannot load model ({first})") from None
 
 
-def load_language_model(spec: str, dtype: torch.dtype = torch.float32) -> LanguageModel:
-    """Load and freeze a backend from its ``--lm`` spec."""
+def load_language_model(spec: str, dtype: torch.dtype = torch.float32, device: str | None = None) -> LanguageModel:
+    """Load and freeze a backend from its ``--lm`` spec, on ``device`` (default: the
+    first GPU if there is one, else the CPU)."""
+    lm = _load(spec, dtype)
+    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+    lm.model.to(device)
+    return lm
+
+
+def _load(spec: str, dtype: torch.dtype) -> LanguageModel:
     from transformers import AutoModelForCausalLM, AutoTokenizer
 
     if spec == "smollm2":

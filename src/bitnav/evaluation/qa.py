@@ -95,12 +95,12 @@ def ask_shared_prefix(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], que
         n = 0
         while all(len(x) > n + 1 for x in ids) and len({x[n] for x in ids}) == 1:
             n += 1
-        prefix = model(input_ids=torch.tensor([ids[0][:n]]), use_cache=True)
+        prefix = model(input_ids=torch.tensor([ids[0][:n]], device=tlm.device), use_cache=True)
         cache = getattr(prefix, "past_key_values", None) or getattr(prefix, "cache", None)
         for q, x in zip(queries, ids):
-            gen = model.generate(input_ids=torch.tensor([x]), cache=copy.deepcopy(cache), do_sample=False,
+            gen = model.generate(input_ids=torch.tensor([x], device=tlm.device), cache=copy.deepcopy(cache), do_sample=False,
                                  max_new_tokens=max_new_tokens, pad_token_id=tlm.pad_id)
-            out[q].append(tok.decode(gen[0, len(x):], skip_special_tokens=True).strip())
+            out[q].append(tok.decode(gen[0, len(x):].cpu(), skip_special_tokens=True).strip())
     return out
 
 
@@ -163,7 +163,7 @@ def prefill_latency(tlm: TrajectoryLM, actions, query: str = "q1", repeats: int 
     res = {}
     for setup in SETUPS:
         prompt = tlm.format_prompt(user_text(setup, q.question, actions=actions))
-        ids = torch.tensor([tlm.lm.tokenizer(prompt, add_special_tokens=False)["input_ids"]])
+        ids = torch.tensor([tlm.lm.tokenizer(prompt, add_special_tokens=False)["input_ids"]], device=tlm.device)
         e = tlm.trajectory_vectors([actions]) if setup == "bite" else None
         best = float("inf")
         for _ in range(repeats):
