@@ -81,7 +81,9 @@ def test_missing_gt_is_one_line(vlnce_root, tmp_path):
     assert r.returncode == 2 and "ground-truth file not found" in r.stderr
 
 
-@pytest.mark.parametrize("cmd", [[], ["data"], ["data", "build"], ["data", "check-follower"], ["data", "show"]])
+@pytest.mark.parametrize("cmd", [[], ["data"], ["data", "build"], ["data", "check-follower"], ["data", "show"],
+                                 ["data", "eval-set"], ["train"], ["eval"], ["eval", "retrieval"], ["eval", "probe"],
+                                 ["eval", "qa"], ["eval", "curve"], ["embed"], ["ablate"], ["align"], ["bench"]])
 def test_help_fits_one_screen(cmd):
     r = _cli(*cmd, "--help")
     assert r.returncode == 0 and len(r.stdout.splitlines()) < 60
