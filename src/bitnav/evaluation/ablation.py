@@ -87,9 +87,12 @@ def plot_ablation(cells: list[dict], out: Path) -> None:
     ax.set_xticks(np.arange(len(archs)) + w * (len(feats) - 1) / 2)
     ax.set_xticklabels(archs)
     ax.set_ylabel("test InfoNCE loss (lower is better)")
-    ax.axhline(np.log(9), color="gray", ls=":", lw=1, label="log 9 (perfect groups)")
+    ax.axhline(np.log(9), color="gray", ls=":", lw=1, label="log 9 (floor)")
+    losses = [c["infonce"] for c in cells if c.get("infonce") is not None]
+    if losses:  # the differences live just above the floor
+        ax.set_ylim(min(np.log(9), min(losses)) - 0.05, max(losses) + 0.05)
     ax.set_title("Architecture comparison")
-    ax.legend(fontsize=7, title="features", title_fontsize=7)
+    ax.legend(fontsize=7, title="features", title_fontsize=7, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     save_figure(fig, out / "arch_loss.png")
 
     arch = "bigru" if "bigru" in archs else archs[0]
@@ -104,5 +107,5 @@ def plot_ablation(cells: list[dict], out: Path) -> None:
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("Recall@K (normalised)")
     ax.set_title(f"Retrieval by feature set ({arch})")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7, loc="upper left")
     save_figure(fig, out / "feature_recall.png")
