@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import json
-from pathlib import Path
-
 from ..bridge.projector import PROJECTOR_INPUTS
 from ..errors import InputError
 from ..evaluation.queries import QUERIES
 from ..training.config import load_yaml
-from .common import positive_int, print_table
+from .common import positive_int, print_table, stored_config
 
 _FLAGS = ("steps", "batch_size", "lr", "seed", "threads", "random_trajectories", "val_trajectories",
           "val_every", "checkpoint_every", "warmup_steps")
@@ -54,13 +51,8 @@ def cmd_align(args) -> dict:
     if args.no_progress:
         given["progress"] = False
     if args.resume:
-        stored = Path(args.resume) / "config.json"
-        if not stored.exists():
-            raise InputError(f"{args.resume}: not an alignment run folder (no config.json)")
-        d = json.loads(stored.read_text())["align"]
-        if set(given) - {"steps", "threads", "progress"} or args.checkpoint or args.lm or args.config:
-            raise InputError("--resume continues the stored configuration; only --steps and --threads may change")
-        d.update(given)
+        d = stored_config(args.resume, "align", given, {"steps", "threads", "progress"},
+                          bool(args.checkpoint or args.lm or args.config))
         cfg, resume = AlignConfig.from_dict(d), True
     else:
         d = load_yaml(args.config) if args.config else {}

@@ -36,3 +36,22 @@ def positive_int(text: str) -> int:
     if v <= 0:
         raise argparse.ArgumentTypeError(f"expected a positive number, got {v}")
     return v
+
+
+def stored_config(run_dir: str, section: str, given: dict, may_change: set, conflicting: bool) -> dict:
+    """The configuration stored in ``RUN_DIR/config.json`` for ``--resume``, updated with the
+    few options that may change when a run continues (``given``, a dict of flag values)."""
+    import json
+    from pathlib import Path
+
+    from ..errors import InputError
+
+    stored = Path(run_dir) / "config.json"
+    if not stored.exists():
+        raise InputError(f"{run_dir}: not a run folder (no config.json)")
+    if conflicting or set(given) - may_change:
+        raise InputError(f"--resume continues the stored configuration; only "
+                         f"{', '.join('--' + k.replace('_', '-') for k in sorted(may_change - {'progress'}))} may change")
+    d = json.loads(stored.read_text())[section]
+    d.update(given)
+    return d

@@ -2,15 +2,13 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import fields
-from pathlib import Path
 
 from ..errors import InputError
 from ..features.motion import FEATURE_SETS
 from ..models.config import ARCHS, EncoderConfig
 from ..training.config import TrainConfig, load_yaml
-from .common import positive_int, print_table
+from .common import positive_int, print_table, stored_config
 
 # flag name -> TrainConfig field, for the options that have their own flag
 _FLAGS = ("epochs", "lr", "weight_decay", "optimizer", "schedule", "warmup_steps", "groups_per_batch",
@@ -61,15 +59,8 @@ def config_from_args(args) -> tuple[TrainConfig, bool]:
     if args.no_progress:
         given["progress"] = False
     if args.resume:
-        stored = Path(args.resume) / "config.json"
-        if not stored.exists():
-            raise InputError(f"{args.resume}: not a run folder (no config.json)")
-        d = json.loads(stored.read_text())["train"]
-        changed = set(given) - {"epochs", "max_steps", "threads", "progress"}
-        if changed or args.data or args.val or args.features or args.arch or args.config:
-            raise InputError("--resume continues the stored configuration; only --epochs, --max-steps "
-                             "and --threads may be given with it")
-        d.update(given)
+        d = stored_config(args.resume, "train", given, {"epochs", "max_steps", "threads", "progress"},
+                          bool(args.data or args.val or args.features or args.arch or args.config))
         return TrainConfig.from_dict(d), True
     d: dict = {}
     if args.config:
