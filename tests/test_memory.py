@@ -57,3 +57,36 @@ def test_mode_and_input_errors():
         mem.step(pose=(0, 0, 0))
     with pytest.raises(InputError):
         mem.step("jump")
+
+
+def test_numpy_gru_cell_matches_nn_gru_both_directions():
+    from bitnav.memory.kernels import GRUCell
+
+    torch.manual_seed(0)
+    gru = torch.nn.GRU(24, 64, num_layers=2, batch_first=True)
+    x = torch.randn(1, 300, 24)
+    with torch.no_grad():
+        ref, _ = gru(x)
+    cells = [GRUCell(gru, 0), GRUCell(gru, 1)]
+    h = x[0].numpy()
+    for cell in cells:
+        h = cell.run(cell.input_gates(h))
+    assert np.abs(h - ref[0].numpy()).max() < 1e-5
+    # reverse=True is the same recurrence over the flipped sequence, written back in time order
+    one = torch.nn.GRU(24, 64, batch_first=True)
+    with torch.no_grad():
+        ref_b = one(x.flip(1))[0].flip(1)[0].numpy()
+    cell = GRUCell(one)
+    assert np.abs(cell.run(cell.input_gates(x[0].numpy()), reverse=True) - ref_b).max() < 1e-5
+
+
+def test_exact_bigru_memory_stays_exact_on_long_trajectories():
+    torch.manual_seed(3)
+    enc = TrajectoryEncoder(EncoderConfig(hidden_size=48, head_hidden=32, embed_dim=16)).eval()
+    mem = TrajectoryMemory(enc, "exact")
+    acts = np.random.default_rng(4).integers(1, 4, size=400)
+    for t, a in enumerate(acts, 1):
+        mem.step(int(a))
+        if t in (1, 257, 400):  # 257: past the first growth of the row buffers
+            ref = enc.embed_actions([acts[:t]], output="pooled")[0]
+            assert np.abs(mem.embedding("pooled").numpy() - ref).max() < 1e-5

@@ -25,6 +25,27 @@ def _step_latency(mem: TrajectoryMemory, actions, at: int, repeats: int) -> floa
     return float(np.median(times))
 
 
+@torch.no_grad()
+def _nn_gru_step_latency(gru: TrajectoryEncoder, actions, at: int, repeats: int) -> float:
+    """The obvious incremental loop: one ``nn.GRU`` call per step with its state, a running
+    sum of outputs and the head, all in torch (features precomputed, so only the model counts)."""
+    from ..models.backends_util import head_outputs
+
+    x = gru.featurize([actions[: at - 1 + repeats]])[0]  # (1, T, F)
+    rnn, h, total = gru.backbone.rnn, None, None
+    for s in range(at - 1):
+        y, h = rnn(x[:, s:s + 1], h)
+        total = y[0, 0] if total is None else total + y[0, 0]
+    times = []
+    for s in range(at - 1, at - 1 + repeats):
+        t0 = time.perf_counter()
+        y, h = rnn(x[:, s:s + 1], h)
+        total = y[0, 0] if total is None else total + y[0, 0]
+        head_outputs(gru, (total / (s + 1))[None])
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))
+
+
 def bench_streaming(ts=(10, 124, 1000), repeats: int = 5, seed: int = 0, bigru: TrajectoryEncoder | None = None,
                     gru: TrajectoryEncoder | None = None, threads: int = 1) -> dict:
     """Latency per decision step (milliseconds). Batch-1 recurrences gain nothing from more
@@ -45,11 +66,12 @@ def _bench(ts, repeats, seed, bigru, gru) -> dict:
     gru = (gru or TrajectoryEncoder(EncoderConfig(arch="gru"))).eval()
     actions = np.random.default_rng(seed).integers(1, 4, size=max(ts) + repeats)
     stock = bigru.backbone.to_torch_gru().eval()
-    out = {"exact_bigru_ms": {}, "reencode_nn_gru_ms": {}, "incremental_gru_ms": {}}
+    out = {"exact_bigru_ms": {}, "reencode_nn_gru_ms": {}, "incremental_gru_ms": {}, "incremental_nn_gru_ms": {}}
     exact, inc = TrajectoryMemory(bigru, "exact"), TrajectoryMemory(gru, "incremental")
     for t in ts:
         out["exact_bigru_ms"][t] = round(1000 * _step_latency(exact, actions, t, repeats), 3)
         out["incremental_gru_ms"][t] = round(1000 * _step_latency(inc, actions, t, repeats), 3)
+        out["incremental_nn_gru_ms"][t] = round(1000 * _nn_gru_step_latency(gru, actions, t, repeats), 3)
         x = torch.from_numpy(bigru.featurize([actions[:t]])[0].numpy())
         with torch.no_grad():
             ts_ = []
@@ -59,5 +81,7 @@ def _bench(ts, repeats, seed, bigru, gru) -> dict:
                 ts_.append(time.perf_counter() - t0)
         out["reencode_nn_gru_ms"][t] = round(1000 * float(np.median(ts_)), 3)
     out["exact_speedup_vs_reencode"] = {t: round(out["reencode_nn_gru_ms"][t] / out["exact_bigru_ms"][t], 2) for t in ts}
+    out["incremental_speedup_vs_nn_gru"] = {
+        t: round(out["incremental_nn_gru_ms"][t] / out["incremental_gru_ms"][t], 2) for t in ts}
     out["incremental_flatness"] = round(out["incremental_gru_ms"][max(ts)] / out["incremental_gru_ms"][min(ts)], 2)
     return out

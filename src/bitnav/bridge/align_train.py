@@ -141,7 +141,7 @@ def align(cfg: AlignConfig, resume: bool = False) -> dict:
     logger = RunLogger(run_dir, main_proc)
     t0 = time.perf_counter()
     pool = trajectory_pool(cfg)
-    feats = torch.cat([tlm.encoder_inputs(pool[s:s + 512]) for s in range(0, len(pool), 512)])  # (N, in_dim)
+    feats = tlm.encoder_inputs_batched(pool)  # (N, in_dim)
     targets = {q: answers(q, pool)[0] for q in cfg.queries}
     val = random_trajectories(cfg.val_trajectories, cfg.random_seed + 1) if cfg.val_trajectories else []
     log.info("alignment pool: %d trajectories embedded in %.0f s; projector %d parameters (%s input)",
@@ -203,7 +203,7 @@ def align(cfg: AlignConfig, resume: bool = False) -> dict:
 
 
 def _validate(tlm, val, cfg: AlignConfig, state, logger, run_dir: Path, main_proc: bool) -> None:
-    res = evaluate_qa(tlm, val, cfg.queries, setups=("bite",), progress=False)["accuracy"]["bite"]
+    res = evaluate_qa(tlm, val, cfg.queries, setups=("bite",), progress=False, bf16=cfg.bf16)["accuracy"]["bite"]
     acc = {q: r["overall"] for q, r in res.items()}
     acc["mean"] = float(np.mean(list(acc.values())))
     logger.write({"split": "val", "step": state["global_step"], **acc})

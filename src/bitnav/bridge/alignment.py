@@ -41,6 +41,18 @@ class TrajectoryLM:
         x, lengths = self.encoder.featurize(actions_list)
         return getattr(self.encoder(x, lengths), self.projector.config.input)
 
+    def encoder_inputs_batched(self, actions_list: Sequence[Sequence[int]], batch_size: int = 512) -> torch.Tensor:
+        """:meth:`encoder_inputs` over a large pool, in batches of similar length (less padding)."""
+        order = sorted(range(len(actions_list)), key=lambda i: len(actions_list[i]))
+        out = None
+        for s in range(0, len(order), batch_size):
+            idx = order[s:s + batch_size]
+            part = self.encoder_inputs([actions_list[i] for i in idx])
+            if out is None:
+                out = part.new_empty((len(actions_list), part.shape[1]))
+            out[torch.as_tensor(idx)] = part
+        return out
+
     def trajectory_vectors(self, actions_list=None, encoder_inputs: torch.Tensor | None = None) -> torch.Tensor:
         """e_traj (B, H) of Eq. (16); gradients reach the projector only."""
         if encoder_inputs is None:
@@ -144,17 +156,21 @@ class TrajectoryLM:
     # ---------------------------------------------------------------- inference
     @torch.no_grad()
     def generate(self, prompts: Sequence[str], e_traj: torch.Tensor | None = None, images=None,
-                 max_new_tokens: int = 8) -> list[str]:
-        """Greedy answers, batched with left padding; ``e_traj`` fills the placeholders."""
+                 max_new_tokens: int = 8, autocast_bf16: bool = False) -> list[str]:
+        """Greedy answers, batched with left padding; ``e_traj`` fills the placeholders.
+
+        ``autocast_bf16`` runs the model under bfloat16 autocast, as alignment trains it.
+        """
         self.projector.eval()
         prompt_ids, extra = self._encode(prompts, images)
         ids, att = self._pad(prompt_ids, left=True)
         T = ids.shape[1]
         kwargs = dict(input_ids=ids, attention_mask=att, max_new_tokens=max_new_tokens, do_sample=False,
                       pad_token_id=self.pad_id, **extra, **self._mm_types(ids))
-        if e_traj is not None:
-            with self.injector.inject(e_traj):
+        with self._autocast(autocast_bf16):
+            if e_traj is not None:
+                with self.injector.inject(e_traj):
+                    out = self.lm.model.generate(**kwargs)
+            else:
                 out = self.lm.model.generate(**kwargs)
-        else:
-            out = self.lm.model.generate(**kwargs)
         return [self.lm.tokenizer.decode(o[T:].cpu(), skip_special_tokens=True).strip() for o in out]

@@ -21,6 +21,8 @@ def register(sub) -> None:
     p.add_argument("--data", help="group file for the training benchmark (default: procedural groups)")
     p.add_argument("--lm", default="smollm2", help="language model for the prompt benchmark")
     p.add_argument("--encoder", help="trained encoder for the streaming/prompt benchmarks (default: random init)")
+    p.add_argument("--gru-encoder", help="trained causal GRU encoder for the incremental streaming mode "
+                                         "(default: random init)")
     p.add_argument("--quick", action="store_true", help="tiny sizes (for tests), not for figures")
     add_vlnce_arg(p)
     p.set_defaults(func=cmd_bench)
@@ -30,9 +32,10 @@ def cmd_bench(args) -> dict:
     from ..bench.common import environment
 
     res = {"environment": environment(), "quick": args.quick}
+    from ..models import TrajectoryEncoder
+
     enc = None
     if args.encoder:
-        from ..models import TrajectoryEncoder
         enc = TrajectoryEncoder.from_pretrained(args.encoder)
     if "training" in args.only:
         from ..bench.training import bench_training
@@ -44,7 +47,9 @@ def cmd_bench(args) -> dict:
     if "streaming" in args.only:
         from ..bench.streaming import bench_streaming
         res["streaming"] = bench_streaming((5, 12, 30) if args.quick else (10, 124, 1000), repeats=2 if args.quick else 5,
-                                           bigru=enc if enc is not None and enc.config.arch == "bigru" else None)
+                                           bigru=enc if enc is not None and enc.config.arch == "bigru" else None,
+                                           gru=TrajectoryEncoder.from_pretrained(args.gru_encoder) if args.gru_encoder
+                                           else None)
     if "prompt" in args.only:
         from ..bench.prompt import bench_prompt
         from ..bridge.backends import load_language_model

@@ -28,6 +28,8 @@ def register(esub) -> None:
     p.add_argument("--setups", nargs="+", default=list(SETUPS), choices=list(SETUPS))
     p.add_argument("--per-length", type=positive_int, default=10, help="protocol trajectories per length")
     p.add_argument("--batch-size", type=positive_int, default=16)
+    p.add_argument("--fp32", action="store_true",
+                   help="run the language model in float32 (default: bfloat16 autocast, as alignment trains)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_qa)
 
@@ -48,7 +50,7 @@ def cmd_qa(args) -> dict:
     projector = TrajectoryProjector.from_pretrained(args.projector)
     tlm: TrajectoryLM = build_model(AlignConfig(checkpoint=args.checkpoint, lm=args.lm), projector=projector)
     res = evaluate_qa(tlm, trajs, tuple(args.queries), tuple(args.setups), args.batch_size,
-                      progress=not args.no_progress)
+                      progress=not args.no_progress, bf16=not args.fp32)
     steps = list(range(1, 125))
     qwen = qwen3_tokenizer()
     qwen.add_special_tokens({"additional_special_tokens": ["<traj>"]})
@@ -56,7 +58,7 @@ def cmd_qa(args) -> dict:
               "qwen3": token_counts(qwen, lambda t: chat(qwen, t), args.queries[0], steps),
               "backend": token_counts(tlm.lm.tokenizer, tlm.format_prompt, args.queries[0], steps)}
     out = {"trajectories": len(trajs), "source": args.trajectories or "protocol 20-124 x %d, seed 0" % args.per_length,
-           "lm": args.lm, "checkpoint": args.checkpoint, "projector": args.projector,
+           "lm": args.lm, "precision": "float32" if args.fp32 else "bfloat16 autocast", "checkpoint": args.checkpoint, "projector": args.projector,
            "projector_config": projector.config.to_dict(), "accuracy": res["accuracy"],
            "tokens": tokens, "lengths": [len(t) for t in trajs], "per_item": res["per_item"]}
     write_json(args.json, out)

@@ -57,7 +57,7 @@ def parse_answer(query: str, reply: str) -> str | None:
 
 
 def ask(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], query: str, setup: str,
-        batch_size: int = 16, max_new_tokens: int = 6, progress: bool = True) -> list[str]:
+        batch_size: int = 16, max_new_tokens: int = 6, progress: bool = True, bf16: bool = False) -> list[str]:
     """Generated replies of one setup to one query, one per trajectory."""
     q = get_query(query)
     replies = []
@@ -68,7 +68,7 @@ def ask(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], query: str, setup
         trajs = [trajectories[i] for i in idx]
         prompts = [tlm.format_prompt(user_text(setup, q.question, actions=t)) for t in trajs]
         e = tlm.trajectory_vectors(trajs) if setup == "bite" else None
-        for i, r in zip(idx, tlm.generate(prompts, e, max_new_tokens=max_new_tokens)):
+        for i, r in zip(idx, tlm.generate(prompts, e, max_new_tokens=max_new_tokens, autocast_bf16=bf16)):
             out[i] = r
     replies = [r or "" for r in out]
     return replies
@@ -76,7 +76,7 @@ def ask(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], query: str, setup
 
 @torch.no_grad()
 def ask_shared_prefix(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], queries: Sequence[str], setup: str,
-                      max_new_tokens: int = 6, progress: bool = True) -> dict[str, list[str]]:
+                      max_new_tokens: int = 6, progress: bool = True, bf16: bool = False) -> dict[str, list[str]]:
     """Replies to several queries per trajectory, prefilling their common prompt prefix once.
 
     The prompts of one trajectory differ only after the history (the question comes
@@ -95,12 +95,13 @@ def ask_shared_prefix(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], que
         n = 0
         while all(len(x) > n + 1 for x in ids) and len({x[n] for x in ids}) == 1:
             n += 1
-        prefix = model(input_ids=torch.tensor([ids[0][:n]], device=tlm.device), use_cache=True)
-        cache = getattr(prefix, "past_key_values", None) or getattr(prefix, "cache", None)
-        for q, x in zip(queries, ids):
-            gen = model.generate(input_ids=torch.tensor([x], device=tlm.device), cache=copy.deepcopy(cache), do_sample=False,
-                                 max_new_tokens=max_new_tokens, pad_token_id=tlm.pad_id)
-            out[q].append(tok.decode(gen[0, len(x):].cpu(), skip_special_tokens=True).strip())
+        with tlm._autocast(bf16):
+            prefix = model(input_ids=torch.tensor([ids[0][:n]], device=tlm.device), use_cache=True)
+            cache = getattr(prefix, "past_key_values", None) or getattr(prefix, "cache", None)
+            for q, x in zip(queries, ids):
+                gen = model.generate(input_ids=torch.tensor([x], device=tlm.device), cache=copy.deepcopy(cache),
+                                     do_sample=False, max_new_tokens=max_new_tokens, pad_token_id=tlm.pad_id)
+                out[q].append(tok.decode(gen[0, len(x):].cpu(), skip_special_tokens=True).strip())
     return out
 
 
@@ -121,15 +122,19 @@ def score(query: str, trajectories, replies) -> dict:
 
 
 def evaluate_qa(tlm: TrajectoryLM, trajectories, queries=("q1", "q2"), setups=SETUPS, batch_size: int = 16,
-                max_new_tokens: int = 6, progress: bool = True) -> dict:
-    """``accuracy[setup][query]`` plus per-trajectory correctness for the figures."""
+                max_new_tokens: int = 6, progress: bool = True, bf16: bool = False) -> dict:
+    """``accuracy[setup][query]`` plus per-trajectory correctness for the figures.
+
+    ``bf16`` runs the language model under bfloat16 autocast (the precision alignment
+    trains in); the CLI's default.
+    """
     acc, per_item = {}, {}
     for setup in setups:
-        shared = (ask_shared_prefix(tlm, trajectories, queries, setup, max_new_tokens, progress)
+        shared = (ask_shared_prefix(tlm, trajectories, queries, setup, max_new_tokens, progress, bf16)
                   if setup == "text_history" and len(queries) > 1 else None)
         for query in queries:
             replies = shared[query] if shared else ask(tlm, trajectories, query, setup, batch_size,
-                                                       max_new_tokens, progress)
+                                                       max_new_tokens, progress, bf16)
             acc.setdefault(setup, {})[query] = score(query, trajectories, replies)
             _, correct = answers(query, trajectories)
             per_item.setdefault(setup, {})[query] = [

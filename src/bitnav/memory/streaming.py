@@ -12,6 +12,14 @@ Two modes:
   the cost of a step does not grow with t. The result is again exactly the batch
   encoding of the prefix.
 
+The batch-1 GRU recurrences of both modes run in NumPy (:mod:`bitnav.memory.kernels`),
+which at this size costs a fraction of ``nn.GRU``'s per-step dispatch. For the exact
+Bi-GRU the read-out re-runs three recurrences over t steps (layer 1 backward, layer 2
+both ways); their input projections that depend only on cached values are kept per step.
+The backward states of a trained Bi-GRU do not forget the newest steps (their change after
+one more step stays near 0.03 three hundred steps back), so no window can be cut off
+without losing exactness; the cost of the exact mode stays linear in t.
+
 Steps are actions (ids or names) or measured poses ``(x, y, theta)`` from odometry; with a
 pose, an optional action sets the flags, otherwise they are inferred from the motion as in
 :func:`bitnav.features.motion_features_from_poses`.
@@ -27,8 +35,8 @@ import torch
 from ..errors import InputError
 from ..features.actions import FORWARD, TURN_LEFT, TURN_RIGHT, parse_action
 from ..features.motion import FEATURE_SETS
-from ..models.backends_util import head_outputs
 from ..models.encoder import EncoderOutput, TrajectoryEncoder
+from .kernels import GRUCell, Rows
 
 MODES = ("exact", "incremental")
 
@@ -53,7 +61,28 @@ class TrajectoryMemory:
         self.columns = FEATURE_SETS[encoder.config.feature_set]
         self.kin = encoder.kinematics
         self.move_eps, self.turn_eps = move_eps, math.radians(turn_eps_deg)
+        self._cells = self._build_cells()
+        head = [encoder.head[0], encoder.head[2]]
+        self._head = [(m.weight.detach().numpy().T.copy(), m.bias.detach().numpy().copy()) for m in head]
         self.reset()
+
+    def _head_outputs(self, pooled: np.ndarray) -> EncoderOutput:
+        """Eq. (11)-(12) in NumPy on h-bar (pooled_dim,); the same numbers as ``head_outputs``."""
+        (W1, b1), (W2, b2) = self._head
+        hidden = np.maximum(pooled @ W1 + b1, 0.0)
+        u = hidden @ W2 + b2
+        z = u / max(float(np.sqrt(u @ u)), 1e-12)  # F.normalize's eps
+        t = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))[None]  # noqa: E731
+        return EncoderOutput(z=t(z), u=t(u), hidden=t(hidden), pooled=t(pooled))
+
+    def _build_cells(self):
+        """NumPy copies of the recurrences this mode steps (None: stay with torch)."""
+        bb, arch = self.encoder.backbone, self.encoder.config.arch
+        if self.mode == "incremental" and arch == "gru":
+            return [GRUCell(bb.rnn, layer) for layer in range(bb.rnn.num_layers)]
+        if self.mode == "exact" and arch == "bigru":
+            return [{"fwd": GRUCell(layer["fwd"]), "bwd": GRUCell(layer["bwd"])} for layer in bb.layers]
+        return None
 
     # ---------------------------------------------------------------- state
     def reset(self, start_pose=None) -> None:
@@ -64,11 +93,15 @@ class TrajectoryMemory:
         self._theta = 0.0
         self._pose0 = None if start_pose is None else np.asarray(start_pose, dtype=np.float64)
         self._last_raw_theta = None if start_pose is None else float(start_pose[2])
-        self._rows: list[np.ndarray] = []
-        self._h = None  # incremental: recurrent state; exact bigru: layer-1 forward state
-        self._fwd1: list[torch.Tensor] = []  # exact bigru: cached layer-1 forward outputs
-        self._sum = None  # incremental: running sum of top-layer outputs
+        self._rows = Rows(len(self.columns))
+        self._h = None  # incremental: recurrent state(s); exact bigru: layer-1 forward state
+        self._sum = None  # incremental: running sum of top-layer outputs (float64)
         self._cache: EncoderOutput | None = None
+        if self._cells is not None and self.mode == "exact":  # exact bigru caches, one row per step
+            H = self._cells[0]["fwd"].H
+            self._h1f = Rows(H)  # layer-1 forward outputs
+            self._gi1b = Rows(3 * H)  # layer-1 backward input gates
+            self._a2 = {d: Rows(3 * H) for d in ("fwd", "bwd")} if len(self._cells) > 1 else None
 
     def _row(self, c, theta, d_theta, f_fwd, f_turn, delta_x) -> np.ndarray:
         values = {"c_x": c[0], "c_y": c[1], "sin_theta": math.sin(theta), "cos_theta": math.cos(theta),
@@ -93,14 +126,36 @@ class TrajectoryMemory:
         self._rows.append(row)
         self.t += 1
         self._cache = None
-        x_t = torch.from_numpy(row)[None, None]  # (1, 1, F)
-        with torch.no_grad():
-            if self.mode == "incremental":
-                out, self._h = self.encoder.backbone.rnn(x_t, self._h)  # (1, 1, H), O(1) per step
-                self._sum = out[0, 0] if self._sum is None else self._sum + out[0, 0]
-            elif self.encoder.config.arch == "bigru":
-                out, self._h = self.encoder.backbone.layers[0]["fwd"](x_t, self._h)
-                self._fwd1.append(out[0, 0])
+        if self.mode == "incremental":
+            self._step_incremental(row)
+        elif self._cells is not None:
+            self._step_exact_bigru(row)
+
+    def _step_incremental(self, row: np.ndarray) -> None:
+        if self._cells is not None:  # GRU in NumPy: one step of every layer
+            hs = self._h or [np.zeros(c.H, np.float32) for c in self._cells]
+            x = row
+            for i, cell in enumerate(self._cells):
+                x = hs[i] = cell.step(cell.input_gates(x[None])[0], hs[i])
+            self._h = hs
+            out = x.astype(np.float64)
+        else:  # LSTM through torch
+            with torch.no_grad():
+                y, self._h = self.encoder.backbone.rnn(torch.from_numpy(row)[None, None], self._h)
+            out = y[0, 0].double().numpy()
+        self._sum = out if self._sum is None else self._sum + out
+
+    def _step_exact_bigru(self, row: np.ndarray) -> None:
+        """Everything of the prefix that one more step cannot change, updated in O(1)."""
+        first = self._cells[0]
+        gi = first["fwd"].input_gates(row[None])[0]
+        self._h = first["fwd"].step(gi, np.zeros(first["fwd"].H, np.float32) if self._h is None else self._h)
+        self._h1f.append(self._h)
+        self._gi1b.append(first["bwd"].input_gates(row[None])[0])
+        if self._a2 is not None:  # layer 2 reads [h1f; h1b]: the h1f half of its input gates is fixed
+            H = first["fwd"].H
+            for d, cell in self._cells[1].items():
+                self._a2[d].append(cell.input_gates(self._h[None], slice(0, H))[0])
 
     def _pose_row(self, pose, a) -> np.ndarray:
         p = np.asarray(pose, dtype=np.float64)
@@ -134,26 +189,30 @@ class TrajectoryMemory:
             return self._cache
         enc = self.encoder
         if self.mode == "incremental":
-            out = head_outputs(enc, (self._sum / self.t)[None])
-        elif enc.config.arch == "bigru":
+            out = self._head_outputs((self._sum / self.t).astype(np.float32))
+        elif self._cells is not None:
             out = self._bigru_exact()
         else:
-            x = torch.from_numpy(np.stack(self._rows))[None]  # (1, t, F)
+            x = torch.from_numpy(self._rows.view.copy())[None]  # (1, t, F)
             out = enc(x, torch.tensor([self.t]))
         self._cache = out
         return out
 
     def _bigru_exact(self) -> EncoderOutput:
-        layers = self.encoder.backbone.layers
-        x = torch.from_numpy(np.stack(self._rows))[None]  # (1, t, F)
-        h_fwd = torch.stack(self._fwd1)[None]  # (1, t, H), cached
-        h_bwd, _ = layers[0]["bwd"](x.flip(1))  # a single unpadded row: reversal is a flip
-        h = torch.cat([h_fwd, h_bwd.flip(1)], dim=-1)  # (1, t, 2H)
-        for layer in layers[1:]:
-            f, _ = layer["fwd"](h)
-            b, _ = layer["bwd"](h.flip(1))
-            h = torch.cat([f, b.flip(1)], dim=-1)
-        return head_outputs(self.encoder, h.mean(1))
+        cells = self._cells
+        H = cells[0]["fwd"].H
+        h_bwd = cells[0]["bwd"].run(self._gi1b.view, reverse=True)  # (t, H): starts at the newest step
+        h_fwd = self._h1f.view
+        for i, layer in enumerate(cells[1:], start=1):
+            if i == 1:  # cached h1f half + the h1b half of the input gates
+                g = {d: self._a2[d].view + c.input_gates(h_bwd, slice(H, None), with_bias=False)
+                     for d, c in layer.items()}
+            else:
+                x = np.concatenate([h_fwd, h_bwd], axis=1)
+                g = {d: c.input_gates(x) for d, c in layer.items()}
+            h_fwd, h_bwd = layer["fwd"].run(g["fwd"]), layer["bwd"].run(g["bwd"], reverse=True)
+        pooled = np.concatenate([h_fwd.mean(0, dtype=np.float64), h_bwd.mean(0, dtype=np.float64)])
+        return self._head_outputs(pooled.astype(np.float32))
 
     def embedding(self, output: str = "z") -> torch.Tensor:
         """The memory vector: ``z`` (default), ``hidden`` or ``pooled``; shape (D,)."""
