@@ -27,6 +27,22 @@ def test_projector_factory_rejects_unknown_types():
         projector_for(EncoderConfig(), "u2", 64, "x")
 
 
+def test_projector_standardises_its_input_with_stored_statistics(tmp_path):
+    from bitnav.bridge.projector import TrajectoryProjector
+
+    torch.manual_seed(0)
+    p = projector_for(EncoderConfig(), "hidden", lm_hidden=32, lm_name="x")
+    x = 3.0 + 0.1 * torch.randn(200, 256)
+    p.set_input_statistics(x)
+    ref = p.mlp((x - x.mean(0)) / x.std(0))  # by hand
+    assert torch.allclose(p(x), ref, atol=1e-5)
+    q = TrajectoryProjector.from_pretrained(p.save_pretrained(tmp_path / "proj"))
+    assert torch.equal(q(x), p(x))  # mu and sigma travel with the weights
+    assert q.num_parameters() == p.num_parameters() == 256 * 1024 + 1024 + 1024 * 32 + 32  # buffers are not parameters
+    with pytest.raises(InputError, match="input statistics"):
+        p.set_input_statistics(x[:, :8])
+
+
 def _setup(lm, inp="pooled", seed=0):
     torch.manual_seed(seed)
     enc = TrajectoryEncoder(ENC)

@@ -142,6 +142,8 @@ def align(cfg: AlignConfig, resume: bool = False) -> dict:
     t0 = time.perf_counter()
     pool = trajectory_pool(cfg)
     feats = tlm.encoder_inputs_batched(pool)  # (N, in_dim)
+    if not resume:  # mu, sigma of the projector's input standardisation; resumed runs load them
+        proj.set_input_statistics(feats)
     targets = {q: answers(q, pool)[0] for q in cfg.queries}
     val = random_trajectories(cfg.val_trajectories, cfg.random_seed + 1) if cfg.val_trajectories else []
     log.info("alignment pool: %d trajectories embedded in %.0f s; projector %d parameters (%s input)",

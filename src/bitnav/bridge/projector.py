@@ -7,6 +7,12 @@ Its input is one of the frozen encoder's outputs, chosen by ``input``:
   reading under which the paper's W_1 in R^{1024 x 256} and its count of 4,461,568
   parameters hold (for a 4096-D model);
 - ``pooled`` -- the 512-D masked mean-pool h-bar of Eq. (10).
+
+Before W_1 the input is standardised per dimension, x_hat = (x - mu) / sigma, with the
+mean and standard deviation of the alignment pool. mu and sigma are fixed buffers stored
+with the weights (not parameters, so the counts above are unchanged). Without them the
+projector must learn to cancel the large component that all trajectories share (the
+pooled GRU outputs of two random paths have cosine 0.9+), and alignment crawls.
 """
 
 from __future__ import annotations
@@ -71,11 +77,22 @@ class TrajectoryProjector(nn.Module):
         super().__init__()
         self.config = cfg
         self.mlp = build_projector(cfg)
+        self.register_buffer("input_mean", torch.zeros(cfg.in_dim))  # mu
+        self.register_buffer("input_std", torch.ones(cfg.in_dim))  # sigma
+
+    @torch.no_grad()
+    def set_input_statistics(self, x: torch.Tensor, eps: float = 1e-4) -> None:
+        """Fix mu and sigma from a sample of encoder outputs x (N, in_dim)."""
+        if x.ndim != 2 or x.shape[1] != self.config.in_dim:
+            raise InputError(f"input statistics need (N, {self.config.in_dim}) outputs, got {tuple(x.shape)}")
+        x = x.double()
+        self.input_mean.copy_(x.mean(0))
+        self.input_std.copy_(x.std(0).clamp_min(eps))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if x.shape[-1] != self.config.in_dim:
             raise InputError(f"projector expects {self.config.in_dim}-D input ({self.config.input}), got {x.shape[-1]}-D")
-        return self.mlp(x)  # (..., out_dim)
+        return self.mlp((x - self.input_mean) / self.input_std)  # (..., out_dim)
 
     def num_parameters(self) -> int:
         return sum(p.numel() for p in self.parameters())
