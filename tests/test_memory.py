@@ -90,3 +90,15 @@ def test_exact_bigru_memory_stays_exact_on_long_trajectories():
         if t in (1, 257, 400):  # 257: past the first growth of the row buffers
             ref = enc.embed_actions([acts[:t]], output="pooled")[0]
             assert np.abs(mem.embedding("pooled").numpy() - ref).max() < 1e-5
+
+
+@pytest.mark.parametrize("num_layers", [1, 3])
+def test_exact_bigru_memory_with_other_depths(num_layers):
+    torch.manual_seed(5)
+    enc = TrajectoryEncoder(EncoderConfig(hidden_size=24, num_layers=num_layers, head_hidden=16, embed_dim=8)).eval()
+    mem = TrajectoryMemory(enc, "exact")
+    acts = np.random.default_rng(6).integers(1, 4, size=40)
+    for t, a in enumerate(acts, 1):
+        mem.step(int(a))
+        if t % 13 == 0:
+            assert np.abs(mem.embedding().numpy() - enc.embed_actions([acts[:t]])[0]).max() < 1e-5

@@ -47,6 +47,8 @@ class TrajectoryMemory:
         """
         Args:
             encoder: a trained encoder (put in eval mode; its weights are not changed).
+                The NumPy recurrences copy its weights here, so build a new memory after
+                changing them.
             mode: ``exact`` or ``incremental``; default incremental for causal encoders
                 (gru, lstm) and exact otherwise.
         """
@@ -63,7 +65,7 @@ class TrajectoryMemory:
         self.move_eps, self.turn_eps = move_eps, math.radians(turn_eps_deg)
         self._cells = self._build_cells()
         head = [encoder.head[0], encoder.head[2]]
-        self._head = [(m.weight.detach().numpy().T.copy(), m.bias.detach().numpy().copy()) for m in head]
+        self._head = [(m.weight.detach().cpu().numpy().T.copy(), m.bias.detach().cpu().numpy().copy()) for m in head]
         self.reset()
 
     def _head_outputs(self, pooled: np.ndarray) -> EncoderOutput:
