@@ -34,6 +34,6 @@ for t, action in enumerate(path, 1):
         e_traj = model.projector(memory.embedding(model.projector.config.input)[None])  # (1, hidden)
         actions_so_far = [{"forward": 1, "turn-left": 2}[a] for a in path[:t]]
         prompt = model.format_prompt(user_text("bite", question, actions=actions_so_far))
-        reply = model.generate([prompt], e_traj)[0]
+        reply = model.generate([prompt], e_traj, autocast_bf16=True)[0]  # the precision of alignment
         truth = answers("q1", [actions_so_far])[0][0]
         print(f"step {t:3d}: model says {reply!r:<12} (truth: {truth})")
