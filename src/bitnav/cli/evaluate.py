@@ -44,7 +44,8 @@ def register(sub) -> None:
                                     "run folder's metrics.jsonl, as a PNG.")
     c.add_argument("run", help="training or alignment run folder")
     c.add_argument("--out", required=True, help="output PNG")
-    c.add_argument("--metric", default="recall@9", help="validation metric to draw (default recall@9)")
+    c.add_argument("--metric", default="recall@9",
+                   help="validation metric(s) to draw, comma separated (default recall@9; alignment runs: q1,q2,mean)")
     c.set_defaults(func=cmd_curve)
 
     import importlib.util

@@ -17,7 +17,11 @@ def read_metrics(run_dir: str | Path) -> list[dict]:
 
 
 def plot_curve(run_dir: str | Path, out: str | Path, metric: str = "recall@9") -> dict:
-    """Train loss by step (left) and validation loss and ``metric`` by step (right)."""
+    """Train loss by step (left) and validation loss and ``metric`` by step (right).
+
+    ``metric`` may name several validation columns, comma separated (an alignment run's
+    ``q1,q2,mean``); runs without a validation loss plot them on one axis.
+    """
     rows = read_metrics(run_dir)
     train = [r for r in rows if r.get("split") == "train"]
     val = [r for r in rows if r.get("split") == "val"]
@@ -29,7 +33,19 @@ def plot_curve(run_dir: str | Path, out: str | Path, metric: str = "recall@9") -
     a.set_ylabel("train loss")
     a.legend(fontsize=8)
     a.grid(alpha=0.3)
-    if val:
+    names = [m.strip() for m in metric.split(",") if m.strip()]
+    if val and "infonce" not in val[0]:  # alignment: accuracies only
+        missing = [m for m in names if m not in val[0]]
+        if missing:
+            raise InputError(f"{run_dir}: no validation column {missing[0]!r} (have {', '.join(sorted(val[0]))})")
+        for m in names:
+            b.plot([r["step"] for r in val], [r[m] for r in val], "o-", label=f"val {m}")
+        b.set_xlabel("optimiser step")
+        b.set_ylabel("validation accuracy")
+        b.set_ylim(0, 1.02)
+        b.legend(fontsize=8)
+        b.grid(alpha=0.3)
+    elif val:
         steps = [r["step"] for r in val]
         if "infonce" in val[0]:
             b.plot(steps, [r["infonce"] for r in val], "o-", color="tab:red", label="val InfoNCE")
