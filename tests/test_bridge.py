@@ -1,3 +1,5 @@
+import os
+
 import numpy as np
 import pytest
 import torch
@@ -38,6 +40,9 @@ def test_projector_standardises_its_input_with_stored_statistics(tmp_path):
     assert torch.allclose(p(x), ref, atol=1e-5)
     q = TrajectoryProjector.from_pretrained(p.save_pretrained(tmp_path / "proj"))
     assert torch.equal(q(x), p(x))  # mu and sigma travel with the weights
+    umask = os.umask(0)
+    os.umask(umask)
+    assert (tmp_path / "proj" / "projector.safetensors").stat().st_mode & 0o777 == 0o666 & ~umask  # not 0600
     assert q.num_parameters() == p.num_parameters() == 256 * 1024 + 1024 + 1024 * 32 + 32  # buffers are not parameters
     with pytest.raises(InputError, match="input statistics"):
         p.set_input_statistics(x[:, :8])
