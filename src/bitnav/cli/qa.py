@@ -27,6 +27,11 @@ def register(esub) -> None:
                    help="default: all (q1, q2 of the paper and the navigator's queries)")
     p.add_argument("--setups", nargs="+", default=list(SETUPS), choices=list(SETUPS))
     p.add_argument("--per-length", type=positive_int, default=10, help="protocol trajectories per length")
+    p.add_argument("--history-per-length", type=positive_int, metavar="N",
+                   help="text_history answers only the first N trajectories of every length (it decodes one "
+                        "trajectory at a time over a prompt of up to ~1,000 tokens; default: all)")
+    p.add_argument("--max-new-tokens", type=positive_int, default=24,
+                   help="reply length cap (default 24: room for a sentence from the baselines)")
     p.add_argument("--batch-size", type=positive_int, default=16)
     p.add_argument("--fp32", action="store_true",
                    help="run the language model in float32 (default: bfloat16 autocast, as alignment trains)")
@@ -49,8 +54,17 @@ def cmd_qa(args) -> dict:
              else evaluation_trajectories(per_length=args.per_length))
     projector = TrajectoryProjector.from_pretrained(args.projector)
     tlm: TrajectoryLM = build_model(AlignConfig(checkpoint=args.checkpoint, lm=args.lm), projector=projector)
-    res = evaluate_qa(tlm, trajs, tuple(args.queries), tuple(args.setups), args.batch_size,
-                      progress=not args.no_progress, bf16=not args.fp32)
+    subsets = None
+    if args.history_per_length:
+        seen: dict[int, int] = {}
+        keep = []
+        for i, t in enumerate(trajs):
+            seen[len(t)] = seen.get(len(t), 0) + 1
+            if seen[len(t)] <= args.history_per_length:
+                keep.append(i)
+        subsets = {"text_history": keep}
+    res = evaluate_qa(tlm, trajs, tuple(args.queries), tuple(args.setups), args.batch_size, args.max_new_tokens,
+                      progress=not args.no_progress, bf16=not args.fp32, subsets=subsets)
     steps = list(range(1, 125))
     qwen = qwen3_tokenizer()
     qwen.add_special_tokens({"additional_special_tokens": ["<traj>"]})
@@ -58,7 +72,10 @@ def cmd_qa(args) -> dict:
               "qwen3": token_counts(qwen, lambda t: chat(qwen, t), args.queries[0], steps),
               "backend": token_counts(tlm.lm.tokenizer, tlm.format_prompt, args.queries[0], steps)}
     out = {"trajectories": len(trajs), "source": args.trajectories or "protocol 20-124 x %d, seed 0" % args.per_length,
-           "lm": args.lm, "precision": "float32" if args.fp32 else "bfloat16 autocast", "checkpoint": args.checkpoint, "projector": args.projector,
+           "lm": args.lm, "max_new_tokens": args.max_new_tokens,
+           "precision": {s: "float32" if args.fp32 or s == "text_history" else "bfloat16 autocast"
+                         for s in args.setups},
+           "answered": {s: len(res["per_item"][s]["index"]) for s in args.setups}, "checkpoint": args.checkpoint, "projector": args.projector,
            "projector_config": projector.config.to_dict(), "accuracy": res["accuracy"],
            "tokens": tokens, "lengths": [len(t) for t in trajs], "per_item": res["per_item"]}
     write_json(args.json, out)

@@ -27,6 +27,9 @@ from .queries import answers, get_query
 
 log = logging.getLogger(__name__)
 BINS = ((15, 35), (35, 55), (55, 75), (75, 100), (100, 125))
+# Room for a sentence: the model without memory answers "The robot is facing to the left",
+# and a cut after six tokens would score it wrong for its wording, not its answer.
+MAX_NEW_TOKENS = 24
 _SYNONYMS = {"q2": {"left": "turn left", "right": "turn right", "forwards": "forward"}}
 
 
@@ -57,7 +60,8 @@ def parse_answer(query: str, reply: str) -> str | None:
 
 
 def ask(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], query: str, setup: str,
-        batch_size: int = 16, max_new_tokens: int = 6, progress: bool = True, bf16: bool = False) -> list[str]:
+        batch_size: int = 16, max_new_tokens: int = MAX_NEW_TOKENS, progress: bool = True,
+        bf16: bool = False) -> list[str]:
     """Generated replies of one setup to one query, one per trajectory."""
     q = get_query(query)
     replies = []
@@ -76,7 +80,8 @@ def ask(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], query: str, setup
 
 @torch.no_grad()
 def ask_shared_prefix(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], queries: Sequence[str], setup: str,
-                      max_new_tokens: int = 6, progress: bool = True, bf16: bool = False) -> dict[str, list[str]]:
+                      max_new_tokens: int = MAX_NEW_TOKENS, progress: bool = True,
+                      bf16: bool = False) -> dict[str, list[str]]:
     """Replies to several queries per trajectory, prefilling their common prompt prefix once.
 
     The prompts of one trajectory differ only after the history (the question comes
@@ -122,22 +127,29 @@ def score(query: str, trajectories, replies) -> dict:
 
 
 def evaluate_qa(tlm: TrajectoryLM, trajectories, queries=("q1", "q2"), setups=SETUPS, batch_size: int = 16,
-                max_new_tokens: int = 6, progress: bool = True, bf16: bool = False) -> dict:
+                max_new_tokens: int = MAX_NEW_TOKENS, progress: bool = True, bf16: bool = False,
+                subsets: dict | None = None) -> dict:
     """``accuracy[setup][query]`` plus per-trajectory correctness for the figures.
 
-    ``bf16`` runs the language model under bfloat16 autocast (the precision alignment
-    trains in); the CLI's default.
+    ``bf16`` runs the batched setups under bfloat16 autocast (the precision alignment
+    trains in). The text-history setup decodes one trajectory at a time on a shared prefix,
+    where autocast's per-call weight casts cost more than they save, so it runs in float32.
+    ``subsets`` maps a setup to the indices of the trajectories it answers (default all);
+    ``per_item[setup]["index"]`` records them.
     """
     acc, per_item = {}, {}
     for setup in setups:
-        shared = (ask_shared_prefix(tlm, trajectories, queries, setup, max_new_tokens, progress, bf16)
+        idx = list(range(len(trajectories))) if not subsets or setup not in subsets else list(subsets[setup])
+        trajs = [trajectories[i] for i in idx]
+        shared = (ask_shared_prefix(tlm, trajs, queries, setup, max_new_tokens, progress, bf16=False)
                   if setup == "text_history" and len(queries) > 1 else None)
+        per_item[setup] = {"index": idx}
         for query in queries:
-            replies = shared[query] if shared else ask(tlm, trajectories, query, setup, batch_size,
-                                                       max_new_tokens, progress, bf16)
-            acc.setdefault(setup, {})[query] = score(query, trajectories, replies)
-            _, correct = answers(query, trajectories)
-            per_item.setdefault(setup, {})[query] = [
+            replies = shared[query] if shared else ask(tlm, trajs, query, setup, batch_size,
+                                                       max_new_tokens, progress, bf16 and setup != "text_history")
+            acc.setdefault(setup, {})[query] = score(query, trajs, replies)
+            _, correct = answers(query, trajs)
+            per_item[setup][query] = [
                 bool((p := parse_answer(query, r)) is not None and p in c) for r, c in zip(replies, correct)]
             per_item[setup][query + "_replies"] = replies[:20]
             log.info("%s %s: %.3f", setup, query, acc[setup][query]["overall"])

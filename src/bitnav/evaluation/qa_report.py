@@ -59,7 +59,8 @@ def plot_accuracy(per_item: dict, lengths, query: str, out: Path, frac: float = 
         if query not in items:
             continue
         y = np.asarray(items[query], dtype=float)
-        sm = lowess(y, x, frac=frac, return_sorted=True)
+        xs = x[np.asarray(items["index"])] if "index" in items else x
+        sm = lowess(y, xs, frac=frac, return_sorted=True)
         ax.plot(sm[:, 0], sm[:, 1], label=f"{SETUP_NAMES.get(s, s)} ({y.mean():.2f})")
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlabel("trajectory length (steps)")
