@@ -57,6 +57,24 @@ def test_align_then_eval_qa(parts, tmp_path):
     for f in ("qa_table.md", "qa_tokens.png", "qa_accuracy_q1.png", "qa_accuracy_q2.png"):
         assert (tmp_path / "qa" / f).exists()
     assert r["trajectories"] == 6
+    # the report redraws from the JSON alone; the text-history subset keeps its own indices
+    (tmp_path / "qa" / "qa_table.md").unlink()
+    main(["eval", "qa-report", str(out)])
+    assert (tmp_path / "qa" / "qa_table.md").read_text().startswith("| Steps |")
+    sub = main(["eval", "qa", "--checkpoint", str(parts / "enc"), "--projector", str(tmp_path / "run"),
+                "--lm", "hf:" + str(parts / "lm"), "--json", str(tmp_path / "qa2" / "qa.json"), "--trajectories",
+                str(parts / "t.jsonl"), "--history-per-length", "1", "--queries", "q1", "--no-progress"])
+    lengths = [len(a) for a in sub["lengths"]] if isinstance(sub["lengths"][0], list) else sub["lengths"]
+    idx = sub["per_item"]["text_history"]["index"]
+    assert sub["answered"]["bite"] == 6 and len(idx) == len(set(lengths)) == sub["answered"]["text_history"]
+    assert sorted({lengths[i] for i in idx}) == sorted(set(lengths))
+
+
+def test_qa_report_rejects_a_file_that_is_not_a_result(tmp_path):
+    bad = tmp_path / "x.json"
+    bad.write_text('{"accuracy": 3}')
+    r = subprocess.run([sys.executable, "-m", "bitnav", "eval", "qa-report", str(bad)], capture_output=True, text=True)
+    assert r.returncode == 2 and "x.json" in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
 def test_align_under_torchrun_two_processes(parts, tmp_path):

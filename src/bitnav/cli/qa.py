@@ -6,7 +6,7 @@ from pathlib import Path
 
 from ..bridge.prompts import SETUPS
 from ..evaluation.queries import QUERIES
-from ..io import write_json, write_text
+from ..io import write_json
 from .common import positive_int
 
 
@@ -38,6 +38,28 @@ def register(esub) -> None:
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_qa)
 
+    r = esub.add_parser("qa-report", help="redraw Table I and the Fig. 7 figures from a QA JSON",
+                        description="Reads the JSON of `bitnav eval qa` and writes qa_table.md and the figures "
+                                    "beside it again, without asking the model anything.")
+    r.add_argument("json", metavar="QA.json")
+    r.set_defaults(func=cmd_qa_report)
+
+
+def cmd_qa_report(args) -> dict:
+    import json
+
+    from ..errors import InputError
+    from ..evaluation.qa_report import write_report
+
+    try:
+        out = json.loads(Path(args.json).read_text())
+        print(write_report(out, Path(args.json).parent))
+    except FileNotFoundError:
+        raise InputError(f"{args.json}: no such file") from None
+    except (json.JSONDecodeError, AttributeError, KeyError, StopIteration, TypeError) as e:
+        raise InputError(f"{args.json}: not a `bitnav eval qa` result ({type(e).__name__}: {e})") from None
+    return {"json": args.json}
+
 
 def cmd_qa(args) -> dict:
     from ..bridge.align_train import AlignConfig, build_model
@@ -48,7 +70,7 @@ def cmd_qa(args) -> dict:
     from ..data.procedural import evaluation_trajectories
     from ..data.trajectories import read_jsonl_trajectories
     from ..evaluation.qa import evaluate_qa, token_counts
-    from ..evaluation.qa_report import plot_accuracy, plot_tokens, table_markdown
+    from ..evaluation.qa_report import write_report
 
     trajs = (read_jsonl_trajectories(args.trajectories) if args.trajectories
              else evaluation_trajectories(per_length=args.per_length))
@@ -79,13 +101,7 @@ def cmd_qa(args) -> dict:
            "projector_config": projector.config.to_dict(), "accuracy": res["accuracy"],
            "tokens": tokens, "lengths": [len(t) for t in trajs], "per_item": res["per_item"]}
     write_json(args.json, out)
-    folder = Path(args.json).parent
-    table = table_markdown(res["accuracy"], args.queries)
-    write_text(folder / "qa_table.md", table)
-    plot_tokens(tokens["qwen3"], steps, folder / "qa_tokens.png", "prompt tokens (Qwen3 tokenizer)")
-    for q in args.queries:
-        plot_accuracy(res["per_item"], out["lengths"], q, folder / f"qa_accuracy_{q}.png")
-    print(table)
+    print(write_report(out, Path(args.json).parent))
     q3 = tokens["qwen3"]
     print("tokens at step 124 (Qwen3): " + ", ".join(f"{s} {v[-1]}" for s, v in q3.items()))
     return out

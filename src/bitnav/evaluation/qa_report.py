@@ -60,7 +60,7 @@ def plot_accuracy(per_item: dict, lengths, query: str, out: Path, frac: float = 
             continue
         y = np.asarray(items[query], dtype=float)
         xs = x[np.asarray(items["index"])] if "index" in items else x
-        sm = lowess(y, xs, frac=frac, return_sorted=True)
+        sm = lowess(y, xs, frac=frac, it=0, return_sorted=True)  # it=0: robust re-weighting would drop the misses
         ax.plot(sm[:, 0], sm[:, 1], label=f"{SETUP_NAMES.get(s, s)} ({y.mean():.2f})")
     ax.set_ylim(-0.02, 1.02)
     ax.set_xlabel("trajectory length (steps)")
@@ -69,3 +69,18 @@ def plot_accuracy(per_item: dict, lengths, query: str, out: Path, frac: float = 
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     save_figure(fig, out)
+
+
+def write_report(result: dict, folder: Path) -> str:
+    """Table I (``qa_table.md``) and the Fig. 7 figures beside a QA result; returns the table."""
+    folder = Path(folder)
+    from ..io import write_text
+
+    queries = list(next(iter(result["accuracy"].values())))
+    table = table_markdown(result["accuracy"], queries)
+    write_text(folder / "qa_table.md", table)
+    tokens = result["tokens"]
+    plot_tokens(tokens["qwen3"], tokens["steps"], folder / "qa_tokens.png", "prompt tokens (Qwen3 tokenizer)")
+    for q in queries:
+        plot_accuracy(result["per_item"], result["lengths"], q, folder / f"qa_accuracy_{q}.png")
+    return table
