@@ -69,22 +69,14 @@ def cmd_qa(args) -> dict:
     from ..bridge.prompts import chat
     from ..data.procedural import evaluation_trajectories
     from ..data.trajectories import read_jsonl_trajectories
-    from ..evaluation.qa import evaluate_qa, token_counts
+    from ..evaluation.qa import evaluate_qa, first_per_length, token_counts
     from ..evaluation.qa_report import write_report
 
     trajs = (read_jsonl_trajectories(args.trajectories) if args.trajectories
              else evaluation_trajectories(per_length=args.per_length))
     projector = TrajectoryProjector.from_pretrained(args.projector)
     tlm: TrajectoryLM = build_model(AlignConfig(checkpoint=args.checkpoint, lm=args.lm), projector=projector)
-    subsets = None
-    if args.history_per_length:
-        seen: dict[int, int] = {}
-        keep = []
-        for i, t in enumerate(trajs):
-            seen[len(t)] = seen.get(len(t), 0) + 1
-            if seen[len(t)] <= args.history_per_length:
-                keep.append(i)
-        subsets = {"text_history": keep}
+    subsets = {"text_history": first_per_length(trajs, args.history_per_length)} if args.history_per_length else None
     res = evaluate_qa(tlm, trajs, tuple(args.queries), tuple(args.setups), args.batch_size, args.max_new_tokens,
                       progress=not args.no_progress, bf16=not args.fp32, subsets=subsets)
     steps = list(range(1, 125))

@@ -59,6 +59,17 @@ def parse_answer(query: str, reply: str) -> str | None:
     return best
 
 
+def first_per_length(trajectories, n: int) -> list[int]:
+    """Indices of the first ``n`` trajectories of every length, in their order."""
+    seen: dict[int, int] = {}
+    keep = []
+    for i, t in enumerate(trajectories):
+        seen[len(t)] = seen.get(len(t), 0) + 1
+        if seen[len(t)] <= n:
+            keep.append(i)
+    return keep
+
+
 def ask(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], query: str, setup: str,
         batch_size: int = 16, max_new_tokens: int = MAX_NEW_TOKENS, progress: bool = True,
         bf16: bool = False) -> list[str]:

@@ -31,15 +31,14 @@ class GRUCell:
 
     def __init__(self, gru: nn.GRU, layer: int = 0):
         get = lambda name: getattr(gru, f"{name}_l{layer}").detach().cpu().numpy().astype(np.float32)  # noqa: E731
-        self.W_ih, self.W_hh = get("weight_ih"), get("weight_hh")  # (3H, in), (3H, H)
-        self.b_ih, self.b_hh = get("bias_ih"), get("bias_hh")
-        self.H = H = self.W_hh.shape[1]
-        self.W_ih_T = np.ascontiguousarray(self.W_ih.T)  # (in, 3H): row-major GEMM operand
+        W_ih, W_hh, b_ih, b_hh = get("weight_ih"), get("weight_hh"), get("bias_ih"), get("bias_hh")
+        self.H = H = W_hh.shape[1]
+        self.W_ih_T = np.ascontiguousarray(W_ih.T)  # (in, 3H): row-major GEMM operand
+        self._W_hh = np.ascontiguousarray(W_hh)  # (3H, H)
         # b_hr and b_hz add to the input gates, so they ride along with b_ih; b_hn sits inside r * (.)
-        self._b_gi = self.b_ih.copy()
-        self._b_gi[: 2 * H] += self.b_hh[: 2 * H]
-        self._W_hh = np.ascontiguousarray(self.W_hh)
-        self._b_hn = self.b_hh[2 * H:].copy()
+        self._b_gi = b_ih.copy()
+        self._b_gi[: 2 * H] += b_hh[: 2 * H]
+        self._b_hn = b_hh[2 * H:].copy()
         self._gh = np.empty(3 * H, np.float32)
         self._rz = np.empty(2 * H, np.float32)
 
