@@ -6,6 +6,7 @@ import sys
 import numpy as np
 import pytest
 import torch
+from conftest import free_port
 from lm_helpers import tiny_llama
 
 from bitnav.cli.main import main
@@ -80,7 +81,7 @@ def test_qa_report_rejects_a_file_that_is_not_a_result(tmp_path):
 def test_align_under_torchrun_two_processes(parts, tmp_path):
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port",
-                        "29541", "-m", "bitnav", *_align_args(parts, tmp_path / "ddp")], capture_output=True,
+                        free_port(), "-m", "bitnav", *_align_args(parts, tmp_path / "ddp")], capture_output=True,
                        text=True, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
     res = json.loads((tmp_path / "ddp" / "results.json").read_text())

@@ -5,6 +5,7 @@ import sys
 
 import pytest
 import yaml
+from conftest import free_port
 from safetensors.torch import load_file
 
 from bitnav.cli.main import main
@@ -77,7 +78,7 @@ def test_two_processes_match_one_with_the_same_global_batch(groups, tmp_path):
                           "--accum-steps", "2", "--out", str(tmp_path / "one")], capture_output=True, text=True, env=env)
     assert one.returncode == 0, one.stderr[-2000:]
     two = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port",
-                          "29533", "-m", "bitnav", "train", *common, "--config", str(cfg_file),
+                          free_port(), "-m", "bitnav", "train", *common, "--config", str(cfg_file),
                           "--out", str(tmp_path / "two")], capture_output=True, text=True, env=env)
     assert two.returncode == 0, two.stderr[-2000:]
     r1 = json.loads((tmp_path / "one" / "results.json").read_text())
