@@ -12,7 +12,7 @@ from bitnav.bridge.alignment import TrajectoryLM
 from bitnav.bridge.backends import load_language_model
 from bitnav.bridge.projector import TrajectoryProjector
 from bitnav.bridge.prompts import user_text
-from bitnav.evaluation.queries import QUERIES, answers
+from bitnav.queries import QUERIES, answers
 from bitnav.memory import TrajectoryMemory
 from bitnav.models import TrajectoryEncoder
 

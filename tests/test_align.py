@@ -89,7 +89,7 @@ def test_align_under_torchrun_two_processes(parts, tmp_path):
 
 
 def test_shared_prefix_replies_equal_separate_generation(parts):
-    from bitnav.bridge.align_train import AlignConfig, build_model
+    from bitnav.training.align import AlignConfig, build_model
     from bitnav.evaluation.qa import ask, ask_shared_prefix
 
     tlm = build_model(AlignConfig(checkpoint=str(parts / "enc"), lm="hf:" + str(parts / "lm")))

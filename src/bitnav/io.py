@@ -7,7 +7,35 @@ import json
 import os
 import tempfile
 from pathlib import Path
+import stat
 from typing import Any, Iterator
+
+from .errors import InputError
+
+
+def check_output_path(path: str | os.PathLike, what: str = "output") -> Path:
+    """Refuse an output path that cannot take a regular file, before any work starts.
+
+    A directory, a device or other special file, or a symbolic link is refused (writing
+    would replace the link or the node with a regular file); so is a folder that cannot
+    be created or written. Returns the path.
+    """
+    path = Path(path)
+    if str(path).endswith(os.sep) or path.is_dir():
+        raise InputError(f"{path}: {what} is a directory; give a file name")
+    if path.is_symlink():
+        raise InputError(f"{path}: {what} is a symbolic link; give the real file's path")
+    if path.exists() and not stat.S_ISREG(path.stat().st_mode):
+        raise InputError(f"{path}: {what} is a special file (a device, pipe or socket), not a regular file")
+    parent = path.parent
+    probe = parent
+    while not probe.exists():  # the first folder that exists must let us create the rest
+        probe = probe.parent
+    if not probe.is_dir():
+        raise InputError(f"{path}: cannot create a folder inside {probe}, which is a file")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise InputError(f"{path}: folder {probe} is not writable")
+    return path
 
 
 @contextlib.contextmanager

@@ -6,6 +6,7 @@ import numpy as np
 import torch
 
 from ..bridge.alignment import TrajectoryLM
+from ..data.procedural import random_trajectories
 from ..bridge.backends import LanguageModel, qwen3_tokenizer
 from ..bridge.projector import projector_for
 from ..bridge.prompts import chat
@@ -18,7 +19,7 @@ def bench_prompt(lm: LanguageModel, step: int = 124, repeats: int = 3, encoder: 
     encoder = encoder or TrajectoryEncoder(EncoderConfig())
     torch.manual_seed(0)
     tlm = TrajectoryLM(encoder, projector_for(encoder.config, "pooled", lm.hidden_size, lm.name), lm)
-    actions = np.random.default_rng(0).integers(1, 4, size=step)
+    actions = random_trajectories(1, 0, step, step)[0]
     lat = prefill_latency(tlm, actions, "q1", repeats)
     qwen = qwen3_tokenizer()
     qwen.add_special_tokens({"additional_special_tokens": ["<traj>"]})

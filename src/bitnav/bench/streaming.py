@@ -7,6 +7,7 @@ import time
 import numpy as np
 import torch
 
+from ..data.procedural import random_trajectories
 from ..memory import TrajectoryMemory
 from ..models import EncoderConfig, TrajectoryEncoder
 
@@ -64,7 +65,7 @@ def _bench(ts, repeats, seed, bigru, gru) -> dict:
     torch.manual_seed(seed)
     bigru = (bigru or TrajectoryEncoder(EncoderConfig())).eval()
     gru = (gru or TrajectoryEncoder(EncoderConfig(arch="gru"))).eval()
-    actions = np.random.default_rng(seed).integers(1, 4, size=max(ts) + repeats)
+    actions = random_trajectories(1, seed, max(ts) + repeats, max(ts) + repeats)[0]
     stock = bigru.backbone.to_torch_gru().eval()
     out = {"exact_bigru_ms": {}, "reencode_nn_gru_ms": {}, "incremental_gru_ms": {}, "incremental_nn_gru_ms": {}}
     exact, inc = TrajectoryMemory(bigru, "exact"), TrajectoryMemory(gru, "incremental")

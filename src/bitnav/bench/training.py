@@ -20,8 +20,8 @@ from torch import nn
 from ..data.groups import GroupTable
 from ..losses.infonce import multi_positive_infonce
 from ..models import EncoderConfig, TrajectoryEncoder
-from ..training.dataset import FeatureTable
-from ..training.sampler import GroupBatchSampler
+from ..data.feature_table import FeatureTable
+from ..data.sampler import GroupBatchSampler
 from .common import gemm_gflops
 
 

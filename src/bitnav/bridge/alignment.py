@@ -7,7 +7,7 @@ one optimiser step over the projector alone.
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Callable, Sequence
 
 import torch
 
@@ -138,8 +138,13 @@ class TrajectoryLM:
         return {"loss": out.loss.float(), "answer_tokens": int((lab != -100).sum())}
 
     def train_step(self, optimizer: torch.optim.Optimizer, prompts, answers, actions_list=None,
-                   encoder_inputs=None, images=None, autocast_bf16: bool = False, grad_clip: float = 1.0) -> float:
-        """One optimiser step. The optimiser must hold projector parameters only."""
+                   encoder_inputs=None, images=None, autocast_bf16: bool = False, grad_clip: float = 1.0,
+                   before_step: Callable | None = None) -> float:
+        """One optimiser step. The optimiser must hold projector parameters only.
+
+        ``before_step(parameters)`` runs between backward and the update: the hook where
+        data-parallel training averages gradients over ranks.
+        """
         own = {id(p) for p in self.projector.parameters()}
         if any(id(p) not in own for g in optimizer.param_groups for p in g["params"]):
             raise ValueError("the optimiser holds parameters outside the projector; only the projector trains")
@@ -148,9 +153,12 @@ class TrajectoryLM:
         e = self.trajectory_vectors(actions_list, encoder_inputs)
         loss = self.loss(prompts, answers, e, images, autocast_bf16)["loss"]
         loss.backward()
+        if before_step is not None:
+            before_step(list(self.projector.parameters()))
         if grad_clip:
             torch.nn.utils.clip_grad_norm_(self.projector.parameters(), grad_clip)
-        optimizer.step()
+        if torch.isfinite(loss):
+            optimizer.step()  # a non-finite loss stops the run before these weights are kept
         return float(loss.detach())
 
     # ---------------------------------------------------------------- inference

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from ..models.config import ARCHS, EncoderConfig
 from ..training.config import TrainConfig, load_yaml
-from .common import positive_int
+from .common import add_vlnce_arg, positive_int
 
 
 def register(sub) -> None:
@@ -16,7 +16,14 @@ def register(sub) -> None:
                     "feature_recall.png (Fig. 5). Finished cells are kept, so an interrupted grid resumes. "
                     "Default budget (fits 2 CPU cores, about 1 minute a cell): 300 steps of 6 groups, "
                     "validation on the first 300 groups.")
+    p.add_argument("--grid", choices=("arch", "recipe"), default="arch",
+                   help="arch: feature set x architecture (default); recipe: random or hard-negative batches x "
+                        "augmented groups or groups with real follower executions (needs --exec-data), scored "
+                        "within-group and on the cross-source benchmark, for one --archs architecture")
     p.add_argument("--data", required=True, help="training group file")
+    p.add_argument("--exec-data", help="recipe grid: group file built with `bitnav data build --executions`")
+    p.add_argument("--hard-ratio", type=float, default=0.5, help="recipe grid: share of hard batches (default 0.5)")
+    add_vlnce_arg(p)
     p.add_argument("--val", required=True, help="validation group file")
     p.add_argument("--out", default="runs/ablate", help="ablation folder (default runs/ablate)")
     p.add_argument("--features", nargs="+", default=["2d", "3d", "5d", "7d"], choices=["2d", "3d", "5d", "7d"])
@@ -30,7 +37,7 @@ def register(sub) -> None:
 
 
 def cmd_ablate(args) -> dict:
-    from ..evaluation.ablation import markdown_table, run_grid
+    from ..training.ablation import markdown_table, run_grid
 
     d = load_yaml(args.config) if args.config else {}
     enc = EncoderConfig.from_dict({**EncoderConfig().to_dict(), **(d.pop("encoder", {}) or {})})
@@ -40,8 +47,31 @@ def cmd_ablate(args) -> dict:
              progress=not args.no_progress)
     if args.threads:
         d["threads"] = args.threads
+    if args.grid == "recipe":
+        return _recipe_grid(args, d, enc)
     base = TrainConfig(**{**d, "encoder": enc})
     result = run_grid(base, args.out, tuple(args.features), tuple(args.archs))
     print(markdown_table(result["cells"]))
     print(f"wrote {args.out}/ablation.json, ablation.md, arch_loss.png, feature_recall.png")
+    return result
+
+
+def _recipe_grid(args, d: dict, enc: EncoderConfig) -> dict:
+    from dataclasses import replace
+
+    from ..errors import InputError
+    from ..evaluation.cross_source import DEFAULT_POLICIES, real_executions
+    from ..training.recipes import recipe_cells, recipes_table, run_recipe_grid
+
+    if not args.exec_data:
+        raise InputError("--grid recipe needs --exec-data (groups built with `bitnav data build --executions`)")
+    if len(args.archs) != 1:
+        raise InputError("--grid recipe trains one architecture: give exactly one --archs")
+    if not 0 < args.hard_ratio <= 1:
+        raise InputError(f"--hard-ratio must lie in (0, 1], got {args.hard_ratio}")
+    base = TrainConfig(**{**d, "encoder": replace(enc, arch=args.archs[0]), "val_max_groups": None})
+    execs = real_executions(args.vlnce, "val_unseen", DEFAULT_POLICIES)
+    result = run_recipe_grid(base, recipe_cells(args.data, args.exec_data, args.hard_ratio), args.out, execs)
+    print(recipes_table(result))
+    print(f"wrote {args.out}/recipes.json, recipes.md, recipes.png")
     return result

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from ..bridge.projector import PROJECTOR_INPUTS
 from ..errors import InputError
-from ..evaluation.queries import QUERIES
+from ..queries import QUERIES
 from ..training.config import load_yaml
 from .common import positive_int, print_table, stored_config
 
@@ -26,7 +26,9 @@ def register(sub) -> None:
     p.add_argument("--queries", nargs="+", choices=list(QUERIES), help="queries to train on (default: all)")
     p.add_argument("--train-groups", help="R2R group file whose trajectories join the pool")
     p.add_argument("--config", metavar="YAML", help="options from a YAML file (AlignConfig fields)")
-    p.add_argument("--resume", metavar="RUN_DIR", help="continue from the latest checkpoint (--steps may change)")
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue from the latest checkpoint (--steps, --val-every "
+                                                       "and --threads may change)")
+    p.add_argument("--force", action="store_true", help="clear --out if it holds another run")
     p.add_argument("--steps", type=positive_int)
     p.add_argument("--batch-size", type=positive_int)
     p.add_argument("--lr", type=float)
@@ -43,7 +45,7 @@ def register(sub) -> None:
 
 
 def cmd_align(args) -> dict:
-    from ..bridge.align_train import AlignConfig, align
+    from ..training.align import RESUMABLE, AlignConfig, align
 
     given = {k: getattr(args, k) for k in _FLAGS if getattr(args, k) is not None}
     if args.fp32:
@@ -51,8 +53,8 @@ def cmd_align(args) -> dict:
     if args.no_progress:
         given["progress"] = False
     if args.resume:
-        d = stored_config(args.resume, "align", given, {"steps", "threads", "progress"},
-                          bool(args.checkpoint or args.lm or args.config))
+        d = stored_config(args.resume, "align", given, RESUMABLE,
+                          bool(args.checkpoint or args.lm or args.config or args.force))
         cfg, resume = AlignConfig.from_dict(d), True
     else:
         d = load_yaml(args.config) if args.config else {}
@@ -65,7 +67,7 @@ def cmd_align(args) -> dict:
         if not d.get("checkpoint"):
             raise InputError("--checkpoint is required (the trained encoder)")
         cfg, resume = AlignConfig.from_dict(d), False
-    summary = align(cfg, resume=resume)
+    summary = align(cfg, resume=resume, force=args.force)
     best = summary.get("best") or {}
     print_table([("run", summary["run"]), ("steps", summary["global_step"]),
                  ("train seconds", summary["train_seconds"]),

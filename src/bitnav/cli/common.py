@@ -6,6 +6,8 @@ import argparse
 import json
 import sys
 
+from ..io import check_output_path as check_writable  # noqa: F401  (the CLI's name for it)
+
 
 def print_json(obj) -> None:
     json.dump(obj, sys.stdout, indent=2)

@@ -7,7 +7,7 @@ import time
 
 from ..data.augment import AugmentConfig
 from ..data.check import check_follower
-from ..data.follower import POLICIES, FollowerConfig
+from ..data.follower import POLICIES, TRAIN_EXECUTIONS, FollowerConfig
 from ..data.groups import build_groups, manifest_header, read_groups, write_groups
 from ..data.plot import plot_group
 from ..data.procedural import ProceduralConfig, evaluation_trajectories, r2r_like_sources
@@ -41,6 +41,14 @@ def register(sub) -> None:
                    help="absolute variant length cap (default %(default)s)")
     b.add_argument("--free-end-heading", action="store_true",
                    help="do not re-aim variants to the source's final heading")
+    b.add_argument("--executions", nargs="*", metavar="POLICY", default=None,
+                   help="add each path's real executions by these follower settings to its group "
+                        "(POLICY[-DEGREES][-wrRADIUS], e.g. threshold-10 greedy-wr0.75; with no names: "
+                        f"{' '.join(TRAIN_EXECUTIONS)}); distinct ones only, the rest of the group augmented")
+    b.add_argument("--max-executions", type=positive_int, default=6,
+                   help="at most this many real executions per group (default %(default)s)")
+    b.add_argument("--max-execution-ratio", type=float, default=1.3,
+                   help="drop executions longer than this times the source (default %(default)s)")
     b.add_argument("--json", action="store_true", help="print the manifest as JSON")
     b.set_defaults(func=cmd_build)
 
@@ -98,7 +106,12 @@ def cmd_build(args) -> dict:
         header = manifest_header(None, "procedural", args.seed, aug, follower,
                                  {"procedural": ProceduralConfig().to_dict(), "paths": args.procedural})
     else:
-        sources, used, inputs = vlnce_sources(args.vlnce, args.split, args.source, follower)
+        executions = () if args.executions is None else (tuple(args.executions) or TRAIN_EXECUTIONS)
+        sources, used, inputs = vlnce_sources(args.vlnce, args.split, args.source, follower, executions=executions,
+                                              max_executions=args.max_executions,
+                                              max_execution_ratio=args.max_execution_ratio)
+        inputs = {**inputs, "executions": list(executions), "max_executions": args.max_executions,
+                  "max_execution_ratio": args.max_execution_ratio}
         header = manifest_header(args.split, used, args.seed, aug, follower if used == "reference" else None, inputs)
     table, stats = build_groups(sources, aug, seed=args.seed)
     manifest = write_groups(args.out, table, {**header, "counts": stats,
@@ -110,6 +123,7 @@ def cmd_build(args) -> dict:
         print_table([
             ("output", args.out), ("source", header["source"]), ("groups", stats["groups"]),
             ("trajectories", stats["trajectories"]), ("dropped sources", stats["dropped_sources"]),
+            *((f"members: {k}", v) for k, v in stats["members_by_origin"].items()),
             ("source length", f"{s['mean_length']:.1f} +- {s['std_length']:.1f}"),
             ("variant length", f"{v['mean_length']:.1f} +- {v['std_length']:.1f}"),
             ("source forward share", s["action_share"]["forward"]),

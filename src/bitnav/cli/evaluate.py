@@ -8,7 +8,8 @@ from ..data.groups import load_manifest, read_groups
 from ..data.trajectories import read_trajectories
 from ..io import atomic_path, write_json
 from ..models.encoder import TrajectoryEncoder, resolve_checkpoint
-from .common import positive_int
+from ..data.follower import CROSS_SOURCE_POLICIES
+from .common import add_vlnce_arg, check_writable, positive_int
 
 
 def register(sub) -> None:
@@ -27,6 +28,23 @@ def register(sub) -> None:
     r.add_argument("--groups-per-batch", type=positive_int, default=6, help="batch shape of the test loss")
     r.add_argument("--max-groups", type=positive_int, default=None, help="evaluate the first N groups only")
     r.set_defaults(func=cmd_retrieval)
+
+    x = esub.add_parser("cross-source", help="real follower executions against the official actions",
+                        description="Queries: each path's execution by the waypoint follower under one "
+                                    "setting (one query set per --policies name); gallery: the official gt "
+                                    "actions of every path of the split. Reports top-1, top-5, mean rank and "
+                                    "MAP for z, hidden and pooled of each checkpoint, beside nearest "
+                                    "neighbours on the dead-reckoned end pose and on the arc-length "
+                                    "resampled path, on the same queries.")
+    add_vlnce_arg(x)
+    x.add_argument("--checkpoint", nargs="+", required=True, help="one or more encoder folders")
+    x.add_argument("--split", default="val_unseen", help="a split with gt actions (default val_unseen)")
+    x.add_argument("--policies", nargs="+", default=list(CROSS_SOURCE_POLICIES), metavar="POLICY",
+                   help="follower settings, POLICY[-DEGREES][-wrRADIUS] (default: %(default)s; "
+                        "threshold-15 and greedy-wr0.4 are in no training group)")
+    x.add_argument("--outputs", nargs="+", default=["z", "hidden", "pooled"], choices=("z", "hidden", "pooled"))
+    x.add_argument("--json", metavar="OUT.json", help="write the results here")
+    x.set_defaults(func=cmd_cross_source)
 
     pr = esub.add_parser("probe", help="linear probes for Q1/Q2 on z and on the pooled vector",
                          description="Logistic regression fitted on held-out random trajectories reads "
@@ -89,6 +107,39 @@ def cmd_retrieval(args) -> dict:
     if args.json:
         write_json(args.json, result)
     return result
+
+
+def cmd_cross_source(args) -> dict:
+    from ..evaluation.cross_source import cross_source_benchmark, real_executions
+
+    if args.json:
+        check_writable(args.json)
+    encoders = {}
+    for ck in args.checkpoint:
+        name = resolve_checkpoint(ck).name if resolve_checkpoint(ck).name != "best" else resolve_checkpoint(ck).parent.name
+        encoders[name if name not in encoders else ck] = TrajectoryEncoder.from_pretrained(ck)
+    execs = real_executions(args.vlnce, args.split, args.policies)
+    res = cross_source_benchmark(encoders, execs, args.outputs)
+    result = {"split": args.split, "checkpoints": {n: str(resolve_checkpoint(c)) for n, c in zip(encoders, args.checkpoint)},
+              **res}
+    print(cross_source_table(res))
+    if args.json:
+        write_json(args.json, result)
+    return result
+
+
+def cross_source_table(res: dict) -> str:
+    """Top-1 / top-5 / mean rank of every method, a row per method, a column block per policy."""
+    lines = [f"cross-source retrieval over {res['paths']} paths (query: follower execution; gallery: gt)"]
+    for policy, row in res["policies"].items():
+        ex = row["execution"]
+        lines.append(f"  {policy}  (end diff {ex['median_end_diff_m']:.3f} m median, identical to gt "
+                     f"{ex['identical_to_gt']:.3f})")
+        lines.append(f"    {'method':<28}{'top-1':>8}{'top-5':>8}{'mean rank':>11}{'MAP':>8}")
+        for k, m in row.items():
+            if k != "execution":
+                lines.append(f"    {k:<28}{m['top1']:>8.4f}{m['top5']:>8.4f}{m['mean_rank']:>11.2f}{m['map']:>8.4f}")
+    return "\n".join(lines)
 
 
 def cmd_probe(args) -> dict:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..bridge.prompts import SETUPS
-from ..evaluation.queries import QUERIES
+from ..queries import QUERIES
 from ..io import write_json
 from .common import positive_int
 
@@ -62,7 +62,7 @@ def cmd_qa_report(args) -> dict:
 
 
 def cmd_qa(args) -> dict:
-    from ..bridge.align_train import AlignConfig, build_model
+    from ..training.align import AlignConfig, build_model
     from ..bridge.alignment import TrajectoryLM
     from ..bridge.backends import qwen3_tokenizer
     from ..bridge.projector import TrajectoryProjector

@@ -13,7 +13,7 @@ from .common import positive_int, print_table, stored_config
 # flag name -> TrainConfig field, for the options that have their own flag
 _FLAGS = ("epochs", "lr", "weight_decay", "optimizer", "schedule", "warmup_steps", "groups_per_batch",
           "accum_steps", "tau", "seed", "threads", "max_steps", "length_buckets", "checkpoint_every",
-          "val_max_groups")
+          "val_max_groups", "hard_negative_ratio", "init_from")
 
 
 def register(sub) -> None:
@@ -32,6 +32,7 @@ def register(sub) -> None:
     p.add_argument("--config", metavar="YAML", help="options from a YAML file (TrainConfig fields)")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run from its latest checkpoint; "
                                                        "only --epochs, --max-steps and --threads may change")
+    p.add_argument("--force", action="store_true", help="clear --out if it holds another run")
     p.add_argument("--epochs", type=positive_int)
     p.add_argument("--lr", type=float)
     p.add_argument("--weight-decay", type=float)
@@ -47,6 +48,9 @@ def register(sub) -> None:
     p.add_argument("--length-buckets", type=positive_int, help="batch groups of similar length (default 1: off)")
     p.add_argument("--checkpoint-every", type=positive_int)
     p.add_argument("--val-max-groups", type=positive_int, help="validate on the first N groups only")
+    p.add_argument("--hard-negative-ratio", type=float, metavar="R",
+                   help="share of batches built around the nearest end poses (default 0: all random)")
+    p.add_argument("--init-from", metavar="ENCODER", help="start from this encoder's weights (same architecture)")
     p.add_argument("--bf16", action="store_true", default=None, help="bfloat16 autocast in the forward pass")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_train)
@@ -59,8 +63,10 @@ def config_from_args(args) -> tuple[TrainConfig, bool]:
     if args.no_progress:
         given["progress"] = False
     if args.resume:
-        d = stored_config(args.resume, "train", given, {"epochs", "max_steps", "threads", "progress"},
-                          bool(args.data or args.val or args.features or args.arch or args.config))
+        from ..training.loop import RESUMABLE
+
+        d = stored_config(args.resume, "train", given, RESUMABLE,
+                          bool(args.data or args.val or args.features or args.arch or args.config or args.force))
         return TrainConfig.from_dict(d), True
     d: dict = {}
     if args.config:
@@ -87,7 +93,7 @@ def cmd_train(args) -> dict:
     from ..training.loop import train
 
     cfg, resume = config_from_args(args)
-    summary = train(cfg, resume=resume)
+    summary = train(cfg, resume=resume, force=args.force)
     best = summary.get("best") or {}
     rows = [("run", summary["run"]), ("steps", summary["global_step"]), ("epochs", summary["epochs_done"]),
             ("train seconds", summary["train_seconds"])]

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from typing import Sequence
 
 import numpy as np
 
@@ -201,11 +202,14 @@ def length_cap(n: int, cfg: AugmentConfig) -> int:
     return max(n, min(relative, cfg.max_length))
 
 
-def augment_group(source, cfg: AugmentConfig, rng: np.random.Generator) -> list[tuple[list[int], list[str]]]:
-    """Build one group: the source first, then ``cfg.variants - 1`` distinct variants.
+def augment_group(source, cfg: AugmentConfig, rng: np.random.Generator,
+                  extra: Sequence[tuple[list[int], list[str]]] = ()) -> list[tuple[list[int], list[str]]]:
+    """Build one group: the source first, then ``extra``, then distinct variants up to ``cfg.variants``.
 
     Args:
         source: the source trajectory's actions.
+        extra: members given from outside (real executions of the same path) as
+            ``(actions, labels)``; kept as they are, and no variant repeats them.
     Returns:
         list of ``(actions, operators applied)``; shorter than ``cfg.variants`` only if
         ``cfg.max_tries`` candidates did not yield enough distinct variants.
@@ -214,6 +218,10 @@ def augment_group(source, cfg: AugmentConfig, rng: np.random.Generator) -> list[
     steps, end_k, has_stop = decompose(source)
     cap = length_cap(len(source), cfg)
     group, seen = [(source, [])], {tuple(source)}
+    for acts, labels in extra:
+        if tuple(acts) not in seen and len(group) < cfg.variants:
+            seen.add(tuple(acts))
+            group.append((list(acts), list(labels)))
     for _ in range(cfg.max_tries):
         if len(group) >= cfg.variants:
             break

@@ -6,10 +6,9 @@ import os
 
 import numpy as np
 
-from ..features.actions import FORWARD, TURN_LEFT, TURN_RIGHT, Kinematics
-from ..features.motion import integrate_actions
-from .follower import FollowerConfig, follow_waypoints
-from .vlnce import Episode, group_by_path, habitat_to_planar, heading_from_quaternion, load_episodes, load_ground_truth
+from ..features.actions import FORWARD, TURN_LEFT, TURN_RIGHT
+from .follower import FollowerConfig, end_position_uv, follow_episode
+from .vlnce import group_by_path, habitat_to_planar, load_episodes, load_ground_truth
 
 
 def edit_distance(a, b) -> int:
@@ -22,20 +21,6 @@ def edit_distance(a, b) -> int:
             cur[j] = min(prev[j] + 1, cur[j - 1] + 1, prev[j - 1] + (x != y))
         prev = cur
     return prev[-1]
-
-
-def follow_episode(ep: Episode, cfg: FollowerConfig = FollowerConfig()) -> np.ndarray:
-    """Follower actions for one episode's reference path."""
-    return follow_waypoints(habitat_to_planar(ep.start_position), heading_from_quaternion(ep.start_rotation),
-                            habitat_to_planar(ep.reference_path), cfg)
-
-
-def end_position_uv(ep: Episode, actions, kin: Kinematics = Kinematics()) -> np.ndarray:
-    """World planar end position of ideal actions started from the episode's start pose."""
-    c = integrate_actions(actions, kin).c[-1]
-    th0 = heading_from_quaternion(ep.start_rotation)
-    rot = np.array([[np.cos(th0), -np.sin(th0)], [np.sin(th0), np.cos(th0)]])
-    return habitat_to_planar(ep.start_position) + rot @ c
 
 
 def check_follower(root: str | os.PathLike | None, split: str = "val_unseen",

@@ -28,8 +28,18 @@ import numpy as np
 
 from ..errors import InputError
 from ..features.actions import FORWARD, STOP, TURN_LEFT, TURN_RIGHT, Kinematics
+from ..features.motion import integrate_actions
+from .vlnce import Episode, habitat_to_planar, heading_from_quaternion
 
 POLICIES = ("greedy", "threshold")
+
+# Follower settings whose executions join the training groups as real positives
+# (docs/encoder.md, "Real executions"), and the query sets of `bitnav eval cross-source`.
+# `threshold-15` and `greedy-wr0.4` are in no training group: held-out policies.
+TRAIN_EXECUTIONS = ("threshold-5", "threshold-10", "threshold-20", "greedy-wr0.25", "greedy-wr0.75",
+                    "greedy-wr1.0")
+CROSS_SOURCE_POLICIES = ("greedy", "threshold-10", "threshold-20", "greedy-wr1.0", "threshold-15",
+                         "greedy-wr0.4")
 
 
 @dataclass(frozen=True)
@@ -117,3 +127,70 @@ def follow_waypoints(start_uv, start_theta: float, waypoints_uv,
             v += d * math.sin(theta)
     actions.append(STOP)
     return np.asarray(actions, dtype=np.int8)
+
+
+def parse_policy(spec: str, base: "FollowerConfig | None" = None) -> FollowerConfig:
+    """A follower setting from its short name: ``POLICY[-DEGREES][-wrRADIUS]``.
+
+    ``greedy``, ``threshold-10`` (turn threshold 10 degrees), ``greedy-wr1.0`` (waypoint
+    radius 1.0 m), ``threshold-20-wr0.75``. Other fields come from ``base`` (the defaults).
+    """
+    base = base or FollowerConfig()
+    parts = str(spec).strip().split("-")
+    if not parts or parts[0] not in POLICIES:
+        raise InputError(f"unknown follower policy {spec!r} (expected greedy or threshold, then optional "
+                         "-DEGREES and -wrRADIUS, e.g. threshold-10-wr0.75)")
+    fields = {"policy": parts[0]}
+    try:
+        for p in parts[1:]:
+            if p.startswith("wr"):
+                fields["waypoint_radius"] = float(p[2:])
+            elif parts[0] == "threshold" and "turn_threshold_deg" not in fields:
+                fields["turn_threshold_deg"] = float(p)
+            else:
+                raise ValueError(p)
+    except ValueError:
+        raise InputError(f"unknown follower policy {spec!r} (expected greedy or threshold, then optional "
+                         "-DEGREES and -wrRADIUS, e.g. threshold-10-wr0.75)") from None
+    for k in ("waypoint_radius", "turn_threshold_deg"):
+        if k in fields and not (math.isfinite(fields[k]) and fields[k] > 0):
+            raise InputError(f"follower policy {spec!r}: {k} must be a positive number")
+    return FollowerConfig(**{**base.to_dict(), **fields})
+
+
+def follow_episode(ep: Episode, cfg: FollowerConfig = FollowerConfig()) -> np.ndarray:
+    """Follower actions for one episode's reference path."""
+    return follow_waypoints(habitat_to_planar(ep.start_position), heading_from_quaternion(ep.start_rotation),
+                            habitat_to_planar(ep.reference_path), cfg)
+
+
+def follower_executions(ep: Episode, specs, reference: np.ndarray, max_length_ratio: float = 1.3,
+                        max_count: int | None = None) -> list[tuple[str, np.ndarray]]:
+    """Distinct executions of one path by several follower settings.
+
+    Args:
+        specs: policy names (:func:`parse_policy`).
+        reference: the path's source actions; executions equal to it, or longer than
+            ``max_length_ratio`` times it (a follower that looped), are left out.
+    Returns:
+        ``[(spec, actions)]`` in ``specs`` order, at most ``max_count``.
+    """
+    seen, out = {tuple(int(a) for a in reference)}, []
+    for spec in specs:
+        if max_count is not None and len(out) >= max_count:
+            break
+        acts = follow_episode(ep, parse_policy(spec))
+        key = tuple(int(a) for a in acts)
+        if key in seen or len(acts) > max_length_ratio * len(reference):
+            continue
+        seen.add(key)
+        out.append((spec, acts))
+    return out
+
+
+def end_position_uv(ep: Episode, actions, kin: Kinematics = Kinematics()) -> np.ndarray:
+    """World planar end position of ideal actions started from the episode's start pose."""
+    c = integrate_actions(actions, kin).c[-1]
+    th0 = heading_from_quaternion(ep.start_rotation)
+    rot = np.array([[np.cos(th0), -np.sin(th0)], [np.sin(th0), np.cos(th0)]])
+    return habitat_to_planar(ep.start_position) + rot @ c

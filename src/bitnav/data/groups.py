@@ -20,7 +20,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm.auto import tqdm
 
-from .. import __version__
+from .._version import __version__
 from ..errors import InputError
 from ..features.actions import ACTION_NAMES
 from ..io import atomic_path, write_json
@@ -64,6 +64,7 @@ class SourcePath:
     source_id: str
     actions: np.ndarray
     scene_id: str = ""
+    executions: list[tuple[str, np.ndarray]] = field(default_factory=list)  # (follower setting, actions)
 
 
 def action_mix(actions: Iterable[np.ndarray]) -> dict:
@@ -82,6 +83,13 @@ def action_mix(actions: Iterable[np.ndarray]) -> dict:
     }
 
 
+def members_by_origin(variant, operators) -> dict:
+    """How many group members are sources, real follower executions and augmentations."""
+    follower = sum(op.startswith("follower:") for op in operators)
+    source = int((np.asarray(variant) == 0).sum())
+    return {"source": source, "follower": int(follower), "augmented": int(len(operators) - source - follower)}
+
+
 def content_hash(table: GroupTable) -> str:
     """SHA-256 over (group_id, variant, actions) of every row, in order."""
     h = hashlib.sha256()
@@ -95,7 +103,9 @@ def build_groups(sources: Sequence[SourcePath], cfg: AugmentConfig = AugmentConf
                  progress: bool = True) -> tuple[GroupTable, dict]:
     """Augment every source path into a group of ``cfg.variants`` trajectories.
 
-    Each group draws from its own generator, seeded by (seed, group index), so a group's
+    A group is the source (variant 0), then the source's real executions by other follower
+    settings (``SourcePath.executions``, operators ``follower:<setting>``), then
+    endpoint-preserving variants of the source until it holds ``cfg.variants``. Each group draws from its own generator, seeded by (seed, group index), so a group's
     variants do not depend on the other groups. Groups that cannot be filled (too short a
     source) are dropped and counted.
 
@@ -105,7 +115,8 @@ def build_groups(sources: Sequence[SourcePath], cfg: AugmentConfig = AugmentConf
     gid, var, acts, src, scene, ops = [], [], [], [], [], []
     dropped = []
     for i, sp in enumerate(tqdm(sources, desc="groups", unit="group", disable=not progress)):
-        group = augment_group(sp.actions, cfg, np.random.default_rng([seed, i]))
+        real = [([int(a) for a in acts], [f"follower:{spec}"]) for spec, acts in sp.executions][:cfg.variants - 1]
+        group = augment_group(sp.actions, cfg, np.random.default_rng([seed, i]), extra=real)
         if len(group) < cfg.variants:
             dropped.append(sp.source_id)
             continue
@@ -124,6 +135,7 @@ def build_groups(sources: Sequence[SourcePath], cfg: AugmentConfig = AugmentConf
         "groups": int(table.group_id.max() + 1),
         "trajectories": len(table),
         "variants_per_group": cfg.variants,
+        "members_by_origin": members_by_origin(table.variant, table.operators),
         "dropped_sources": len(dropped),
         "dropped_source_ids": dropped[:50],
         "sources": action_mix(a for a, v in zip(table.actions, table.variant) if v == 0),

@@ -8,12 +8,13 @@ the waypoint follower through them, so the actions come out with R2R-like length
 :func:`evaluation_trajectories` is the protocol of Sec. IV-C: for every length from 20 to
 124, 10 trajectories whose steps are drawn independently from forward, turn-left and
 turn-right, with equal probability by default (``probs``), with a fixed seed. They carry
-no STOP.
+no STOP. :func:`random_trajectories` draws such paths with random lengths.
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from typing import Sequence
 
 import numpy as np
 
@@ -21,6 +22,8 @@ from ..errors import InputError
 from ..features.actions import FORWARD, TURN_LEFT, TURN_RIGHT
 from .follower import FollowerConfig, follow_waypoints
 from .groups import SourcePath
+
+ALPHABET = np.array([FORWARD, TURN_LEFT, TURN_RIGHT], dtype=np.int8)
 
 
 @dataclass(frozen=True)
@@ -56,6 +59,35 @@ def r2r_like_sources(n: int, seed: int = 0, cfg: ProceduralConfig = ProceduralCo
     return out
 
 
+def _action_probs(probs) -> np.ndarray | None:
+    if probs is None:
+        return None
+    p = np.asarray(probs, dtype=np.float64)
+    if p.shape != (3,) or not np.isfinite(p).all() or (p < 0).any() or p.sum() <= 0:
+        raise InputError(f"probs must be three non-negative numbers (forward, left, right), got {list(probs)}")
+    return p / p.sum()
+
+
+def random_trajectories(n: int, seed: int | Sequence[int], min_length: int = 20, max_length: int = 124,
+                        probs=None) -> list[np.ndarray]:
+    """The one generator of random paths: ``n`` trajectories of independent steps.
+
+    Lengths are drawn uniformly from [min_length, max_length] (a single draw-free length
+    when the two are equal), each step from forward, turn-left, turn-right with ``probs``
+    (uniform by default). No STOP. Used by the probes, the alignment pool, the QA token
+    counts and the benchmarks.
+
+    Returns:
+        list of int8 action arrays.
+    """
+    if n < 0 or not 1 <= min_length <= max_length:
+        raise InputError(f"need n >= 0 and 1 <= min_length <= max_length, got {n}, {min_length}, {max_length}")
+    rng = np.random.default_rng(seed)
+    p = _action_probs(probs)
+    lengths = [min_length] * n if min_length == max_length else rng.integers(min_length, max_length + 1, size=n)
+    return [rng.choice(ALPHABET, size=int(L), p=p) for L in lengths]
+
+
 def evaluation_trajectories(min_length: int = 20, max_length: int = 124, per_length: int = 10,
                             seed: int = 0, probs=(1 / 3, 1 / 3, 1 / 3)) -> list[np.ndarray]:
     """The Sec. IV-C evaluation set: ``per_length`` random trajectories of each length.
@@ -65,12 +97,9 @@ def evaluation_trajectories(min_length: int = 20, max_length: int = 124, per_len
     Returns:
         list of int8 action arrays, ordered by length, (max-min+1)*per_length of them.
     """
-    p = np.asarray(probs, dtype=np.float64)
-    if p.shape != (3,) or (p < 0).any() or p.sum() <= 0:
-        raise InputError(f"probs must be three non-negative numbers (forward, left, right), got {list(probs)}")
+    p = _action_probs(probs)
     if not 1 <= min_length <= max_length:
         raise InputError(f"need 1 <= min_length <= max_length, got {min_length}, {max_length}")
     rng = np.random.default_rng(seed)
-    alphabet = np.array([FORWARD, TURN_LEFT, TURN_RIGHT], dtype=np.int8)
-    return [rng.choice(alphabet, size=length, p=p / p.sum())
+    return [rng.choice(ALPHABET, size=length, p=p)
             for length in range(min_length, max_length + 1) for _ in range(per_length)]

@@ -7,7 +7,7 @@ import torch
 
 from ..data.groups import GroupTable
 from ..errors import InputError
-from ..features.motion import integrate_actions
+from ..features.motion import end_pose
 from ..losses.infonce import multi_positive_infonce
 from ..models.encoder import TrajectoryEncoder
 from .retrieval import retrieval_metrics
@@ -44,11 +44,7 @@ def evaluate_encoder(model: TrajectoryEncoder, table: GroupTable, tau: float = 0
 
 def end_pose_features(table: GroupTable) -> np.ndarray:
     """Dead-reckoned end pose (c_x, c_y, sin theta, cos theta) of every trajectory (N, 4)."""
-    out = np.empty((len(table), 4), dtype=np.float32)
-    for i, a in enumerate(table.actions):
-        s = integrate_actions(a)
-        out[i] = [s.c[-1, 0], s.c[-1, 1], np.sin(s.theta[-1]), np.cos(s.theta[-1])]
-    return out
+    return end_pose(table.actions)
 
 
 def end_pose_baseline(table: GroupTable, ks=(1, 5, 9)) -> dict:

@@ -11,16 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..data.procedural import evaluation_trajectories
+from ..data.procedural import evaluation_trajectories, random_trajectories
 from ..models.encoder import TrajectoryEncoder
-from .queries import answers
-
-
-def random_trajectories(n: int, seed: int, min_length: int = 20, max_length: int = 124) -> list[np.ndarray]:
-    """``n`` trajectories with uniformly drawn lengths and actions (forward/left/right)."""
-    rng = np.random.default_rng(seed)
-    lengths = rng.integers(min_length, max_length + 1, size=n)
-    return [rng.choice(np.array([1, 2, 3], dtype=np.int8), size=int(L)) for L in lengths]
+from ..queries import answers
 
 
 def linear_probe(model: TrajectoryEncoder, queries=("q1", "q2"), outputs=("z", "pooled"),

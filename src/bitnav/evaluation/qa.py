@@ -23,7 +23,8 @@ from tqdm.auto import tqdm
 
 from ..bridge.alignment import TrajectoryLM
 from ..bridge.prompts import SETUPS, user_text
-from .queries import answers, get_query
+from ..data.procedural import random_trajectories
+from ..queries import answers, get_query
 
 log = logging.getLogger(__name__)
 BINS = ((15, 35), (35, 55), (55, 75), (75, 100), (100, 125))
@@ -172,8 +173,7 @@ def token_counts(tokenizer, format_prompt, query: str, steps: Sequence[int], see
 
     ``format_prompt`` chat-formats a user turn for the tokenizer in question.
     """
-    rng = np.random.default_rng(seed)
-    acts = rng.integers(1, 4, size=max(steps))
+    acts = random_trajectories(1, seed, max(steps), max(steps))[0]
     q = get_query(query)
     out = {}
     for setup in SETUPS:

@@ -190,3 +190,30 @@ def motion_features_from_poses(poses, actions=None, feature_set: str = "7d",
     state = Integrated(c=c[1:], theta=theta[1:], d_theta=d_theta, f_fwd=f_fwd, f_turn=f_turn,
                        delta_x=(step * heading).sum(axis=1))
     return _stack(state, feature_set, dtype)
+
+
+def end_pose(actions_list: Sequence, kin: Kinematics = Kinematics()) -> np.ndarray:
+    """Dead-reckoned end pose (c_x, c_y, sin theta, cos theta) of each trajectory, (N, 4) float32."""
+    feats, offsets = motion_features_ragged(actions_list, "7d", kin, dtype=np.float64)
+    return feats[offsets[1:] - 1, :4].astype(np.float32)  # the last step's c, sin, cos
+
+
+def resampled_path(actions_list: Sequence, points: int = 32, kin: Kinematics = Kinematics()) -> np.ndarray:
+    """Each trajectory's positions at ``points`` equal fractions of its arc length, (N, 2 * points).
+
+    A geometry-only description of the whole path (not just its end) for nearest-neighbour
+    baselines; a path that never moves is its start repeated.
+    """
+    feats, offsets = motion_features_ragged(actions_list, "7d", kin, dtype=np.float64)
+    out = np.empty((len(offsets) - 1, 2 * points), dtype=np.float32)
+    frac = np.linspace(0.0, 1.0, points)
+    for i in range(len(offsets) - 1):
+        c = np.vstack([np.zeros((1, 2)), feats[offsets[i]:offsets[i + 1], :2]])  # (T+1, 2) from the start
+        s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(c, axis=0), axis=1))])  # arc length
+        if s[-1] == 0:
+            out[i] = 0.0
+            continue
+        keep = np.concatenate([[True], np.diff(s) > 0])  # turns add no arc length
+        at = frac * s[-1]
+        out[i] = np.column_stack([np.interp(at, s[keep], c[keep, 0]), np.interp(at, s[keep], c[keep, 1])]).ravel()
+    return out

@@ -14,7 +14,7 @@ import torch.nn.functional as F
 from safetensors.torch import load_file, save_file
 from torch import nn
 
-from .. import __version__
+from .._version import __version__
 from ..errors import InputError
 from ..features.actions import Kinematics
 from ..features.motion import motion_features_ragged

@@ -33,6 +33,8 @@ class TrainConfig:
     seed: int = 0
     bf16: bool = False  # bfloat16 autocast for the encoder's forward pass
     length_buckets: int = 1  # >1: batch groups of similar length (see GroupBatchSampler)
+    hard_negative_ratio: float = 0.0  # share of batches built around the nearest end poses
+    init_from: str | None = None  # start from this encoder's weights (fine-tuning); same architecture
     threads: int | None = None  # torch threads per process (default: torch's choice)
     checkpoint_every: int = 200  # optimiser steps between resumable checkpoints
     keep_checkpoints: int = 2

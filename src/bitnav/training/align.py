@@ -10,7 +10,6 @@ up front; each step then runs projector -> language model -> loss on the answer 
 from __future__ import annotations
 
 import hashlib
-import json
 import logging
 import time
 from dataclasses import asdict, dataclass
@@ -18,23 +17,21 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm.auto import tqdm
 
+from ..bridge.alignment import TrajectoryLM
+from ..bridge.backends import load_language_model
+from ..bridge.projector import projector_for
+from ..bridge.prompts import user_text
 from ..configs import from_known_keys
 from ..data.groups import read_groups
+from ..data.procedural import random_trajectories
 from ..errors import InputError
-from ..evaluation.probes import random_trajectories
 from ..evaluation.qa import evaluate_qa
-from ..evaluation.queries import QUERIES, answers
 from ..io import write_json
 from ..models.encoder import WEIGHTS_NAME, TrajectoryEncoder, resolve_checkpoint
-from ..training.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
-from ..training.distributed import average_gradients, barrier, mean_scalar, setup_run
-from ..training.loop import RunLogger, lr_at
-from .alignment import TrajectoryLM
-from .backends import load_language_model
-from .projector import projector_for
-from .prompts import user_text
+from ..queries import QUERIES, answers
+from .distributed import average_gradients, barrier, mean_scalar
+from .runner import LoopSettings, check_resume_config, lr_at, run_folder, run_loop, write_config
 
 log = logging.getLogger(__name__)
 
@@ -121,24 +118,25 @@ def build_model(cfg: AlignConfig, projector=None) -> TrajectoryLM:
     return TrajectoryLM(encoder, projector, lm)
 
 
-def align(cfg: AlignConfig, resume: bool = False) -> dict:
+RESUMABLE = {"steps", "threads", "progress", "val_every"}
+
+
+def align(cfg: AlignConfig, resume: bool = False, force: bool = False) -> dict:
     """Train the projector; returns the summary written to ``out/results.json``."""
-    rank, world, run_dir = setup_run(cfg.out, cfg.threads)
+    with run_folder(cfg.out, resume, force, cfg.threads) as (rank, world, run_dir):
+        return _align(cfg, resume, rank, world, run_dir)
+
+
+def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path) -> dict:
     main_proc = rank == 0
+    if resume:
+        check_resume_config(run_dir, "align", cfg.to_dict(), RESUMABLE)
     tlm = build_model(cfg)
     proj = tlm.projector
     opt = torch.optim.AdamW(proj.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    state = {"global_step": 0, "best": None, "best_step": None, "train_seconds": 0.0}
-    if resume:
-        ck = latest_checkpoint(run_dir)
-        if ck is None:
-            raise InputError(f"{run_dir}: nothing to resume (no checkpoints/latest.json)")
-        state = load_checkpoint(ck, proj, opt)["trainer"]
-    if main_proc:
-        write_json(run_dir / "config.json", {"align": cfg.to_dict(), "world_size": world,
-                                             "projector": proj.config.to_dict(),
-                                             "projector_parameters": proj.num_parameters()})
-    logger = RunLogger(run_dir, main_proc)
+    write_config(run_dir, main_proc, {"align": cfg.to_dict(), "world_size": world,
+                                      "projector": proj.config.to_dict(),
+                                      "projector_parameters": proj.num_parameters()})
     t0 = time.perf_counter()
     pool = trajectory_pool(cfg)
     feats = tlm.encoder_inputs_batched(pool)  # (N, in_dim)
@@ -149,52 +147,34 @@ def align(cfg: AlignConfig, resume: bool = False) -> dict:
     log.info("alignment pool: %d trajectories embedded in %.0f s; projector %d parameters (%s input)",
              len(pool), time.perf_counter() - t0, proj.num_parameters(), proj.config.input)
 
-    def checkpoint():
-        if main_proc:
-            save_checkpoint(run_dir, proj, opt, state, cfg.to_dict(), cfg.keep_checkpoints)
-        barrier()
-
-    bar = tqdm(total=cfg.steps, initial=state["global_step"], desc="align", unit="step",
-               disable=not (cfg.progress and main_proc), dynamic_ncols=True)
-    running = None
-    while state["global_step"] < cfg.steps:
-        step = state["global_step"]
-        ts = time.perf_counter()
-        rng = np.random.default_rng([cfg.seed, step])  # the global batch of this step
+    def step(global_step: int) -> dict:
+        rng = np.random.default_rng([cfg.seed, global_step])  # the global batch of this step
         n = cfg.batch_size * world
-        idx = rng.integers(0, len(pool), size=n)[rank * cfg.batch_size:(rank + 1) * cfg.batch_size]
-        qs = rng.choice(list(cfg.queries), size=n)[rank * cfg.batch_size:(rank + 1) * cfg.batch_size]
+        mine = slice(rank * cfg.batch_size, (rank + 1) * cfg.batch_size)
+        idx = rng.integers(0, len(pool), size=n)[mine]
+        qs = rng.choice(list(cfg.queries), size=n)[mine]
         prompts = [tlm.format_prompt(user_text("bite", QUERIES[q].question, actions=pool[i])) for q, i in zip(qs, idx)]
-        answer_text = [targets[q][i] for q, i in zip(qs, idx)]
-        for g in opt.param_groups:
-            g["lr"] = lr_at(cfg, step, cfg.steps)
-        proj.train()
-        opt.zero_grad(set_to_none=True)
-        e = proj(feats[torch.as_tensor(idx)])
-        loss = tlm.loss(prompts, answer_text, e, autocast_bf16=cfg.bf16)["loss"]
-        loss.backward()
-        average_gradients(proj.parameters())
-        if cfg.grad_clip:
-            torch.nn.utils.clip_grad_norm_(proj.parameters(), cfg.grad_clip)
-        opt.step()
-        state["global_step"] += 1
-        state["train_seconds"] += time.perf_counter() - ts
-        lv = mean_scalar(float(loss.detach()))
-        running = lv if running is None else 0.95 * running + 0.05 * lv
-        bar.set_postfix(loss=f"{running:.4f}")
-        bar.update(1)
-        if state["global_step"] % cfg.log_every == 0:
-            logger.write({"split": "train", "step": state["global_step"], "loss": lv, "loss_ema": running,
-                          "lr": opt.param_groups[0]["lr"], "step_seconds": time.perf_counter() - ts})
-        last = state["global_step"] == cfg.steps
-        if val and (state["global_step"] % cfg.val_every == 0 or last):
-            _validate(tlm, val, cfg, state, logger, run_dir, main_proc)
-        if state["global_step"] % cfg.checkpoint_every == 0 or last:
-            checkpoint()
-    bar.close()
-    if not val and main_proc:
-        proj.save_pretrained(run_dir / "best", extra={"align": cfg.to_dict(), "step": state["global_step"]})
-    logger.close()
+        loss = tlm.train_step(opt, prompts, [targets[q][i] for q, i in zip(qs, idx)],
+                              encoder_inputs=feats[torch.as_tensor(idx)], autocast_bf16=cfg.bf16,
+                              grad_clip=cfg.grad_clip, before_step=average_gradients)
+        return {"loss": mean_scalar(loss)}
+
+    def validate() -> dict:
+        res = evaluate_qa(tlm, val, cfg.queries, setups=("bite",), progress=False, bf16=cfg.bf16)["accuracy"]["bite"]
+        acc = {q: r["overall"] for q, r in res.items()}
+        acc["mean"] = float(np.mean(list(acc.values())))
+        return acc
+
+    def save_best(figures: dict, done: int) -> None:
+        proj.save_pretrained(run_dir / "best", extra={"align": cfg.to_dict(), "step": done,
+                                                      **({"val": figures} if figures else {})})
+
+    settings = LoopSettings(cfg.steps, cfg.log_every, cfg.checkpoint_every, cfg.keep_checkpoints, "mean",
+                            cfg.progress, "align")
+    state = run_loop(run_dir, main_proc, proj, opt, settings, cfg.to_dict(), step,
+                     lambda s: lr_at(s, cfg.steps, cfg.lr, cfg.warmup_steps, cfg.schedule, cfg.min_lr_ratio),
+                     validate if val else None, save_best, resume,
+                     validate_at=lambda done: done % cfg.val_every == 0)
     summary = {"run": str(run_dir), "global_step": state["global_step"], "best": state["best"],
                "best_step": state["best_step"], "train_seconds": round(state["train_seconds"], 1),
                "projector_parameters": proj.num_parameters(), "config": cfg.to_dict()}
@@ -202,16 +182,3 @@ def align(cfg: AlignConfig, resume: bool = False) -> dict:
         write_json(run_dir / "results.json", summary)
     barrier()
     return summary
-
-
-def _validate(tlm, val, cfg: AlignConfig, state, logger, run_dir: Path, main_proc: bool) -> None:
-    res = evaluate_qa(tlm, val, cfg.queries, setups=("bite",), progress=False, bf16=cfg.bf16)["accuracy"]["bite"]
-    acc = {q: r["overall"] for q, r in res.items()}
-    acc["mean"] = float(np.mean(list(acc.values())))
-    logger.write({"split": "val", "step": state["global_step"], **acc})
-    log.info("val step %d: %s", state["global_step"], json.dumps({k: round(v, 3) for k, v in acc.items()}))
-    if state["best"] is None or acc["mean"] > state["best"]["mean"]:
-        state["best"], state["best_step"] = acc, state["global_step"]
-        if main_proc:
-            tlm.projector.save_pretrained(run_dir / "best", extra={"align": cfg.to_dict(),
-                                                                   "step": state["global_step"], "val": acc})

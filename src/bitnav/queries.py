@@ -27,9 +27,9 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from ..errors import InputError
-from ..features.actions import FORWARD, TURN_LEFT, TURN_RIGHT, Kinematics
-from ..features.motion import integrate_actions
+from .errors import InputError
+from .features.actions import FORWARD, TURN_LEFT, TURN_RIGHT, Kinematics
+from .features.motion import integrate_actions
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..data.groups import GroupTable, read_groups
+from .groups import GroupTable, read_groups
 from ..errors import InputError
 from ..features.actions import Kinematics
 from ..features.motion import motion_features_ragged

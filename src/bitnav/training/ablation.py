@@ -28,7 +28,7 @@ FEATURE_ORDER = ("2d", "3d", "5d", "7d")
 def run_grid(base: TrainConfig, out: str | Path, features=FEATURE_ORDER, archs=ARCHS, resume: bool = True) -> dict:
     """Train and evaluate every (feature set, architecture) cell; cells already finished
     (``results.json`` present) are read back, so an interrupted grid continues."""
-    from ..training.loop import train
+    from .loop import train
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -45,7 +45,7 @@ def run_grid(base: TrainConfig, out: str | Path, features=FEATURE_ORDER, archs=A
                 summary = json.loads(done.read_text())
             else:
                 partial = resume and (run_dir / "checkpoints" / "latest.json").exists()
-                summary = train(cfg, resume=partial)
+                summary = train(cfg, resume=partial, force=not partial)
             best = summary["best"] or {}
             cells.append({"features": fs, "arch": arch, "steps": summary["global_step"],
                           "train_seconds": summary["train_seconds"], "wall_seconds": round(time.perf_counter() - t0, 1),
