@@ -28,7 +28,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .errors import InputError
-from .features.actions import FORWARD, TURN_LEFT, TURN_RIGHT, Kinematics
+from .features.actions import FORWARD, TURN_LEFT, TURN_RIGHT, Kinematics, turn_units
 from .features.motion import integrate_actions
 
 
@@ -37,15 +37,14 @@ class Query:
     name: str
     question: str
     choices: tuple[str, ...]
-    answer: Callable[[np.ndarray], tuple[str, frozenset]]  # actions -> (canonical, all correct)
+    answer: Callable[[np.ndarray, Kinematics], tuple[str, frozenset]]  # (actions, lattice) -> (canonical, all correct)
 
 
 def _net_turn_units(a: np.ndarray) -> int:
-    return int((a == TURN_LEFT).sum()) - int((a == TURN_RIGHT).sum())
+    return int(turn_units(a).sum())
 
 
-def _q1(a):
-    kin = Kinematics()
+def _q1(a, kin):
     deg = (_net_turn_units(a) * kin.turn_angle_deg) % 360.0  # [0, 360)
     if deg == 0:
         ans = "same"
@@ -56,7 +55,7 @@ def _q1(a):
     return ans, frozenset([ans])
 
 
-def _q2(a):
+def _q2(a, kin):
     counts = {"forward": int((a == FORWARD).sum()), "turn left": int((a == TURN_LEFT).sum()),
               "turn right": int((a == TURN_RIGHT).sum())}
     best = max(counts.values())
@@ -64,7 +63,7 @@ def _q2(a):
     return tied[0], frozenset(tied)
 
 
-def _net_turn(a):
+def _net_turn(a, kin):
     n = _net_turn_units(a)
     ans = "balanced" if n == 0 else ("left" if n > 0 else "right")
     return ans, frozenset([ans])
@@ -87,18 +86,18 @@ def turn_events(a: np.ndarray) -> int:
 TURN_BINS = ("0-4", "5-9", "10-19", "20-29", "30+")
 
 
-def _turn_count(a):
+def _turn_count(a, kin):
     ans = _bin(turn_events(a), [5, 10, 20, 30], TURN_BINS)
     return ans, frozenset([ans])
 
 
-def _distance(a):
-    d = float(np.linalg.norm(integrate_actions(a).c[-1]))
+def _distance(a, kin):
+    d = float(np.linalg.norm(integrate_actions(a, kin).c[-1]))
     ans = _bin(d, [1, 3, 6, 10], ["<1 m", "1-3 m", "3-6 m", "6-10 m", ">=10 m"])
     return ans, frozenset([ans])
 
 
-def _last_turn(a):
+def _last_turn(a, kin):
     turns = a[(a == TURN_LEFT) | (a == TURN_RIGHT)]
     ans = "none" if turns.size == 0 else ("left" if turns[-1] == TURN_LEFT else "right")
     return ans, frozenset([ans])
@@ -126,8 +125,9 @@ def get_query(name: str) -> Query:
     return QUERIES[name]
 
 
-def answers(name: str, actions_list: Sequence[Sequence[int]]) -> tuple[list[str], list[frozenset]]:
-    """Canonical and all-correct answers of one query over many trajectories."""
+def answers(name: str, actions_list: Sequence[Sequence[int]],
+            kin: Kinematics = Kinematics()) -> tuple[list[str], list[frozenset]]:
+    """Canonical and all-correct answers of one query over many trajectories on the lattice ``kin``."""
     q = get_query(name)
-    out = [q.answer(np.asarray(a)) for a in actions_list]
+    out = [q.answer(np.asarray(a), kin) for a in actions_list]
     return [c for c, _ in out], [s for _, s in out]

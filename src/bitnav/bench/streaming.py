@@ -30,8 +30,6 @@ def _step_latency(mem: TrajectoryMemory, actions, at: int, repeats: int) -> floa
 def _nn_gru_step_latency(gru: TrajectoryEncoder, actions, at: int, repeats: int) -> float:
     """The obvious incremental loop: one ``nn.GRU`` call per step with its state, a running
     sum of outputs and the head, all in torch (features precomputed, so only the model counts)."""
-    from ..models.backends_util import head_outputs
-
     x = gru.featurize([actions[: at - 1 + repeats]])[0]  # (1, T, F)
     rnn, h, total = gru.backbone.rnn, None, None
     for s in range(at - 1):
@@ -42,7 +40,7 @@ def _nn_gru_step_latency(gru: TrajectoryEncoder, actions, at: int, repeats: int)
         t0 = time.perf_counter()
         y, h = rnn(x[:, s:s + 1], h)
         total = y[0, 0] if total is None else total + y[0, 0]
-        head_outputs(gru, (total / (s + 1))[None])
+        gru.head_outputs((total / (s + 1))[None])
         times.append(time.perf_counter() - t0)
     return float(np.median(times))
 

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import torch
@@ -27,6 +27,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 
 from .._version import __version__
+from ..configs import from_known_keys
 from ..errors import InputError
 from ..io import atomic_path, write_json
 
@@ -57,8 +58,7 @@ class ProjectorConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "ProjectorConfig":
-        known = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in known})
+        return from_known_keys(cls, d, "projector")
 
 
 def build_projector(cfg: ProjectorConfig) -> nn.Module:
@@ -131,10 +131,9 @@ class TrajectoryProjector(nn.Module):
 def projector_for(encoder_cfg, input: str, lm_hidden: int, lm_name: str, hidden_dim: int = 1024,
                   encoder_sha256: str = "", type: str = "mlp2x_gelu") -> TrajectoryProjector:
     """A fresh projector wired between an encoder config and a language model."""
-    dims = {"z": encoder_cfg.embed_dim, "hidden": encoder_cfg.head_hidden, "pooled": encoder_cfg.pooled_dim}
-    if input not in dims:
+    if input not in PROJECTOR_INPUTS:
         raise InputError(f"unknown projector input {input!r} (choose from {', '.join(PROJECTOR_INPUTS)})")
-    return TrajectoryProjector(ProjectorConfig(input=input, in_dim=dims[input], hidden_dim=hidden_dim,
+    return TrajectoryProjector(ProjectorConfig(input=input, in_dim=encoder_cfg.output_dim(input), hidden_dim=hidden_dim,
                                                out_dim=lm_hidden, lm_name=lm_name, encoder_sha256=encoder_sha256,
                                                type=type))
 
@@ -143,13 +142,13 @@ def check_compatible(projector: TrajectoryProjector, encoder_cfg, lm_hidden: int
                      encoder_sha256: str | None = None) -> None:
     """Raise :class:`InputError` when a projector was built for another encoder or model."""
     cfg = projector.config
-    dims = {"z": encoder_cfg.embed_dim, "hidden": encoder_cfg.head_hidden, "pooled": encoder_cfg.pooled_dim}
     if cfg.out_dim != lm_hidden:
         raise InputError(f"projector outputs {cfg.out_dim}-D tokens for {cfg.lm_name or 'another model'}, "
                          f"but {lm_name} has hidden size {lm_hidden}")
     if cfg.lm_name and lm_name and cfg.lm_name != lm_name:
         raise InputError(f"projector was trained for language model {cfg.lm_name!r}, not {lm_name!r}")
-    if cfg.in_dim != dims[cfg.input]:
-        raise InputError(f"projector takes {cfg.in_dim}-D {cfg.input!r} input, the encoder gives {dims[cfg.input]}-D")
+    if cfg.in_dim != encoder_cfg.output_dim(cfg.input):
+        raise InputError(f"projector takes {cfg.in_dim}-D {cfg.input!r} input, the encoder gives "
+                         f"{encoder_cfg.output_dim(cfg.input)}-D")
     if encoder_sha256 and cfg.encoder_sha256 and cfg.encoder_sha256 != encoder_sha256:
         raise InputError("projector was trained on a different encoder checkpoint (weights digest differs)")

@@ -12,6 +12,7 @@ from ..data.groups import build_groups, manifest_header, read_groups, write_grou
 from ..data.plot import plot_group
 from ..data.procedural import ProceduralConfig, evaluation_trajectories, r2r_like_sources
 from ..data.sources import SOURCES, vlnce_sources
+from ..features.actions import Kinematics
 from ..io import atomic_path
 from .common import add_vlnce_arg, positive_int, print_json, print_table
 
@@ -113,7 +114,8 @@ def cmd_build(args) -> dict:
         inputs = {**inputs, "executions": list(executions), "max_executions": args.max_executions,
                   "max_execution_ratio": args.max_execution_ratio}
         header = manifest_header(args.split, used, args.seed, aug, follower if used == "reference" else None, inputs)
-    table, stats = build_groups(sources, aug, seed=args.seed)
+    table, stats = build_groups(sources, aug, seed=args.seed,
+                                kin=Kinematics(follower.step_length, follower.turn_angle_deg))
     manifest = write_groups(args.out, table, {**header, "counts": stats,
                                               "build_seconds": round(time.perf_counter() - t0, 2)})
     if args.json:

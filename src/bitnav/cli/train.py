@@ -19,6 +19,7 @@ _FLAGS = ("epochs", "lr", "weight_decay", "optimizer", "schedule", "warmup_steps
 def register(sub) -> None:
     p = sub.add_parser(
         "train", help="train the BITE encoder (or an ablation encoder)",
+        usage="bitnav train (--data FILE | --config YAML | --resume RUN_DIR) [options]",
         description="Multi-positive InfoNCE training on group batches (B_G whole groups per batch). "
                     "The run folder gets config.json, train.log, metrics.jsonl, TensorBoard events, "
                     "resumable checkpoints/ and best/ (the best validation checkpoint, loadable with "

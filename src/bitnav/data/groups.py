@@ -22,7 +22,7 @@ from tqdm.auto import tqdm
 
 from .._version import __version__
 from ..errors import InputError
-from ..features.actions import ACTION_NAMES
+from ..features.actions import ACTION_NAMES, Kinematics
 from ..io import atomic_path, write_json
 from .augment import AugmentConfig, augment_group
 from .follower import FollowerConfig
@@ -100,7 +100,7 @@ def content_hash(table: GroupTable) -> str:
 
 
 def build_groups(sources: Sequence[SourcePath], cfg: AugmentConfig = AugmentConfig(), seed: int = 0,
-                 progress: bool = True) -> tuple[GroupTable, dict]:
+                 progress: bool = True, kin: Kinematics = Kinematics()) -> tuple[GroupTable, dict]:
     """Augment every source path into a group of ``cfg.variants`` trajectories.
 
     A group is the source (variant 0), then the source's real executions by other follower
@@ -116,7 +116,7 @@ def build_groups(sources: Sequence[SourcePath], cfg: AugmentConfig = AugmentConf
     dropped = []
     for i, sp in enumerate(tqdm(sources, desc="groups", unit="group", disable=not progress)):
         real = [([int(a) for a in acts], [f"follower:{spec}"]) for spec, acts in sp.executions][:cfg.variants - 1]
-        group = augment_group(sp.actions, cfg, np.random.default_rng([seed, i]), extra=real)
+        group = augment_group(sp.actions, cfg, np.random.default_rng([seed, i]), extra=real, kin=kin)
         if len(group) < cfg.variants:
             dropped.append(sp.source_id)
             continue
@@ -135,6 +135,7 @@ def build_groups(sources: Sequence[SourcePath], cfg: AugmentConfig = AugmentConf
         "groups": int(table.group_id.max() + 1),
         "trajectories": len(table),
         "variants_per_group": cfg.variants,
+        "kinematics": {"step_length": kin.step_length, "turn_angle_deg": kin.turn_angle_deg},
         "members_by_origin": members_by_origin(table.variant, table.operators),
         "dropped_sources": len(dropped),
         "dropped_source_ids": dropped[:50],

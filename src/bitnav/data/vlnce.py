@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..features.actions import FORWARD, parse_actions
+from ..features.actions import FORWARD, Kinematics, heading_units, parse_actions
 
 DEFAULT_ROOT = Path("../shared/data/r2r_vlnce_v1-3")
 ENV_VAR = "BITNAV_DATA"
@@ -185,15 +185,12 @@ def group_by_path(episodes: list[Episode]) -> "OrderedDict[str, list[Episode]]":
     return paths
 
 
-def gt_poses(episode: Episode, gt: GroundTruth) -> np.ndarray:
+def gt_poses(episode: Episode, gt: GroundTruth, kin: Kinematics = Kinematics()) -> np.ndarray:
     """Planar poses (T+1, 3) of a ground-truth episode: ``locations`` gives the position
     after each forward step; turns are exact on the lattice, so heading is dead-reckoned."""
-    from ..features.actions import TURN_LEFT, TURN_RIGHT, Kinematics
-
     a = gt.actions.astype(np.int64)
-    kin = Kinematics()
     theta = heading_from_quaternion(episode.start_rotation) + kin.turn_angle * np.concatenate(
-        [[0], np.cumsum((a == TURN_LEFT).astype(np.int64) - (a == TURN_RIGHT))])
+        [[0], heading_units(a)])
     idx = np.concatenate([[0], np.cumsum(a == FORWARD)])  # location index after each step
     uv = habitat_to_planar(gt.locations)[idx]  # (T+1, 2)
     return np.column_stack([uv, theta])

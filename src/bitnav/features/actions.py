@@ -73,3 +73,17 @@ def parse_actions(actions: Iterable[int | str] | np.ndarray) -> np.ndarray:
             raise InputError(f"unknown action id {int(arr[i])} at step {i} (expected 0-3)")
         return arr.astype(np.int8)
     return np.asarray([parse_action(a) for a in actions], dtype=np.int8)
+
+
+def turn_units(actions: np.ndarray) -> np.ndarray:
+    """+1 for a left turn, -1 for a right turn, 0 otherwise, per step (T,) int64."""
+    a = np.asarray(actions)
+    return (a == TURN_LEFT).astype(np.int64) - (a == TURN_RIGHT).astype(np.int64)
+
+
+def heading_units(actions: np.ndarray) -> np.ndarray:
+    """Heading after each step in whole turns from the start, (T,) int64: theta_t / alpha.
+
+    Integer turn counts keep headings exact on the lattice over any length.
+    """
+    return np.cumsum(turn_units(actions))

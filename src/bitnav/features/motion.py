@@ -24,7 +24,7 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import InputError
-from .actions import FORWARD, TURN_LEFT, TURN_RIGHT, Kinematics, parse_actions
+from .actions import FORWARD, TURN_LEFT, TURN_RIGHT, Kinematics, heading_units, parse_actions, turn_units
 
 FEATURE_COLUMNS = ("c_x", "c_y", "sin_theta", "cos_theta", "d_theta", "f_fwd", "f_turn", "delta_x")
 FEATURE_SETS: dict[str, tuple[str, ...]] = {
@@ -59,18 +59,34 @@ class Integrated:
     delta_x: np.ndarray  # (T,) displacement along the heading
 
 
+# The one map from a feature column to the geometric state it is computed from; it serves
+# whole arrays here and single steps in the streaming memory (scalars work the same way).
+COLUMN_VALUE = {
+    "c_x": lambda c, theta, d_theta, f_fwd, f_turn, delta_x: c[..., 0],
+    "c_y": lambda c, theta, d_theta, f_fwd, f_turn, delta_x: c[..., 1],
+    "sin_theta": lambda c, theta, d_theta, f_fwd, f_turn, delta_x: np.sin(theta),
+    "cos_theta": lambda c, theta, d_theta, f_fwd, f_turn, delta_x: np.cos(theta),
+    "d_theta": lambda c, theta, d_theta, f_fwd, f_turn, delta_x: d_theta,
+    "f_fwd": lambda c, theta, d_theta, f_fwd, f_turn, delta_x: f_fwd,
+    "f_turn": lambda c, theta, d_theta, f_fwd, f_turn, delta_x: f_turn,
+    "delta_x": lambda c, theta, d_theta, f_fwd, f_turn, delta_x: delta_x,
+}
+
+
+def feature_row(feature_set: str, c, theta: float, d_theta: float, f_fwd: float, f_turn: float,
+                delta_x: float, dtype=np.float32) -> np.ndarray:
+    """One step's features (F,) from its geometric state (the streaming memory's row)."""
+    state = (c, theta, d_theta, f_fwd, f_turn, delta_x)
+    return np.array([COLUMN_VALUE[name](*state) for name in FEATURE_SETS[feature_set]], dtype=dtype)
+
+
 def _stack(state: Integrated, feature_set: str, dtype) -> np.ndarray:
     """Only the requested columns are computed, straight into the output dtype."""
     cols = FEATURE_SETS[feature_set] if feature_set in FEATURE_SETS else _columns(feature_set)
-    get = {
-        "c_x": lambda: state.c[:, 0], "c_y": lambda: state.c[:, 1],
-        "sin_theta": lambda: np.sin(state.theta), "cos_theta": lambda: np.cos(state.theta),
-        "d_theta": lambda: state.d_theta, "f_fwd": lambda: state.f_fwd,
-        "f_turn": lambda: state.f_turn, "delta_x": lambda: state.delta_x,
-    }
+    args = (state.c, state.theta, state.d_theta, state.f_fwd, state.f_turn, state.delta_x)
     out = np.empty((len(state.theta), len(cols)), dtype=dtype)  # (T, F)
     for j, name in enumerate(cols):
-        out[:, j] = get[name]()
+        out[:, j] = COLUMN_VALUE[name](*args)
     return out
 
 
@@ -85,8 +101,7 @@ def integrate_actions(actions, kin: Kinematics = Kinematics()) -> Integrated:
     a = parse_actions(actions)
     if a.size == 0:
         raise InputError("empty trajectory: at least one action is needed")
-    # Heading as an integer count of turn units keeps theta exact over long paths.
-    k = np.cumsum((a == TURN_LEFT).astype(np.int64) - (a == TURN_RIGHT).astype(np.int64))  # (T,)
+    k = heading_units(a)  # (T,) whole turns keep theta exact over long paths
     theta = k * kin.turn_angle
     f_fwd = (a == FORWARD).astype(np.float64)
     step = kin.step_length * f_fwd[:, None] * np.column_stack([np.cos(theta), np.sin(theta)])  # (T, 2)
@@ -130,7 +145,7 @@ def motion_features_ragged(actions_list: Sequence[Sequence[int]] | Sequence[np.n
         return np.zeros((0, feature_dim(feature_set)), dtype=dtype), offsets
     a = parse_actions(np.concatenate([np.asarray(x) for x in actions_list]))
     seg = np.repeat(np.arange(len(lengths)), lengths)  # (sum T,) trajectory index of each step
-    turn = (a == TURN_LEFT).astype(np.int64) - (a == TURN_RIGHT).astype(np.int64)
+    turn = turn_units(a)  # (sum T,)
     k_all = np.cumsum(turn)
     k_before = np.concatenate([[0], k_all])[offsets[:-1]]  # heading count before each trajectory
     k = k_all - k_before[seg]

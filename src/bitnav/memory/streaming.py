@@ -34,7 +34,7 @@ import torch
 
 from ..errors import InputError
 from ..features.actions import FORWARD, TURN_LEFT, TURN_RIGHT, parse_action
-from ..features.motion import FEATURE_SETS
+from ..features.motion import FEATURE_SETS, feature_row
 from ..models.encoder import EncoderOutput, TrajectoryEncoder
 from .kernels import GRUCell, Rows
 
@@ -60,16 +60,17 @@ class TrajectoryMemory:
             raise InputError(f"incremental mode needs a causal encoder (gru or lstm), not {arch!r}")
         self.encoder = encoder.eval()
         self.mode = mode
-        self.columns = FEATURE_SETS[encoder.config.feature_set]
+        self.feature_set = encoder.config.feature_set
+        self.columns = FEATURE_SETS[self.feature_set]
         self.kin = encoder.kinematics
         self.move_eps, self.turn_eps = move_eps, math.radians(turn_eps_deg)
         self._cells = self._build_cells()
-        head = [encoder.head[0], encoder.head[2]]
+        head = [encoder.head.fc1, encoder.head.fc2]
         self._head = [(m.weight.detach().cpu().numpy().T.copy(), m.bias.detach().cpu().numpy().copy()) for m in head]
         self.reset()
 
     def _head_outputs(self, pooled: np.ndarray) -> EncoderOutput:
-        """Eq. (11)-(12) in NumPy on h-bar (pooled_dim,); the same numbers as ``head_outputs``."""
+        """Eq. (11)-(12) in NumPy on h-bar (pooled_dim,); the same numbers as ``TrajectoryEncoder.head_outputs``."""
         (W1, b1), (W2, b2) = self._head
         hidden = np.maximum(pooled @ W1 + b1, 0.0)
         u = hidden @ W2 + b2
@@ -106,9 +107,7 @@ class TrajectoryMemory:
             self._a2 = {d: Rows(3 * H) for d in ("fwd", "bwd")} if len(self._cells) > 1 else None
 
     def _row(self, c, theta, d_theta, f_fwd, f_turn, delta_x) -> np.ndarray:
-        values = {"c_x": c[0], "c_y": c[1], "sin_theta": math.sin(theta), "cos_theta": math.cos(theta),
-                  "d_theta": d_theta, "f_fwd": f_fwd, "f_turn": f_turn, "delta_x": delta_x}
-        return np.array([values[name] for name in self.columns], dtype=np.float32)
+        return feature_row(self.feature_set, c, theta, d_theta, f_fwd, f_turn, delta_x)
 
     def step(self, action=None, pose=None) -> None:
         """Advance by one decision step: an action, or a measured pose (x, y, theta)."""
@@ -218,7 +217,5 @@ class TrajectoryMemory:
 
     def embedding(self, output: str = "z") -> torch.Tensor:
         """The memory vector: ``z`` (default), ``hidden`` or ``pooled``; shape (D,)."""
-        out = self.outputs()
-        if output not in ("z", "u", "hidden", "pooled"):
-            raise InputError(f"unknown memory output {output!r}")
-        return getattr(out, output)[0]
+        self.encoder.config.output_dim(output)  # an unknown name is refused here
+        return getattr(self.outputs(), output)[0]

@@ -6,6 +6,7 @@ from dataclasses import asdict, dataclass
 
 from ..configs import from_known_keys
 from ..errors import InputError
+from ..features.actions import Kinematics
 from ..features.motion import FEATURE_SETS, feature_dim
 
 ARCHS = ("bigru", "gru", "lstm", "transformer")
@@ -50,6 +51,20 @@ class EncoderConfig:
         if self.arch == "transformer":
             return self.d_model
         return self.hidden_size * (2 if self.arch == "bigru" else 1)
+
+    OUTPUTS = ("z", "u", "hidden", "pooled")
+
+    def output_dim(self, name: str) -> int:
+        """Size of one of the encoder's outputs: ``z``/``u`` (Eq. 11-12), ``hidden``, ``pooled`` (Eq. 10)."""
+        dims = {"z": self.embed_dim, "u": self.embed_dim, "hidden": self.head_hidden, "pooled": self.pooled_dim}
+        if name not in dims:
+            raise InputError(f"unknown encoder output {name!r} (choose from {', '.join(dims)})")
+        return dims[name]
+
+    @property
+    def kinematics(self) -> Kinematics:
+        """The lattice the encoder's features were computed on."""
+        return Kinematics(self.step_length, self.turn_angle_deg)
 
     def to_dict(self) -> dict:
         return asdict(self)

@@ -57,6 +57,31 @@ def pad_features(features: Sequence[np.ndarray] | np.ndarray, offsets: np.ndarra
     return nn.utils.rnn.pad_sequence(seqs, batch_first=True), torch.tensor([len(s) for s in seqs])
 
 
+class ProjectionHead(nn.Module):
+    """Eq. (11): u = W_2 sigma(W_1 h-bar + b_1) + b_2, with sigma = ReLU."""
+
+    def __init__(self, in_dim: int, hidden_dim: int, out_dim: int):
+        super().__init__()
+        self.fc1 = nn.Linear(in_dim, hidden_dim)  # W_1
+        self.fc2 = nn.Linear(hidden_dim, out_dim)  # W_2
+
+    def forward(self, pooled: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """h-bar (B, in_dim) -> (hidden (B, hidden_dim), u (B, out_dim))."""
+        hidden = torch.relu(self.fc1(pooled))
+        return hidden, self.fc2(hidden)
+
+
+# checkpoints written before the head had named layers (an nn.Sequential)
+_LEGACY_HEAD_KEYS = {"head.0.": "head.fc1.", "head.2.": "head.fc2."}
+
+
+def _rename_legacy_head(state_dict, prefix, *args):
+    for key in list(state_dict):
+        for old, new in _LEGACY_HEAD_KEYS.items():
+            if key.startswith(prefix + old):
+                state_dict[prefix + new + key[len(prefix + old):]] = state_dict.pop(key)
+
+
 class TrajectoryEncoder(nn.Module):
     """BITE (``arch="bigru"``) or an ablation encoder, all with the same pool and head."""
 
@@ -64,8 +89,8 @@ class TrajectoryEncoder(nn.Module):
         super().__init__()
         self.config = cfg
         self.backbone = build_backbone(cfg)
-        self.head = nn.Sequential(nn.Linear(cfg.pooled_dim, cfg.head_hidden), nn.ReLU(),
-                                  nn.Linear(cfg.head_hidden, cfg.embed_dim))
+        self.head = ProjectionHead(cfg.pooled_dim, cfg.head_hidden, cfg.embed_dim)
+        self._register_load_state_dict_pre_hook(_rename_legacy_head)
 
     # ------------------------------------------------------------------ forward
     def forward(self, x: torch.Tensor, lengths: torch.Tensor) -> EncoderOutput:
@@ -79,14 +104,17 @@ class TrajectoryEncoder(nn.Module):
             raise InputError(f"expected features of shape (B, T, {self.config.input_dim}) for feature set "
                              f"{self.config.feature_set!r}, got {tuple(x.shape)}")
         h = self.backbone(x, lengths)  # (B, T, pooled_dim)
-        pooled = masked_mean(h.float(), lengths)  # (B, pooled_dim), Eq. (10)
-        hidden = torch.relu(self.head[0](pooled))  # (B, head_hidden)
-        u = self.head[2](hidden).float()  # (B, embed_dim), Eq. (11)
+        return self.head_outputs(masked_mean(h.float(), lengths))  # h-bar (B, pooled_dim), Eq. (10)
+
+    def head_outputs(self, pooled: torch.Tensor) -> EncoderOutput:
+        """Eq. (11)-(12) on an already pooled h-bar (B, pooled_dim)."""
+        hidden, u = self.head(pooled)  # (B, head_hidden), (B, embed_dim)
+        u = u.float()
         return EncoderOutput(z=F.normalize(u, dim=-1), u=u, hidden=hidden.float(), pooled=pooled)
 
     @property
     def kinematics(self) -> Kinematics:
-        return Kinematics(self.config.step_length, self.config.turn_angle_deg)
+        return self.config.kinematics
 
     def featurize(self, actions_list: Sequence[Sequence[int]]) -> tuple[torch.Tensor, torch.Tensor]:
         """Actions -> padded features in this encoder's feature set: ``(x, lengths)``."""
@@ -108,20 +136,13 @@ class TrajectoryEncoder(nn.Module):
         was_training = self.training
         self.eval()
         order = np.argsort([len(a) for a in actions_list], kind="stable")  # similar lengths pad less
-        out = np.empty((len(actions_list), self._output_dim(output)), dtype=np.float32)
+        out = np.empty((len(actions_list), self.config.output_dim(output)), dtype=np.float32)
         for s in range(0, len(order), batch_size):
             idx = order[s:s + batch_size]
             x, lengths = self.featurize([actions_list[i] for i in idx])
             out[idx] = getattr(self(x, lengths), output).numpy()
         self.train(was_training)
         return out
-
-    def _output_dim(self, output: str) -> int:
-        dims = {"z": self.config.embed_dim, "u": self.config.embed_dim,
-                "hidden": self.config.head_hidden, "pooled": self.config.pooled_dim}
-        if output not in dims:
-            raise InputError(f"unknown encoder output {output!r} (choose from {', '.join(dims)})")
-        return dims[output]
 
     # ------------------------------------------------------------------ persistence
     def save_pretrained(self, path: str | os.PathLike, extra: dict | None = None) -> Path:
@@ -150,6 +171,7 @@ class TrajectoryEncoder(nn.Module):
             state = load_file(str(folder / WEIGHTS_NAME), device=map_location)
         except Exception as e:  # safetensors raises its own error types
             raise InputError(f"{folder / WEIGHTS_NAME}: unreadable weights ({e})") from None
+        _rename_legacy_head(state, "")
         expected = model.state_dict()
         missing = sorted(set(expected) - set(state))
         unexpected = sorted(set(state) - set(expected))
