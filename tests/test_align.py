@@ -29,9 +29,9 @@ def parts(tmp_path_factory):
     return d
 
 
-def _align_args(parts, out, *extra):
+def _align_args(parts, out, *extra, batch="4"):
     return ["align", "--checkpoint", str(parts / "enc"), "--lm", "hf:" + str(parts / "lm"), "--out", str(out),
-            "--steps", "4", "--batch-size", "4", "--random-trajectories", "40", "--val-trajectories", "6",
+            "--steps", "4", "--batch-size", batch, "--random-trajectories", "40", "--val-trajectories", "6",
             "--val-every", "2", "--checkpoint-every", "2", "--train-groups", str(parts / "g.parquet"),
             "--queries", "q1", "q2", "net_turn", "--no-progress", "--threads", "1", *extra]
 
@@ -78,14 +78,46 @@ def test_qa_report_rejects_a_file_that_is_not_a_result(tmp_path):
     assert r.returncode == 2 and "x.json" in r.stderr and "Traceback" not in r.stderr, r.stderr
 
 
-def test_align_under_torchrun_two_processes(parts, tmp_path):
+def _projector_weights(run, step):
+    from safetensors.torch import load_file
+
+    return load_file(str(run / "checkpoints" / f"step-{step:07d}" / "model.safetensors"))
+
+
+def _max_diff(a, b):
+    return max(float((a[k].double() - b[k].double()).abs().max()) for k in a)
+
+
+def test_resumed_alignment_reaches_the_uninterrupted_weights(parts, tmp_path):
+    from bitnav.training.align import AlignConfig, align
+
+    kw = dict(checkpoint=str(parts / "enc"), lm="hf:" + str(parts / "lm"), steps=4, batch_size=4,
+              random_trajectories=40, val_trajectories=0, checkpoint_every=2, train_groups=str(parts / "g.parquet"),
+              queries=("q1", "q2"), progress=False, threads=1, bf16=False)
+    align(AlignConfig(out=str(tmp_path / "a"), **kw))
+    align(AlignConfig(out=str(tmp_path / "b"), **kw))  # then pretend it died after step 2
+    (tmp_path / "b" / "checkpoints" / "latest.json").write_text('{"step": 2, "path": "step-0000002"}')
+    align(AlignConfig(out=str(tmp_path / "b"), **kw), resume=True)
+    a, b = _projector_weights(tmp_path / "a", 4), _projector_weights(tmp_path / "b", 4)
+    assert _max_diff(a, b) == 0.0
+    assert _max_diff(a, _projector_weights(tmp_path / "a", 2)) > 0  # it did learn between the two
+
+
+def test_align_under_torchrun_two_processes_equals_one_process(parts, tmp_path):
+    """2 ranks x 4 examples == 1 process x 8 examples: every answer token of the global batch weighs the same."""
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    args = lambda out, bs: _align_args(parts, out, "--fp32", batch=bs)  # noqa: E731
     r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port",
-                        free_port(), "-m", "bitnav", *_align_args(parts, tmp_path / "ddp")], capture_output=True,
+                        free_port(), "-m", "bitnav", *args(tmp_path / "ddp", "4")], capture_output=True,
                        text=True, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
-    res = json.loads((tmp_path / "ddp" / "results.json").read_text())
-    assert res["global_step"] == 4
+    one = subprocess.run([sys.executable, "-m", "bitnav", *args(tmp_path / "one", "8")], capture_output=True,
+                         text=True, env=env)
+    assert one.returncode == 0, one.stderr[-3000:]
+    assert json.loads((tmp_path / "ddp" / "results.json").read_text())["global_step"] == 4
+    two_w, one_w = _projector_weights(tmp_path / "ddp", 4), _projector_weights(tmp_path / "one", 4)
+    assert _max_diff(two_w, one_w) < 1e-5
+    assert _max_diff(one_w, _projector_weights(tmp_path / "one", 2)) > 1e-4
 
 
 def test_shared_prefix_replies_equal_separate_generation(parts):

@@ -71,6 +71,21 @@ def test_injection_equals_a_manual_embedding_splice():
     assert lm.embedding.num_embeddings == len(lm.tokenizer) - 1  # the table was never resized
 
 
+def test_hooks_exist_only_inside_inject():
+    lm = tiny_llama()
+    for _ in range(3):  # building models never leaves hooks behind
+        tlm = _setup(lm)
+    emb = lm.embedding
+    assert not emb._forward_pre_hooks and not emb._forward_hooks
+    with tlm.injector.inject(torch.zeros(1, lm.hidden_size)):
+        assert len(emb._forward_pre_hooks) == len(emb._forward_hooks) == 1
+    assert not emb._forward_pre_hooks and not emb._forward_hooks
+    with pytest.raises(InputError):  # and a failing block removes them too
+        with tlm.injector.inject(torch.zeros(1, lm.hidden_size)):
+            lm.model(input_ids=torch.tensor([[1, 2, 3]]))
+    assert not emb._forward_pre_hooks and not emb._forward_hooks
+
+
 def test_batched_left_padded_generation_matches_one_by_one():
     lm = tiny_llama(seed=1)
     tlm = _setup(lm, seed=1)
@@ -121,8 +136,13 @@ def test_qwen3_vl_prompt_with_image_and_trajectory_token():
     loss1 = tlm.loss([prompt], ["left"], e1, images=img)["loss"]
     loss2 = tlm.loss([prompt], ["left"], e2, images=img)["loss"]
     assert torch.isfinite(loss1) and float(loss1) != float(loss2)  # the soft token reaches the model
-    out = tlm.generate([prompt], e1, images=img, max_new_tokens=3)
-    assert isinstance(out[0], str)
+    out = tlm.generate([prompt], e1, images=img, max_new_tokens=1)
+    # the first generated token is the argmax of one forward pass over the same spliced prompt
+    ids, extra = tlm._encode([prompt], img)
+    ids = torch.tensor(ids)
+    with tlm.injector.inject(e1):
+        logits = lm.model(input_ids=ids, **extra, **tlm._mm_types(ids)).logits[0, -1]
+    assert out[0] == lm.tokenizer.decode([int(logits.argmax())], skip_special_tokens=True).strip()
     # a second image-free prompt in the same batch style works too
     assert tlm.generate([tlm.format_prompt(user_text("no_history", "Hi?"))], None, max_new_tokens=2)
 

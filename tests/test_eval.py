@@ -98,6 +98,26 @@ def test_probe_cli_runs(encoder_dir):
     assert 0 <= r["z"]["q1"] <= 1 and 0 <= r["pooled"]["q2"] <= 1 and r["n_test"] == 1050
 
 
+class _Oracle:
+    """An 'encoder' whose z is the one-hot Q1 answer and whose pooled vector is noise."""
+
+    def embed_actions(self, trajs, output="z"):
+        from bitnav.queries import QUERIES, answers
+
+        if output == "pooled":
+            return np.random.default_rng(len(trajs)).normal(size=(len(trajs), 16)).astype(np.float32)
+        names = answers("q1", trajs)[0]
+        return np.eye(4, dtype=np.float32)[[QUERIES["q1"].choices.index(n) for n in names]]
+
+
+def test_probe_reads_what_the_embedding_holds_and_nothing_more():
+    from bitnav.evaluation.probes import linear_probe
+
+    r = linear_probe(_Oracle(), queries=("q1",), n_train=600)
+    assert r["z"]["q1"] == 1.0  # the answer is linearly in z
+    assert abs(r["pooled"]["q1"] - r["majority"]["q1"]) < 0.06  # noise reads no better than the majority class
+
+
 def test_eval_bad_inputs(encoder_dir, tmp_path):
     bad = tmp_path / "bad.jsonl"
     bad.write_text('{"actions": [1, 2]}\n{"actions": [1, 7]}\n')

@@ -139,11 +139,13 @@ class TrajectoryLM:
 
     def train_step(self, optimizer: torch.optim.Optimizer, prompts, answers, actions_list=None,
                    encoder_inputs=None, images=None, autocast_bf16: bool = False, grad_clip: float = 1.0,
-                   before_step: Callable | None = None) -> float:
+                   before_step: Callable | None = None, loss_scale: Callable[[int], float] | None = None) -> float:
         """One optimiser step. The optimiser must hold projector parameters only.
 
         ``before_step(parameters)`` runs between backward and the update: the hook where
-        data-parallel training averages gradients over ranks.
+        data-parallel training averages gradients over ranks. ``loss_scale(answer_tokens)``
+        multiplies the loss that is back-propagated (data parallelism weighs every answer
+        token of the global batch equally with it). Returns the unscaled loss.
         """
         own = {id(p) for p in self.projector.parameters()}
         if any(id(p) not in own for g in optimizer.param_groups for p in g["params"]):
@@ -151,8 +153,9 @@ class TrajectoryLM:
         self.projector.train()
         optimizer.zero_grad(set_to_none=True)
         e = self.trajectory_vectors(actions_list, encoder_inputs)
-        loss = self.loss(prompts, answers, e, images, autocast_bf16)["loss"]
-        loss.backward()
+        out = self.loss(prompts, answers, e, images, autocast_bf16)
+        loss = out["loss"]
+        (loss * (loss_scale(out["answer_tokens"]) if loss_scale else 1.0)).backward()
         if before_step is not None:
             before_step(list(self.projector.parameters()))
         if grad_clip:

@@ -2,7 +2,8 @@
 
 A placeholder token ``<traj>`` is added to the tokenizer. Its id may lie beyond the
 model's embedding table: the table is never resized, so every language-model weight
-stays bit-identical. Two hooks on the input-embedding module do the work:
+stays bit-identical. Two hooks on the input-embedding module do the work; they exist
+only inside an ``inject()`` block and are removed on leaving it:
 
 - before the lookup, placeholder ids are swapped for id 0 (any valid row) and their
   positions remembered;
@@ -38,9 +39,6 @@ class TrajectoryTokenInjector:
         self._vectors: torch.Tensor | None = None
         self._mask: torch.Tensor | None = None
         self._consumed = False
-        emb = lm.embedding
-        emb.register_forward_pre_hook(self._pre_hook)
-        emb.register_forward_hook(self._post_hook)
 
     # ---------------------------------------------------------------- hooks
     def _pre_hook(self, module, args):
@@ -74,10 +72,16 @@ class TrajectoryTokenInjector:
         the rows of ``e_traj`` (N, H) in reading order (row-major over the batch)."""
         if e_traj.ndim != 2 or e_traj.shape[1] != self.lm.hidden_size:
             raise InputError(f"trajectory vectors must be (N, {self.lm.hidden_size}), got {tuple(e_traj.shape)}")
+        if self._vectors is not None:
+            raise RuntimeError("inject() blocks do not nest")
+        emb = self.lm.embedding
+        handles = [emb.register_forward_pre_hook(self._pre_hook), emb.register_forward_hook(self._post_hook)]
         self._vectors, self._consumed = e_traj, False
         try:
             yield self
         finally:
+            for h in handles:  # outside the block the model is the unchanged language model
+                h.remove()
             self._vectors, self._mask, self._consumed = None, None, False
 
 

@@ -30,7 +30,7 @@ from ..evaluation.qa import evaluate_qa
 from ..io import write_json
 from ..models.encoder import WEIGHTS_NAME, TrajectoryEncoder, resolve_checkpoint
 from ..queries import QUERIES, answers
-from .distributed import average_gradients, barrier, mean_scalar
+from .distributed import average_gradients, barrier, mean_scalar, sum_scalar
 from .runner import LoopSettings, check_resume_config, lr_at, run_folder, run_loop, write_config
 
 log = logging.getLogger(__name__)
@@ -154,9 +154,12 @@ def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path)
         idx = rng.integers(0, len(pool), size=n)[mine]
         qs = rng.choice(list(cfg.queries), size=n)[mine]
         prompts = [tlm.format_prompt(user_text("bite", QUERIES[q].question, actions=pool[i])) for q, i in zip(qs, idx)]
+        # each rank's mean over its answer tokens, re-weighted so that the averaged gradient is
+        # the gradient of the mean over all answer tokens of the global batch (= one process)
+        scale = lambda n: n * world / sum_scalar(n)  # noqa: E731
         loss = tlm.train_step(opt, prompts, [targets[q][i] for q, i in zip(qs, idx)],
                               encoder_inputs=feats[torch.as_tensor(idx)], autocast_bf16=cfg.bf16,
-                              grad_clip=cfg.grad_clip, before_step=average_gradients)
+                              grad_clip=cfg.grad_clip, before_step=average_gradients, loss_scale=scale)
         return {"loss": mean_scalar(loss)}
 
     def validate() -> dict:

@@ -57,6 +57,15 @@ def mean_scalar(x: float) -> float:
     return float(t.item() / dist.get_world_size())
 
 
+def sum_scalar(x: float) -> float:
+    """Sum of ``x`` over ranks (``x`` itself in one process)."""
+    if not (dist.is_initialized() and dist.get_world_size() > 1):
+        return x
+    t = torch.tensor([x], dtype=torch.float64)
+    dist.all_reduce(t)
+    return float(t.item())
+
+
 def barrier() -> None:
     if dist.is_initialized():
         dist.barrier()
