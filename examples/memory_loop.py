@@ -12,9 +12,9 @@ from bitnav.bridge.alignment import TrajectoryLM
 from bitnav.bridge.backends import load_language_model
 from bitnav.bridge.projector import TrajectoryProjector
 from bitnav.bridge.prompts import user_text
-from bitnav.queries import QUERIES, answers
 from bitnav.memory import TrajectoryMemory
 from bitnav.models import TrajectoryEncoder
+from bitnav.queries import QUERIES, answers
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--encoder", default="models/bite_r2r_7d")

@@ -121,8 +121,8 @@ def test_align_under_torchrun_two_processes_equals_one_process(parts, tmp_path):
 
 
 def test_shared_prefix_replies_equal_separate_generation(parts):
-    from bitnav.training.align import AlignConfig, build_model
     from bitnav.evaluation.qa import ask, ask_shared_prefix
+    from bitnav.training.align import AlignConfig, build_model
 
     tlm = build_model(AlignConfig(checkpoint=str(parts / "enc"), lm="hf:" + str(parts / "lm")))
     rng = np.random.default_rng(3)

@@ -5,9 +5,9 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import stat
 import tempfile
 from pathlib import Path
-import stat
 from typing import Any, Iterator
 
 from .errors import InputError

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
 from ..bridge.alignment import TrajectoryLM
-from ..data.procedural import random_trajectories
 from ..bridge.backends import LanguageModel, qwen3_tokenizer
 from ..bridge.projector import projector_for
 from ..bridge.prompts import chat
+from ..data.procedural import random_trajectories
 from ..evaluation.qa import prefill_latency, token_counts
 from ..models import EncoderConfig, TrajectoryEncoder
 

@@ -17,11 +17,11 @@ import numpy as np
 import torch
 from torch import nn
 
+from ..data.feature_table import FeatureTable
 from ..data.groups import GroupTable
+from ..data.sampler import GroupBatchSampler
 from ..losses.infonce import multi_positive_infonce
 from ..models import EncoderConfig, TrajectoryEncoder
-from ..data.feature_table import FeatureTable
-from ..data.sampler import GroupBatchSampler
 from .common import gemm_gflops
 
 

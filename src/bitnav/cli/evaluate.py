@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..data.follower import CROSS_SOURCE_POLICIES
 from ..data.groups import load_manifest, read_groups
 from ..data.trajectories import read_trajectories
 from ..io import atomic_path, write_json
 from ..models.encoder import TrajectoryEncoder, resolve_checkpoint
-from ..data.follower import CROSS_SOURCE_POLICIES
 from .common import add_vlnce_arg, check_writable, positive_int
 
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from ..bridge.prompts import SETUPS
-from ..queries import QUERIES
 from ..io import write_json
+from ..queries import QUERIES
 from .common import positive_int
 
 
@@ -62,7 +62,6 @@ def cmd_qa_report(args) -> dict:
 
 
 def cmd_qa(args) -> dict:
-    from ..training.align import AlignConfig, build_model
     from ..bridge.alignment import TrajectoryLM
     from ..bridge.backends import qwen3_tokenizer
     from ..bridge.projector import TrajectoryProjector
@@ -71,6 +70,7 @@ def cmd_qa(args) -> dict:
     from ..data.trajectories import read_jsonl_trajectories
     from ..evaluation.qa import evaluate_qa, first_per_length, token_counts
     from ..evaluation.qa_report import write_report
+    from ..training.align import AlignConfig, build_model
 
     trajs = (read_jsonl_trajectories(args.trajectories) if args.trajectories
              else evaluation_trajectories(per_length=args.per_length))

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .groups import GroupTable, read_groups
 from ..errors import InputError
 from ..features.actions import Kinematics
 from ..features.motion import motion_features_ragged
+from .groups import GroupTable, read_groups
 
 
 class FeatureTable:

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..features.actions import parse_actions
+from ..features.actions import parse_record_actions
 
 
 def read_jsonl_trajectories(path: str | os.PathLike) -> list[np.ndarray]:
@@ -29,13 +29,7 @@ def read_jsonl_trajectories(path: str | os.PathLike) -> list[np.ndarray]:
                 raise InputError(f"{path}:{n}: not valid JSON ({e.msg})") from None
             if not isinstance(rec, dict) or not isinstance(rec.get("actions"), list):
                 raise InputError(f"{path}:{n}: expected an object with an 'actions' list")
-            try:
-                a = parse_actions(rec["actions"])
-            except InputError as e:
-                raise InputError(f"{path}:{n}: {e}") from None
-            if a.size == 0:
-                raise InputError(f"{path}:{n}: empty trajectory")
-            out.append(a)
+            out.append(parse_record_actions(rec["actions"], f"{path}:{n}"))
     if not out:
         raise InputError(f"{path}: no trajectories in the file")
     return out

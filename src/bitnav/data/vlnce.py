@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..features.actions import FORWARD, Kinematics, heading_units, parse_actions
+from ..features.actions import FORWARD, Kinematics, heading_units, parse_record_actions
 
 DEFAULT_ROOT = Path("../shared/data/r2r_vlnce_v1-3")
 ENV_VAR = "BITNAV_DATA"
@@ -161,12 +161,7 @@ def load_ground_truth(root: str | os.PathLike | None, split: str, role: str = "g
     for eid, rec in data.items():
         if not isinstance(rec, dict) or "actions" not in rec:
             raise InputError(f"{path}: episode {eid}: missing field 'actions'")
-        try:
-            actions = parse_actions(rec["actions"])
-        except InputError as e:
-            raise InputError(f"{path}: episode {eid}: {e}") from None
-        if actions.size == 0:
-            raise InputError(f"{path}: episode {eid}: empty action list")
+        actions = parse_record_actions(rec["actions"], f"{path}: episode {eid}")
         n_fwd = int((actions == FORWARD).sum())
         locs = rec.get("locations")
         locations = (_vec(path, eid, "locations", locs, None) if locs is not None

@@ -75,6 +75,18 @@ def parse_actions(actions: Iterable[int | str] | np.ndarray) -> np.ndarray:
     return np.asarray([parse_action(a) for a in actions], dtype=np.int8)
 
 
+def parse_record_actions(raw, where: str) -> np.ndarray:
+    """:func:`parse_actions` for one record of a file: errors name ``where`` (file and
+    record), and an empty list is refused."""
+    try:
+        a = parse_actions(raw)
+    except InputError as e:
+        raise InputError(f"{where}: {e}") from None
+    if a.size == 0:
+        raise InputError(f"{where}: empty trajectory")
+    return a
+
+
 def turn_units(actions: np.ndarray) -> np.ndarray:
     """+1 for a left turn, -1 for a right turn, 0 otherwise, per step (T,) int64."""
     a = np.asarray(actions)

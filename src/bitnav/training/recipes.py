@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..data.groups import read_groups
 from ..evaluation.cross_source import cross_source_benchmark
 from ..evaluation.encoder_eval import end_pose_baseline, evaluate_encoder
-from ..data.groups import read_groups
 from ..io import write_json, write_text
 from ..models.encoder import TrajectoryEncoder
 from ..plotting import pyplot, save_figure
