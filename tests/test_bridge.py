@@ -185,3 +185,22 @@ def test_frozen_means_frozen_smollm2():
     lm = load_language_model("smollm2")
     assert lm.hidden_size == 576
     _frozen_check(lm, n_steps=2)
+
+
+def test_prefix_cache_leaves_the_loss_and_its_gradient_unchanged():
+    lm = tiny_llama(seed=2)
+    tlm = _setup(lm, seed=2)
+    acts = [[1, 1, 2, 1], [3] * 9 + [1] * 5, [2, 1, 3]]
+    prompts = [tlm.format_prompt(user_text("bite", q, actions=a)) for q, a in zip(["Where?", "How far?", "Left?"], acts)]
+    assert tlm.shared_prefix_length(tlm._encode(prompts)[0]) == 3  # "<|im_start|>user\n"
+    grads = []
+    for cached in (False, True, True):  # the second cached call reuses the stored prefix
+        tlm.projector.zero_grad()
+        out = tlm.loss(prompts, ["left", "1-3 m", "no"], tlm.trajectory_vectors(acts), prefix_cache=cached)
+        out["loss"].backward()
+        grads.append((float(out["loss"]), out["answer_tokens"],
+                      torch.cat([p.grad.flatten() for p in tlm.projector.parameters()])))
+    for loss, n, g in grads[1:]:
+        assert abs(loss - grads[0][0]) < 1e-5 and n == grads[0][1]
+        assert torch.allclose(g, grads[0][2], atol=1e-6)
+    assert tlm.shared_prefix_length([[1, 2, 3], [1, 2, 3]]) == 0  # no placeholder: nothing shared is cached

@@ -7,6 +7,7 @@ one optimiser step over the projector alone.
 
 from __future__ import annotations
 
+import contextlib
 from typing import Callable, Sequence
 
 import torch
@@ -32,6 +33,7 @@ class TrajectoryLM:
         self.pad_id = tok.pad_token_id if tok.pad_token_id is not None else tok.eos_token_id
         self.eos_id = tok.eos_token_id
         self.device = next(lm.model.parameters()).device
+        self._prefix_store: dict = {}
         self.projector.to(self.device)  # the encoder stays on the CPU: it is small and sequential
 
     # ---------------------------------------------------------------- vectors
@@ -113,29 +115,60 @@ class TrajectoryLM:
 
     # ---------------------------------------------------------------- training
     def loss(self, prompts: Sequence[str], answers: Sequence[str], e_traj: torch.Tensor | None,
-             images=None, autocast_bf16: bool = False) -> dict:
+             images=None, autocast_bf16: bool = False, prefix_cache: bool = True) -> dict:
         """Cross-entropy on the answer tokens only (prompt and padding masked with -100).
 
         Args:
             prompts: chat-formatted prompts (see :meth:`format_prompt`).
             answers: the target answer text of each prompt.
             e_traj: (N, H) vectors for the prompts' placeholders, or None (no memory).
+            prefix_cache: reuse the keys and values of the chat header that all prompts share
+                before ``<traj>`` (causal models without images); the loss is unchanged.
         """
         prompt_ids, extra = self._encode(prompts, images)
         tok = self.lm.tokenizer
+        n_pre = self.shared_prefix_length(prompt_ids) if prefix_cache and not images and self.lm.kind == "causal" else 0
         rows, labels = [], []
         for p, a in zip(prompt_ids, answers):
             ans = tok(a, add_special_tokens=False)["input_ids"] + [self.eos_id]
-            rows.append(p + ans)
-            labels.append([-100] * len(p) + ans)
+            rows.append(p[n_pre:] + ans)
+            labels.append([-100] * (len(p) - n_pre) + ans)
         ids, att, lab = self._pad(rows, labels=labels)  # right padding for teacher forcing
+        kw = dict(extra, **self._mm_types(ids))
         with self._autocast(autocast_bf16):
-            if e_traj is not None:
-                with self.injector.inject(e_traj):
-                    out = self.lm.model(input_ids=ids, attention_mask=att, labels=lab, **extra, **self._mm_types(ids))
-            else:
-                out = self.lm.model(input_ids=ids, attention_mask=att, labels=lab, **extra, **self._mm_types(ids))
+            if n_pre:  # the frozen prefix's keys and values, computed once for the whole run
+                kw["cache"] = self._prefix_cache(tuple(prompt_ids[0][:n_pre]), autocast_bf16, len(rows))
+                att = torch.cat([att.new_ones(len(rows), n_pre), att], dim=1)  # (B, P + S)
+            with self.injector.inject(e_traj) if e_traj is not None else contextlib.nullcontext():
+                out = self.lm.model(input_ids=ids, attention_mask=att, labels=lab, **kw)
         return {"loss": out.loss.float(), "answer_tokens": int((lab != -100).sum())}
+
+    def shared_prefix_length(self, prompt_ids: list[list[int]]) -> int:
+        """Tokens before the first trajectory placeholder that every row shares (0: none).
+
+        Everything before ``<traj>`` is the same chat header in every training prompt, and
+        the language model is frozen, so its keys and values never change.
+        """
+        tid = self.injector.token_id
+        first = prompt_ids[0]
+        if tid not in first:
+            return 0
+        n = first.index(tid)
+        return n if all(len(p) > n and p[:n] == first[:n] for p in prompt_ids) else 0
+
+    @torch.no_grad()
+    def _prefix_cache(self, prefix: tuple[int, ...], bf16: bool, batch: int):
+        """A fresh key/value cache of ``prefix`` for ``batch`` rows (the prefix runs once per run)."""
+        from transformers import DynamicCache
+
+        key = (prefix, bf16)
+        if key not in self._prefix_store:
+            self._prefix_store.clear()
+            out = self.lm.model(input_ids=torch.tensor([prefix], device=self.device), use_cache=True)
+            self._prefix_store[key] = [(layer.keys, layer.values) for layer in out.past_key_values.layers]
+        kv = self._prefix_store[key]
+        return DynamicCache([(k.expand(batch, *k.shape[1:]), v.expand(batch, *v.shape[1:])) for k, v in kv],
+                            config=self.lm.model.config)
 
     def train_step(self, optimizer: torch.optim.Optimizer, prompts, answers, actions_list=None,
                    encoder_inputs=None, images=None, autocast_bf16: bool = False, grad_clip: float = 1.0,
