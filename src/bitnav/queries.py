@@ -18,17 +18,32 @@ of choices. Headings are on the 15 degree lattice, so all comparisons are exact.
 - ``distance``: straight-line distance from the start, binned ``<1 m``, ``1-3 m``, ``3-6 m``,
   ``6-10 m``, ``>=10 m``.
 - ``last_turn``: direction of the last turn action (``left``, ``right``, ``none``).
+
+Path-shape queries (what a fixed summary of the end pose and the counts cannot all answer):
+
+- ``home_direction``: where the start lies now, relative to the robot's heading, in 90 degree
+  sectors: ``ahead`` (bearing within 45 degrees), ``left``, ``right``, ``behind``; ``here``
+  when the robot is closer than one step (0.25 m) to it. A bearing exactly on a sector edge
+  counts for both sectors. This is path integration: the homing vector.
+- ``first_turn``: direction of the first turn action (``left``, ``right``, ``none``).
+- ``farthest``: the farthest straight-line distance from the start ever reached, in the bins
+  of ``distance``.
+- ``revisit``: ``yes`` when the path comes within 0.5 m of an earlier point (the start
+  included) after having gone at least 2 m from it.
+- ``turning_half``: which half of the path (by action count; the second half takes the
+  extra action of an odd length) holds more turn actions: ``first``, ``second``, ``equal``.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
 
 from .errors import InputError
-from .features.actions import FORWARD, TURN_LEFT, TURN_RIGHT, Kinematics, turn_units
+from .features.actions import FORWARD, TURN_LEFT, TURN_RIGHT, Kinematics, turn_runs, turn_units
 from .features.motion import integrate_actions
 
 
@@ -76,30 +91,99 @@ def _bin(value, edges, labels):
     return labels[-1]
 
 
-def turn_events(a: np.ndarray) -> int:
-    """Number of maximal runs of same-direction turn actions."""
-    t = np.where(a == TURN_LEFT, 1, np.where(a == TURN_RIGHT, -1, 0))
-    starts = (t != 0) & (np.concatenate([[0], t[:-1]]) != t)
-    return int(starts.sum())
-
-
 TURN_BINS = ("0-4", "5-9", "10-19", "20-29", "30+")
+DISTANCE_EDGES = (1, 3, 6, 10)
+DISTANCE_BINS = ("<1 m", "1-3 m", "3-6 m", "6-10 m", ">=10 m")
 
 
 def _turn_count(a, kin):
-    ans = _bin(turn_events(a), [5, 10, 20, 30], TURN_BINS)
+    ans = _bin(turn_runs(a), [5, 10, 20, 30], TURN_BINS)
     return ans, frozenset([ans])
 
 
 def _distance(a, kin):
     d = float(np.linalg.norm(integrate_actions(a, kin).c[-1]))
-    ans = _bin(d, [1, 3, 6, 10], ["<1 m", "1-3 m", "3-6 m", "6-10 m", ">=10 m"])
+    ans = _bin(d, DISTANCE_EDGES, DISTANCE_BINS)
     return ans, frozenset([ans])
 
 
 def _last_turn(a, kin):
     turns = a[(a == TURN_LEFT) | (a == TURN_RIGHT)]
     ans = "none" if turns.size == 0 else ("left" if turns[-1] == TURN_LEFT else "right")
+    return ans, frozenset([ans])
+
+
+# ---------------------------------------------------------------- path-shape queries
+# These need the path, not only where it ends (home_direction is the exception: it is path
+# integration, the end pose seen from the robot).
+
+HOME_SECTOR_DEG = 45.0  # ahead is [-45, 45], left (45, 135), behind [135, 180] and (-180, -135]
+HOME_NEAR_M = 0.25  # closer than one step to the start: "here" (no direction)
+_ANGLE_TOL = 1e-6  # degrees; a bearing on a sector edge counts for both sectors
+
+
+def home_bearing(a: np.ndarray, kin: Kinematics = Kinematics()) -> tuple[float, float]:
+    """(distance to the start, bearing of the start in degrees) seen from the robot's final pose;
+    bearing 0 is straight ahead, positive to the left, in (-180, 180]."""
+    s = integrate_actions(a, kin)
+    back = -s.c[-1]  # (2,) from the robot to the start, in the start frame
+    dist = float(np.hypot(*back))
+    bearing = math.degrees(math.atan2(back[1], back[0]) - s.theta[-1])
+    bearing = (bearing + 180.0) % 360.0 - 180.0  # [-180, 180)
+    return dist, (180.0 if bearing == -180.0 else bearing)
+
+
+def _home_direction(a, kin):
+    dist, b = home_bearing(a, kin)
+    if dist < HOME_NEAR_M:
+        return "here", frozenset(["here"])
+    edge = HOME_SECTOR_DEG
+    sectors = {"ahead": abs(b) <= edge + _ANGLE_TOL,
+               "left": edge - _ANGLE_TOL <= b <= 180 - edge + _ANGLE_TOL,
+               "right": -(180 - edge) - _ANGLE_TOL <= b <= -edge + _ANGLE_TOL,
+               "behind": abs(b) >= 180 - edge - _ANGLE_TOL}
+    ok = [k for k in ("ahead", "left", "right", "behind") if sectors[k]]
+    return ok[0], frozenset(ok)
+
+
+def _first_turn(a, kin):
+    turns = a[(a == TURN_LEFT) | (a == TURN_RIGHT)]
+    ans = "none" if turns.size == 0 else ("left" if turns[0] == TURN_LEFT else "right")
+    return ans, frozenset([ans])
+
+
+def _farthest(a, kin):
+    d = float(np.linalg.norm(integrate_actions(a, kin).c, axis=1).max())
+    ans = _bin(d, DISTANCE_EDGES, DISTANCE_BINS)
+    return ans, frozenset([ans])
+
+
+REVISIT_NEAR_M = 0.5
+REVISIT_AWAY_M = 2.0
+
+
+def revisits(a: np.ndarray, kin: Kinematics = Kinematics(), near: float = REVISIT_NEAR_M,
+             away: float = REVISIT_AWAY_M) -> bool:
+    """Whether the path comes back within ``near`` metres of an earlier point (the start
+    included) after having gone at least ``away`` metres from it."""
+    c = np.vstack([np.zeros((1, 2)), integrate_actions(a, kin).c])  # (T+1, 2) positions
+    c = c[np.concatenate([[True], np.any(np.diff(c, axis=0) != 0, axis=1)])]  # turning in place adds nothing
+    d = np.linalg.norm(c[:, None] - c[None], axis=-1)  # (P, P)
+    later = np.triu(np.ones_like(d, dtype=bool), 1)
+    gone = np.maximum.accumulate(np.where(later, d, 0.0), axis=1)  # farthest from point i up to j
+    return bool(np.any(later & (d < near) & (gone >= away)))
+
+
+def _revisit(a, kin):
+    ans = "yes" if revisits(a, kin) else "no"
+    return ans, frozenset([ans])
+
+
+def _turning_half(a, kin):
+    h = len(a) // 2  # the second half has the extra action of an odd length
+    first = int(((a[:h] == TURN_LEFT) | (a[:h] == TURN_RIGHT)).sum())
+    second = int(((a[h:] == TURN_LEFT) | (a[h:] == TURN_RIGHT)).sum())
+    ans = "equal" if first == second else ("first" if first > second else "second")
     return ans, frozenset([ans])
 
 
@@ -116,7 +200,20 @@ QUERIES: dict[str, Query] = {q.name: q for q in [
           ("<1 m", "1-3 m", "3-6 m", "6-10 m", ">=10 m"), _distance),
     Query("last_turn", "Which way was the robot's last turn? Answer left, right or none.",
           ("left", "right", "none"), _last_turn),
+    Query("home_direction", "Where is the starting point now, seen from the robot? Answer ahead, left, right, "
+                            "behind or here.", ("ahead", "left", "right", "behind", "here"), _home_direction),
+    Query("first_turn", "Which way was the robot's first turn? Answer left, right or none.",
+          ("left", "right", "none"), _first_turn),
+    Query("farthest", "What is the farthest the robot has been from where it started? Answer <1 m, 1-3 m, "
+                      "3-6 m, 6-10 m or >=10 m.", DISTANCE_BINS, _farthest),
+    Query("revisit", "Has the robot come back to a place it had left, after going at least 2 m away? "
+                     "Answer yes or no.", ("yes", "no"), _revisit),
+    Query("turning_half", "Did the robot turn more in the first half of the path or in the second half? "
+                          "Answer first, second or equal.", ("first", "second", "equal"), _turning_half),
 ]}
+PAPER_QUERIES = ("q1", "q2")
+END_QUERIES = ("q1", "q2", "net_turn", "turn_count", "distance", "last_turn")  # functions of a few counts
+PATH_SHAPE_QUERIES = ("home_direction", "first_turn", "farthest", "revisit", "turning_half")
 
 
 def get_query(name: str) -> Query:

@@ -99,3 +99,10 @@ def heading_units(actions: np.ndarray) -> np.ndarray:
     Integer turn counts keep headings exact on the lattice over any length.
     """
     return np.cumsum(turn_units(actions))
+
+
+def turn_runs(actions: np.ndarray) -> int:
+    """Number of maximal runs of same-direction turn actions (a "turn" as a person counts it)."""
+    t = turn_units(actions)
+    starts = (t != 0) & (np.concatenate([[0], t[:-1]]) != t)
+    return int(starts.sum())

@@ -1,0 +1,66 @@
+"""Every query against an explicit loop, including ties, "behind", "here" and the bin edges."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from reference import (
+    farthest_loop,
+    first_turn_loop,
+    home_direction_loop,
+    q1_loop,
+    q2_loop,
+    revisit_loop,
+    turning_half_loop,
+)
+
+from bitnav.queries import PATH_SHAPE_QUERIES, QUERIES, answers, home_bearing
+
+LOOPS = {"q1": q1_loop, "q2": q2_loop, "home_direction": home_direction_loop, "farthest": farthest_loop,
+         "revisit": revisit_loop, "turning_half": turning_half_loop, "first_turn": first_turn_loop}
+
+
+def _correct(query, actions):
+    canonical, ok = answers(query, [np.asarray(actions, dtype=np.int8)])
+    assert canonical[0] in ok[0] and ok[0] <= set(QUERIES[query].choices)
+    return set(ok[0])
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.sampled_from([1, 1, 1, 2, 3]), min_size=1, max_size=160))
+def test_queries_equal_explicit_loops(actions):
+    for q, loop in LOOPS.items():
+        assert _correct(q, actions) == loop(actions), q
+
+
+@pytest.mark.parametrize("actions, query, expected", [
+    ([2] * 12, "q1", {"behind"}), ([3] * 12, "q1", {"behind"}), ([2] * 24, "q1", {"same"}),
+    ([2, 3], "q1", {"same"}), ([2] * 13, "q1", {"right"}),
+    ([1, 2, 3], "q2", {"forward", "turn left", "turn right"}),  # a three-way tie: all correct
+    ([1] * 4, "home_direction", {"behind"}),  # walked 1 m straight: the start is behind
+    ([1] * 4 + [2] * 12, "home_direction", {"ahead"}),  # ... then turned round
+    ([1] * 4 + [2] * 6, "home_direction", {"left"}),  # 1 m out, then facing left: the start is on the left
+    ([1] * 4 + [3] * 6, "home_direction", {"right"}),
+    ([1], "home_direction", {"behind"}),  # exactly one step away is not closer than one step
+    ([1] + [2] * 12 + [1], "home_direction", {"here"}),  # out one step and back
+    ([1] * 4 + [2] * 3, "home_direction", {"left", "behind"}),  # bearing exactly 135: both sectors
+    ([1] * 4, "farthest", {"1-3 m"}),  # exactly 1 m: a bin edge belongs to the upper bin
+    ([1] * 8 + [2] * 12 + [1] * 7, "revisit", {"yes"}),  # 2 m out, back to 0.25 m from the start
+    ([1] * 7 + [2] * 12 + [1] * 7, "revisit", {"no"}),  # only 1.75 m away: not a revisit
+    ([2, 1, 1, 1], "turning_half", {"first"}), ([1, 1, 3], "turning_half", {"second"}),
+    ([2, 1, 3], "turning_half", {"equal"}), ([1, 2, 3, 3], "turning_half", {"second"}),
+    ([1, 1], "first_turn", {"none"}), ([1, 3, 2], "first_turn", {"right"}),
+])
+def test_edge_cases(actions, query, expected):
+    assert _correct(query, actions) == expected == LOOPS.get(query, lambda a: expected)(actions)
+
+
+def test_home_bearing_is_the_homing_vector():
+    dist, bearing = home_bearing(np.array([1, 1, 1, 1, 2, 2, 2, 2, 2, 2], dtype=np.int8))  # 1 m, then face left
+    assert abs(dist - 1.0) < 1e-12 and abs(bearing - 90.0) < 1e-9  # facing north, the start lies west: left
+
+
+def test_path_shape_queries_are_listed_and_answerable():
+    assert set(PATH_SHAPE_QUERIES) <= set(QUERIES)
+    for q in QUERIES:
+        assert QUERIES[q].question.endswith(".") and len(QUERIES[q].choices) >= 2
