@@ -38,24 +38,30 @@ def _align_args(parts, out, *extra, batch="4"):
 
 def test_align_then_eval_qa(parts, tmp_path):
     s = main(_align_args(parts, tmp_path / "run"))
-    assert s["global_step"] == 4 and set(s["best"]) == {"q1", "q2", "net_turn", "mean"}
+    assert s["global_step"] == 4 and {"q1", "q2", "net_turn", "mean", "balanced_mean", "q1_balanced"} <= set(s["best"])
     for f in ("config.json", "metrics.jsonl", "results.json", "best/projector.safetensors",
               "best/projector_config.json", "checkpoints/latest.json"):
         assert (tmp_path / "run" / f).exists(), f
     resumed = main(["align", "--resume", str(tmp_path / "run"), "--steps", "6", "--no-progress"])
     assert resumed["global_step"] == 6
+    summ = main(_align_args(parts, tmp_path / "summary", "--projector-input", "summary", "--steps", "2"))
+    assert summ["global_step"] == 2
     out = tmp_path / "qa" / "qa.json"
     r = main(["eval", "qa", "--checkpoint", str(parts / "enc"), "--projector", str(tmp_path / "run"),
+              "--summary-projector", str(tmp_path / "summary"),
               "--lm", "hf:" + str(parts / "lm"), "--json", str(out), "--trajectories", str(parts / "t.jsonl"),
               "--no-progress"])
     on_disk = json.loads(out.read_text())
-    for setup in ("bite", "no_history", "text_history"):
-        for q in ("q1", "q2"):
-            assert "overall" in on_disk["accuracy"][setup][q]
+    for setup in ("bite", "summary", "no_history", "text_history"):
+        for q in ("q1", "q2", "home_direction", "revisit"):
+            res = on_disk["accuracy"][setup][q]
+            assert "overall" in res and "balanced" in res
+            m = np.array(res["confusion"]["matrix"])
+            assert m.sum() == 6 and sum(v["n"] for v in res["per_class"].values()) == 6
     tok = on_disk["tokens"]["qwen3"]
     assert max(tok["bite"]) - min(tok["bite"]) <= 4  # constant but for the [Action N] line (digits, action name)
     assert tok["text_history"][-1] > 5 * tok["bite"][-1]
-    for f in ("qa_table.md", "qa_tokens.png", "qa_accuracy_q1.png", "qa_accuracy_q2.png"):
+    for f in ("qa_table.md", "qa_classes.md", "qa_tokens.png", "qa_accuracy_q1.png", "qa_accuracy_q2.png"):
         assert (tmp_path / "qa" / f).exists()
     assert r["trajectories"] == 6
     # the report redraws from the JSON alone; the text-history subset keeps its own indices
@@ -64,11 +70,31 @@ def test_align_then_eval_qa(parts, tmp_path):
     assert (tmp_path / "qa" / "qa_table.md").read_text().startswith("| Steps |")
     sub = main(["eval", "qa", "--checkpoint", str(parts / "enc"), "--projector", str(tmp_path / "run"),
                 "--lm", "hf:" + str(parts / "lm"), "--json", str(tmp_path / "qa2" / "qa.json"), "--trajectories",
-                str(parts / "t.jsonl"), "--history-per-length", "1", "--queries", "q1", "--no-progress"])
+                str(parts / "t.jsonl"), "--history-per-length", "1", "--queries", "q1", "--no-progress",
+                "--setups", "bite", "no_history", "text_history"])
     lengths = [len(a) for a in sub["lengths"]] if isinstance(sub["lengths"][0], list) else sub["lengths"]
     idx = sub["per_item"]["text_history"]["index"]
     assert sub["answered"]["bite"] == 6 and len(idx) == len(set(lengths)) == sub["answered"]["text_history"]
     assert sorted({lengths[i] for i in idx}) == sorted(set(lengths))
+
+
+def test_real_path_protocol_asks_along_each_path(parts, tmp_path, vlnce_root):
+    from bitnav.evaluation.qa_run import real_path_prefixes
+
+    prefixes, meta = real_path_prefixes(vlnce_root, "val_unseen", every=20, max_paths=3)
+    assert len({m["path"] for m in meta}) == 3
+    for p, m in zip(prefixes, meta):
+        assert len(p) == m["step"] and (m["step"] % 20 == 0 or m["step"] == m["length"]) and 0 not in p
+    r = main(["eval", "qa", "--checkpoint", str(parts / "enc"), "--projector", str(_projector(parts, tmp_path)),
+              "--lm", "hf:" + str(parts / "lm"), "--json", str(tmp_path / "r2r" / "qa.json"), "--protocol", "r2r",
+              "--vlnce", str(vlnce_root), "--every", "20", "--max-paths", "3", "--queries", "q1", "home_direction",
+              "--setups", "bite", "no_history", "--no-progress"])
+    assert r["trajectories"] == len(prefixes) and r["bins"][0] == [1, 35]
+
+
+def _projector(parts, tmp_path):
+    main(_align_args(parts, tmp_path / "p", "--steps", "1", "--val-trajectories", "0"))
+    return tmp_path / "p"
 
 
 def test_qa_report_rejects_a_file_that_is_not_a_result(tmp_path):

@@ -112,3 +112,23 @@ def test_integrated_heading_is_exact_over_long_paths():
     st_ = integrate_actions([2] * 24 * 100 + [1])
     assert st_.theta[-2] == pytest.approx(2 * math.pi * 100)
     np.testing.assert_allclose(st_.c[-1], [0.25, 0.0], atol=1e-9)
+
+
+def test_summary_vectors_against_a_loop():
+    from reference import motion_features_loop
+
+    from bitnav.features.summary import SUMMARY_DIM, summary_vectors
+
+    rng = np.random.default_rng(5)
+    trajs = [rng.choice([1, 1, 2, 3], size=n) for n in (1, 7, 40)]
+    got = summary_vectors(trajs)
+    assert got.shape == (3, SUMMARY_DIM)
+    for t, row in zip(trajs, got):
+        end = motion_features_loop(t)[-1]
+        runs, prev = 0, None
+        for a in t:
+            runs += a in (2, 3) and a != prev
+            prev = a
+        ref = [end[0], end[1], end[2], end[3], (t == 1).sum(), (t == 2).sum(), (t == 3).sum(), runs,
+               0.25 * (t == 1).sum()]
+        np.testing.assert_allclose(row, ref, atol=1e-5)

@@ -8,15 +8,17 @@ one optimiser step over the projector alone.
 from __future__ import annotations
 
 import contextlib
+import hashlib
 from typing import Callable, Sequence
 
 import torch
 
 from ..errors import InputError
-from ..models.encoder import TrajectoryEncoder
-from .backends import LanguageModel
+from ..features.summary import summary_vectors
+from ..models.encoder import WEIGHTS_NAME, TrajectoryEncoder, resolve_checkpoint
+from .backends import LanguageModel, load_language_model
 from .injection import TRAJ_TOKEN, TrajectoryTokenInjector
-from .projector import TrajectoryProjector, check_compatible
+from .projector import TrajectoryProjector, check_compatible, input_dim, projector_for
 from .prompts import chat
 
 IMAGE_SEGMENT = "<|vision_start|><|image_pad|><|vision_end|>"
@@ -39,7 +41,10 @@ class TrajectoryLM:
     # ---------------------------------------------------------------- vectors
     @torch.no_grad()
     def encoder_inputs(self, actions_list: Sequence[Sequence[int]]) -> torch.Tensor:
-        """The frozen encoder's output selected by the projector's ``input`` (B, in_dim)."""
+        """The frozen encoder's output selected by the projector's ``input`` (B, in_dim), or
+        the fixed summary vector for a ``summary`` projector."""
+        if self.projector.config.input == "summary":
+            return torch.from_numpy(summary_vectors(actions_list, self.encoder.kinematics))
         x, lengths = self.encoder.featurize(actions_list)
         return getattr(self.encoder(x, lengths), self.projector.config.input)
 
@@ -165,7 +170,7 @@ class TrajectoryLM:
         if key not in self._prefix_store:
             self._prefix_store.clear()
             out = self.lm.model(input_ids=torch.tensor([prefix], device=self.device), use_cache=True)
-            self._prefix_store[key] = [(layer.keys, layer.values) for layer in out.past_key_values.layers]
+            self._prefix_store[key] = [(layer.keys, layer.values) for layer in out.cache.layers]
         kv = self._prefix_store[key]
         return DynamicCache([(k.expand(batch, *k.shape[1:]), v.expand(batch, *v.shape[1:])) for k, v in kv],
                             config=self.lm.model.config)
@@ -218,3 +223,52 @@ class TrajectoryLM:
             else:
                 out = self.lm.model.generate(**kwargs)
         return [self.lm.tokenizer.decode(o[T:].cpu(), skip_special_tokens=True).strip() for o in out]
+
+
+def file_sha256(path) -> str:
+    """SHA-256 of a file's bytes (the identity of an encoder checkpoint)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def check_projector_encoder(checkpoint, projector: TrajectoryProjector) -> None:
+    """Refuse a projector trained on another encoder (weights digest) or for another output size."""
+    encoder = TrajectoryEncoder.from_pretrained(checkpoint)
+    _check_pair(checkpoint, encoder, _encoder_sha(checkpoint), projector)
+
+
+def _encoder_sha(checkpoint) -> str:
+    return file_sha256(resolve_checkpoint(checkpoint) / WEIGHTS_NAME)
+
+
+def _check_pair(checkpoint, encoder: TrajectoryEncoder, sha: str, projector: TrajectoryProjector) -> None:
+    cfg = projector.config
+    if cfg.input != "summary" and cfg.encoder_sha256 and cfg.encoder_sha256 != sha:
+        raise InputError(f"projector was trained on a different encoder checkpoint than {checkpoint} "
+                         "(weights digest differs)")
+    if cfg.in_dim != input_dim(encoder.config, cfg.input):
+        raise InputError(f"projector takes {cfg.in_dim}-D {cfg.input!r} input, {checkpoint} gives "
+                         f"{input_dim(encoder.config, cfg.input)}-D")
+
+
+def load_trajectory_lm(checkpoint, lm: str | LanguageModel, projector: TrajectoryProjector | None = None,
+                       projector_input: str = "pooled", projector_hidden: int = 1024, seed: int = 0) -> TrajectoryLM:
+    """Encoder folder + language model (a ``--lm`` spec or a loaded model) + projector.
+
+    Without ``projector`` a fresh one is built for ``projector_input``. A given projector is
+    checked against the encoder (output size, weights digest) before the language model is
+    loaded, so a mismatch costs no model load.
+    """
+    encoder = TrajectoryEncoder.from_pretrained(checkpoint)
+    sha = _encoder_sha(checkpoint)
+    if projector is not None:
+        _check_pair(checkpoint, encoder, sha, projector)
+    model = load_language_model(lm) if isinstance(lm, str) else lm
+    if projector is None:
+        torch.manual_seed(seed)
+        projector = projector_for(encoder.config, projector_input, model.hidden_size, model.name, projector_hidden,
+                                  encoder_sha256=sha)
+    return TrajectoryLM(encoder, projector, model)

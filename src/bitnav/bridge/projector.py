@@ -6,7 +6,10 @@ Its input is one of the frozen encoder's outputs, chosen by ``input``:
 - ``hidden`` -- the 256-D hidden layer of the head, sigma(W_1 h-bar + b_1); the only
   reading under which the paper's W_1 in R^{1024 x 256} and its count of 4,461,568
   parameters hold (for a 4096-D model);
-- ``pooled`` -- the 512-D masked mean-pool h-bar of Eq. (10).
+- ``pooled`` -- the 512-D masked mean-pool h-bar of Eq. (10);
+- ``summary`` -- not the encoder at all: the fixed 9-D summary of
+  :mod:`bitnav.features.summary` (end pose, action counts, turns, length), the baseline
+  that shows what the learned memory adds. It is tied to no encoder checkpoint.
 
 Before W_1 the input is standardised per dimension, x_hat = (x - mu) / sigma, with the
 mean and standard deviation of the alignment pool. mu and sigma are fixed buffers stored
@@ -29,9 +32,10 @@ from torch import nn
 from .._version import __version__
 from ..configs import from_known_keys
 from ..errors import InputError
+from ..features.summary import SUMMARY_DIM
 from ..io import atomic_path, write_json
 
-PROJECTOR_INPUTS = ("z", "hidden", "pooled")
+PROJECTOR_INPUTS = ("z", "hidden", "pooled", "summary")
 PROJECTOR_TYPES = ("mlp2x_gelu", "linear")
 WEIGHTS_NAME = "projector.safetensors"
 CONFIG_NAME = "projector_config.json"
@@ -133,9 +137,14 @@ def projector_for(encoder_cfg, input: str, lm_hidden: int, lm_name: str, hidden_
     """A fresh projector wired between an encoder config and a language model."""
     if input not in PROJECTOR_INPUTS:
         raise InputError(f"unknown projector input {input!r} (choose from {', '.join(PROJECTOR_INPUTS)})")
-    return TrajectoryProjector(ProjectorConfig(input=input, in_dim=encoder_cfg.output_dim(input), hidden_dim=hidden_dim,
-                                               out_dim=lm_hidden, lm_name=lm_name, encoder_sha256=encoder_sha256,
-                                               type=type))
+    return TrajectoryProjector(ProjectorConfig(input=input, in_dim=input_dim(encoder_cfg, input), hidden_dim=hidden_dim,
+                                               out_dim=lm_hidden, lm_name=lm_name,
+                                               encoder_sha256="" if input == "summary" else encoder_sha256, type=type))
+
+
+def input_dim(encoder_cfg, input: str) -> int:
+    """Size of a projector input: an encoder output, or the fixed summary vector."""
+    return SUMMARY_DIM if input == "summary" else encoder_cfg.output_dim(input)
 
 
 def check_compatible(projector: TrajectoryProjector, encoder_cfg, lm_hidden: int, lm_name: str,
@@ -147,8 +156,8 @@ def check_compatible(projector: TrajectoryProjector, encoder_cfg, lm_hidden: int
                          f"but {lm_name} has hidden size {lm_hidden}")
     if cfg.lm_name and lm_name and cfg.lm_name != lm_name:
         raise InputError(f"projector was trained for language model {cfg.lm_name!r}, not {lm_name!r}")
-    if cfg.in_dim != encoder_cfg.output_dim(cfg.input):
+    if cfg.in_dim != input_dim(encoder_cfg, cfg.input):
         raise InputError(f"projector takes {cfg.in_dim}-D {cfg.input!r} input, the encoder gives "
-                         f"{encoder_cfg.output_dim(cfg.input)}-D")
+                         f"{input_dim(encoder_cfg, cfg.input)}-D")
     if encoder_sha256 and cfg.encoder_sha256 and cfg.encoder_sha256 != encoder_sha256:
         raise InputError("projector was trained on a different encoder checkpoint (weights digest differs)")

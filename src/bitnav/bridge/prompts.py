@@ -4,6 +4,8 @@ Layout of Eq. (17): the trajectory token first, then (for a vision-language mode
 current view and sparse history frames, then the instruction, then the question.
 
 - ``bite``: ``<traj>`` stands for the whole path (one token, whatever its length);
+- ``summary``: the same single token, filled from the fixed summary vector instead of the
+  learned memory (the baseline of :mod:`bitnav.features.summary`);
 - ``no_history``: the question alone;
 - ``text_history``: every past action written out, comma separated, before the question.
 """
@@ -16,7 +18,8 @@ from ..errors import InputError
 from ..features.actions import ACTION_NAMES
 from .injection import TRAJ_TOKEN
 
-SETUPS = ("bite", "no_history", "text_history")
+SETUPS = ("bite", "summary", "no_history", "text_history")
+TOKEN_SETUPS = ("bite", "summary")  # one <traj> token, filled by a projector
 _SPOKEN = {0: "stop", 1: "forward", 2: "turn left", 3: "turn right"}
 
 
@@ -40,7 +43,7 @@ def user_text(setup: str, question: str, actions: Sequence[int] | None = None,
     """
     if setup not in SETUPS:
         raise InputError(f"unknown setup {setup!r} (choose from {', '.join(SETUPS)})")
-    parts = [TRAJ_TOKEN] if setup == "bite" else []
+    parts = [TRAJ_TOKEN] if setup in TOKEN_SETUPS else []
     if instruction:
         parts.append(f"Instruction: {instruction}")
     if actions is not None and len(actions):
@@ -63,4 +66,4 @@ def chat(tokenizer, text: str, answer: str | None = None) -> str:
     return f"User: {text}\nAssistant:"
 
 
-__all__ = ["SETUPS", "ACTION_NAMES", "chat", "history_text", "user_text"]
+__all__ = ["SETUPS", "TOKEN_SETUPS", "ACTION_NAMES", "chat", "history_text", "user_text"]

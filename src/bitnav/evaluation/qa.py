@@ -1,14 +1,21 @@
-"""Trajectory question answering, Sec. IV-C: three setups side by side.
+"""Trajectory question answering, Sec. IV-C: four setups side by side.
 
 For every trajectory and query the model answers once, at the end of the trajectory:
 
 - ``bite``: the prompt holds one ``<traj>`` token filled with the projected memory vector;
+- ``summary``: the same token filled from the fixed summary vector (the baseline of what
+  a learned memory adds; its own projector, aligned with the same recipe);
 - ``no_history``: the question alone;
 - ``text_history``: every past action spelled out before the question.
 
+Two protocols: ``random`` (the paper's: 10 random trajectories of every length 20-124) and
+``r2r`` (prefixes of the official val_unseen action sequences, asked every ``every`` steps
+along each path, as a navigator asks its memory mid-path).
+
 Answers are generated greedily and read by :func:`parse_answer`, which takes the choice
 that appears first in the reply (``left`` is read as ``turn left`` for q2). Accuracy is
-reported overall and per length bin (15-35, 35-55, 55-75, 75-100, 100-125, as Table I).
+reported overall, per length bin (15-35, 35-55, 55-75, 75-100, 100-125, as Table I), per
+answer class with a confusion matrix, and as balanced accuracy (the mean over classes).
 """
 
 from __future__ import annotations
@@ -22,8 +29,9 @@ import torch
 from tqdm.auto import tqdm
 
 from ..bridge.alignment import TrajectoryLM
-from ..bridge.prompts import SETUPS, user_text
+from ..bridge.prompts import SETUPS, TOKEN_SETUPS, user_text
 from ..data.procedural import random_trajectories
+from ..errors import InputError
 from ..queries import answers, get_query
 
 log = logging.getLogger(__name__)
@@ -74,35 +82,36 @@ def first_per_length(trajectories, n: int) -> list[int]:
 def ask(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], query: str, setup: str,
         batch_size: int = 16, max_new_tokens: int = MAX_NEW_TOKENS, progress: bool = True,
         bf16: bool = False) -> list[str]:
-    """Generated replies of one setup to one query, one per trajectory."""
+    """Generated replies of one setup to one query, one per trajectory (``tlm``'s projector
+    fills the token of the ``bite`` and ``summary`` setups)."""
     q = get_query(query)
-    replies = []
     order = np.argsort([len(t) for t in trajectories], kind="stable")  # similar prompt lengths together
     out: list[str | None] = [None] * len(trajectories)
     for s in tqdm(range(0, len(order), batch_size), desc=f"{setup}/{query}", unit="batch", disable=not progress):
         idx = order[s:s + batch_size]
         trajs = [trajectories[i] for i in idx]
         prompts = [tlm.format_prompt(user_text(setup, q.question, actions=t)) for t in trajs]
-        e = tlm.trajectory_vectors(trajs) if setup == "bite" else None
+        e = tlm.trajectory_vectors(trajs) if setup in TOKEN_SETUPS else None
         for i, r in zip(idx, tlm.generate(prompts, e, max_new_tokens=max_new_tokens, autocast_bf16=bf16)):
             out[i] = r
-    replies = [r or "" for r in out]
-    return replies
+    return [r or "" for r in out]
 
 
 @torch.no_grad()
 def ask_shared_prefix(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], queries: Sequence[str], setup: str,
                       max_new_tokens: int = MAX_NEW_TOKENS, progress: bool = True,
                       bf16: bool = False) -> dict[str, list[str]]:
-    """Replies to several queries per trajectory, prefilling their common prompt prefix once.
+    """Replies to several queries per trajectory: their common prompt prefix prefilled once,
+    then all the queries decoded together as one batch.
 
-    The prompts of one trajectory differ only after the history (the question comes
-    last), so the key/value cache of their longest common token prefix is computed once
-    and copied for each query; greedy decoding then gives the same replies as separate
-    generation (``tests/test_align.py`` checks it). This is what makes the text-history
-    setup affordable on a CPU.
+    The prompts of one trajectory differ only after the history (the question comes last),
+    so the key/value cache of their longest common token prefix is computed once and
+    expanded over the queries. Each query's own tokens follow the prefix after padding
+    (masked), so positions stay contiguous; greedy decoding then gives the replies of
+    separate generation (``tests/test_align.py`` checks it). This is what makes the
+    text-history setup affordable on a CPU.
     """
-    import copy
+    from transformers import DynamicCache
 
     tok, model = tlm.lm.tokenizer, tlm.lm.model
     out: dict[str, list[str]] = {q: [] for q in queries}
@@ -112,45 +121,81 @@ def ask_shared_prefix(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], que
         n = 0
         while all(len(x) > n + 1 for x in ids) and len({x[n] for x in ids}) == 1:
             n += 1
+        width = max(len(x) - n for x in ids)
+        rows = [x[:n] + [tlm.pad_id] * (width - len(x) + n) + x[n:] for x in ids]  # (Q, n + width)
+        mask = [[1] * n + [0] * (width - len(x) + n) + [1] * (len(x) - n) for x in ids]
         with tlm._autocast(bf16):
             prefix = model(input_ids=torch.tensor([ids[0][:n]], device=tlm.device), use_cache=True)
-            cache = getattr(prefix, "past_key_values", None) or getattr(prefix, "cache", None)
-            for q, x in zip(queries, ids):
-                gen = model.generate(input_ids=torch.tensor([x], device=tlm.device), cache=copy.deepcopy(cache),
-                                     do_sample=False, max_new_tokens=max_new_tokens, pad_token_id=tlm.pad_id)
-                out[q].append(tok.decode(gen[0, len(x):].cpu(), skip_special_tokens=True).strip())
+            kv = [(layer.keys, layer.values) for layer in prefix.cache.layers]
+            cache = DynamicCache([(k.expand(len(ids), *k.shape[1:]), v.expand(len(ids), *v.shape[1:]))
+                                  for k, v in kv], config=model.config)
+            gen = model.generate(input_ids=torch.tensor(rows, device=tlm.device),
+                                 attention_mask=torch.tensor(mask, device=tlm.device), cache=cache,
+                                 do_sample=False, max_new_tokens=max_new_tokens, pad_token_id=tlm.pad_id)
+        for q, g in zip(queries, gen):
+            out[q].append(tok.decode(g[n + width:].cpu(), skip_special_tokens=True).strip())
     return out
 
 
-def score(query: str, trajectories, replies) -> dict:
-    """Accuracy overall and per bin; ties (q2) count any tied answer as right."""
-    _, correct = answers(query, trajectories)
+def score(query: str, trajectories, replies, bins=BINS) -> dict:
+    """Accuracy overall, per length bin and per answer class; ties (q2) count any tied
+    answer as right, and a trajectory's class is its canonical answer.
+
+    Returns ``overall``, ``n``, ``unparsed``, ``tie_rate``, one key per bin, ``per_class``
+    (``{answer: {"accuracy", "n"}}``), ``balanced`` (mean of the per-class accuracies) and
+    ``confusion`` (``labels`` and ``matrix``: rows the canonical answer, columns the parsed
+    reply, the last column unparsed replies).
+    """
+    canonical, correct = answers(query, trajectories)
     parsed = [parse_answer(query, r) for r in replies]
     right = np.array([p is not None and p in c for p, c in zip(parsed, correct)], dtype=float)
     lengths = np.array([len(t) for t in trajectories])
     res = {"overall": float(right.mean()), "n": int(len(right)),
            "unparsed": float(np.mean([p is None for p in parsed])),
            "tie_rate": float(np.mean([len(c) > 1 for c in correct]))}
-    for lo, hi in BINS:
+    for lo, hi in bins:
         sel = (lengths >= lo) & (lengths < hi)
         if sel.any():
             res[bin_label(lo, hi)] = float(right[sel].mean())
+    labels = list(get_query(query).choices)
+    per_class = {}
+    for c in labels:
+        sel = np.array([k == c for k in canonical])
+        if sel.any():
+            per_class[c] = {"accuracy": float(right[sel].mean()), "n": int(sel.sum())}
+    res["per_class"] = per_class
+    res["balanced"] = float(np.mean([v["accuracy"] for v in per_class.values()]))
+    col = {c: i for i, c in enumerate(labels)}
+    matrix = np.zeros((len(labels), len(labels) + 1), dtype=int)
+    for k, p in zip(canonical, parsed):
+        matrix[col[k], col[p] if p is not None else len(labels)] += 1
+    res["confusion"] = {"labels": labels, "columns": labels + ["unparsed"], "matrix": matrix.tolist()}
     return res
 
 
-def evaluate_qa(tlm: TrajectoryLM, trajectories, queries=("q1", "q2"), setups=SETUPS, batch_size: int = 16,
+def evaluate_qa(models: TrajectoryLM | dict[str, TrajectoryLM], trajectories, queries=("q1", "q2"),
+                setups=("bite", "no_history", "text_history"), batch_size: int = 16,
                 max_new_tokens: int = MAX_NEW_TOKENS, progress: bool = True, bf16: bool = False,
-                subsets: dict | None = None) -> dict:
+                subsets: dict | None = None, bins=BINS) -> dict:
     """``accuracy[setup][query]`` plus per-trajectory correctness for the figures.
 
-    ``bf16`` runs the batched setups under bfloat16 autocast (the precision alignment
-    trains in). The text-history setup decodes one trajectory at a time on a shared prefix,
-    where autocast's per-call weight casts cost more than they save, so it runs in float32.
-    ``subsets`` maps a setup to the indices of the trajectories it answers (default all);
-    ``per_item[setup]["index"]`` records them.
+    Args:
+        models: the model of each setup (``{"bite": tlm, "summary": tlm_summary}``; the
+            setups without a token use any of them), or one model for every setup but
+            ``summary``.
+        bf16: the batched setups run under bfloat16 autocast (the precision alignment trains
+            in). The text-history setup decodes on a shared prefix in float32.
+        subsets: setup -> indices of the trajectories it answers (default all);
+            ``per_item[setup]["index"]`` records them.
+        bins: the length (step) bins of the table.
     """
+    models = models if isinstance(models, dict) else {"bite": models}
+    any_model = next(iter(models.values()))
     acc, per_item = {}, {}
     for setup in setups:
+        if setup in TOKEN_SETUPS and setup not in models:
+            raise InputError(f"setup {setup!r} needs its projector (none was given)")
+        tlm = models.get(setup, any_model)
         idx = list(range(len(trajectories))) if not subsets or setup not in subsets else list(subsets[setup])
         trajs = [trajectories[i] for i in idx]
         shared = (ask_shared_prefix(tlm, trajs, queries, setup, max_new_tokens, progress, bf16=False)
@@ -159,12 +204,13 @@ def evaluate_qa(tlm: TrajectoryLM, trajectories, queries=("q1", "q2"), setups=SE
         for query in queries:
             replies = shared[query] if shared else ask(tlm, trajs, query, setup, batch_size,
                                                        max_new_tokens, progress, bf16 and setup != "text_history")
-            acc.setdefault(setup, {})[query] = score(query, trajs, replies)
+            acc.setdefault(setup, {})[query] = score(query, trajs, replies, bins)
             _, correct = answers(query, trajs)
             per_item[setup][query] = [
                 bool((p := parse_answer(query, r)) is not None and p in c) for r, c in zip(replies, correct)]
             per_item[setup][query + "_replies"] = replies[:20]
-            log.info("%s %s: %.3f", setup, query, acc[setup][query]["overall"])
+            log.info("%s %s: %.3f (balanced %.3f)", setup, query, acc[setup][query]["overall"],
+                     acc[setup][query]["balanced"])
     return {"accuracy": acc, "per_item": per_item}
 
 
@@ -192,7 +238,7 @@ def prefill_latency(tlm: TrajectoryLM, actions, query: str = "q1", repeats: int 
     for setup in SETUPS:
         prompt = tlm.format_prompt(user_text(setup, q.question, actions=actions))
         ids = torch.tensor([tlm.lm.tokenizer(prompt, add_special_tokens=False)["input_ids"]], device=tlm.device)
-        e = tlm.trajectory_vectors([actions]) if setup == "bite" else None
+        e = tlm.trajectory_vectors([actions]) if setup in TOKEN_SETUPS else None
         best = float("inf")
         for _ in range(repeats):
             t0 = time.perf_counter()

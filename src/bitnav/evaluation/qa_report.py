@@ -9,12 +9,14 @@ import numpy as np
 from ..plotting import pyplot, save_figure
 from .qa import BINS, bin_label
 
-SETUP_NAMES = {"bite": "BITE", "no_history": "w/o Hist.", "text_history": "w/ Hist."}
+SETUP_NAMES = {"bite": "BITE", "summary": "Summary", "no_history": "w/o Hist.", "text_history": "w/ Hist."}
+SETUP_ORDER = ("bite", "summary", "no_history", "text_history")
 
 
-def table_markdown(accuracy: dict, queries) -> str:
-    setups = [s for s in ("bite", "no_history", "text_history") if s in accuracy]
-    bins = [bin_label(lo, hi) for lo, hi in BINS]
+def table_markdown(accuracy: dict, queries, bins=BINS) -> str:
+    """Table I's layout: a row per query, a column per (bin, setup), then overall."""
+    setups = [s for s in SETUP_ORDER if s in accuracy]
+    bins = [bin_label(lo, hi) for lo, hi in bins]
     head = "| Steps | " + " | ".join(f"{b} {SETUP_NAMES[s]}" for b in bins for s in setups) + " | overall " + \
            " | overall ".join(SETUP_NAMES[s] for s in setups) + " |"
     sep = "|" + "---|" * (1 + len(bins) * len(setups) + len(setups))
@@ -31,6 +33,21 @@ def table_markdown(accuracy: dict, queries) -> str:
         rows.append(f"| {q} | " + " | ".join(cells) + " |")
     rows.append("| Mean | " + " | ".join(
         f"{np.mean(means[(b, s)]):.2f}" if means[(b, s)] else "-" for b in bins + ["overall"] for s in setups) + " |")
+    return "\n".join(rows) + "\n"
+
+
+def classes_markdown(accuracy: dict, queries) -> str:
+    """Per-answer accuracy (with counts) and balanced accuracy of every query and setup."""
+    setups = [s for s in SETUP_ORDER if s in accuracy]
+    rows = ["| query | answer | n | " + " | ".join(SETUP_NAMES[s] for s in setups) + " |",
+            "|---|---|---|" + "---|" * len(setups)]
+    for q in queries:
+        first = accuracy[setups[0]][q]
+        for c, v in first.get("per_class", {}).items():
+            cells = [f"{accuracy[s][q]['per_class'].get(c, {}).get('accuracy', float('nan')):.2f}" for s in setups]
+            rows.append(f"| {q} | {c} | {v['n']} | " + " | ".join(cells) + " |")
+        rows.append(f"| {q} | **balanced** | | " + " | ".join(
+            f"**{accuracy[s][q].get('balanced', float('nan')):.2f}**" for s in setups) + " |")
     return "\n".join(rows) + "\n"
 
 
@@ -61,9 +78,10 @@ def plot_accuracy(per_item: dict, lengths, query: str, out: Path, frac: float = 
         y = np.asarray(items[query], dtype=float)
         xs = x[np.asarray(items["index"])] if "index" in items else x
         sm = lowess(y, xs, frac=frac, it=0, return_sorted=True)  # it=0: robust re-weighting would drop the misses
-        ax.plot(sm[:, 0], sm[:, 1], label=f"{SETUP_NAMES.get(s, s)} ({y.mean():.2f})")
+        # a local linear fit of 0/1 outcomes can leave [0, 1] at the ends; accuracy cannot
+        ax.plot(sm[:, 0], np.clip(sm[:, 1], 0.0, 1.0), label=f"{SETUP_NAMES.get(s, s)} ({y.mean():.2f})")
     ax.set_ylim(-0.02, 1.02)
-    ax.set_xlabel("trajectory length (steps)")
+    ax.set_xlabel("steps")
     ax.set_ylabel("accuracy (LOWESS, frac 0.2)")
     ax.set_title(f"{query}")
     ax.grid(alpha=0.3)
@@ -77,8 +95,10 @@ def write_report(result: dict, folder: Path) -> str:
     from ..io import write_text
 
     queries = list(next(iter(result["accuracy"].values())))
-    table = table_markdown(result["accuracy"], queries)
+    bins = [tuple(b) for b in result.get("bins", BINS)]
+    table = table_markdown(result["accuracy"], queries, bins)
     write_text(folder / "qa_table.md", table)
+    write_text(folder / "qa_classes.md", classes_markdown(result["accuracy"], queries))
     tokens = result["tokens"]
     plot_tokens(tokens["qwen3"], tokens["steps"], folder / "qa_tokens.png", "prompt tokens (Qwen3 tokenizer)")
     for q in queries:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numpy as np
 
@@ -23,3 +24,17 @@ def embed(checkpoint, trajectories, output: str = "z") -> np.ndarray:
     if isinstance(trajectories, (str, os.PathLike)):
         trajectories = read_trajectories(trajectories)
     return TrajectoryEncoder.from_pretrained(checkpoint).embed_actions(list(trajectories), output=output)
+
+
+# The shipped models live in the repository's models/ folder. ``default`` is the memory
+# encoder chosen on the cross-source benchmark (docs/encoder.md).
+SHIPPED = {"default": "bite_r2r_7d_gru", "bigru": "bite_r2r_7d", "gru": "bite_r2r_7d_gru",
+           "projector": "projector_smollm2", "summary_projector": "projector_smollm2_summary"}
+
+
+def shipped_model(name: str) -> Path:
+    """Folder of a shipped model (a key of ``SHIPPED`` or a folder name under models/): the
+    checkout's ``models/`` when bitnav runs from one, else ``./models``."""
+    folder = SHIPPED.get(name, name)
+    repo = Path(__file__).resolve().parents[3] / "models" / folder
+    return repo if repo.exists() else Path("models") / folder

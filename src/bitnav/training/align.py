@@ -9,7 +9,6 @@ up front; each step then runs projector -> language model -> loss on the answer 
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import time
 from dataclasses import asdict, dataclass
@@ -18,9 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..bridge.alignment import TrajectoryLM
-from ..bridge.backends import load_language_model
-from ..bridge.projector import projector_for
+from ..bridge.alignment import TrajectoryLM, load_trajectory_lm
 from ..bridge.prompts import user_text
 from ..configs import from_known_keys
 from ..data.groups import read_groups
@@ -28,7 +25,6 @@ from ..data.procedural import random_trajectories
 from ..errors import InputError
 from ..evaluation.qa import evaluate_qa
 from ..io import write_json
-from ..models.encoder import WEIGHTS_NAME, TrajectoryEncoder, resolve_checkpoint
 from ..queries import QUERIES, answers
 from .distributed import average_gradients, barrier, mean_scalar, sum_scalar
 from .runner import LoopSettings, check_resume_config, lr_at, run_folder, run_loop, write_config
@@ -41,11 +37,12 @@ class AlignConfig:
     checkpoint: str = ""  # the frozen encoder (run folder or saved encoder)
     lm: str = "smollm2"  # --lm spec (see bitnav.bridge.backends)
     out: str = "runs/align"
-    projector_input: str = "pooled"  # z | hidden | pooled
+    projector_input: str = "pooled"  # z | hidden | pooled | summary (the fixed-summary baseline)
     projector_hidden: int = 1024
     queries: tuple[str, ...] = tuple(QUERIES)
     train_groups: str | None = None  # R2R group file for the trajectory pool
     group_prefix_prob: float = 0.5  # chance that a group trajectory is cut to a random prefix
+    class_balance: float = 0.5  # answer classes drawn with p ~ frequency**class_balance (1: as they come, 0: uniform)
     random_trajectories: int = 20000
     random_seed: int = 1000  # the evaluation set uses seed 0
     steps: int = 1500
@@ -59,6 +56,7 @@ class AlignConfig:
     bf16: bool = True  # bfloat16 autocast through the language model
     seed: int = 0
     val_trajectories: int = 120
+    select_metric: str = "mean"  # best/ by this validation figure: mean accuracy or balanced_mean
     val_every: int = 250
     checkpoint_every: int = 50
     keep_checkpoints: int = 2
@@ -71,6 +69,15 @@ class AlignConfig:
         unknown = [q for q in self.queries if q not in QUERIES]
         if unknown:
             raise InputError(f"unknown query {unknown[0]!r} (choose from {', '.join(QUERIES)})")
+        if not 0.0 <= self.class_balance <= 1.0:
+            raise InputError(f"class_balance must lie in [0, 1], got {self.class_balance}")
+        if self.select_metric not in ("mean", "balanced_mean"):
+            raise InputError(f"select_metric must be mean or balanced_mean, got {self.select_metric!r}")
+
+    @property
+    def setup(self) -> str:
+        """The prompt setup this projector fills: ``summary`` for the baseline, else ``bite``."""
+        return "summary" if self.projector_input == "summary" else "bite"
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -80,14 +87,6 @@ class AlignConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "AlignConfig":
         return from_known_keys(cls, d, "alignment")
-
-
-def file_sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def trajectory_pool(cfg: AlignConfig) -> list[np.ndarray]:
@@ -106,19 +105,41 @@ def trajectory_pool(cfg: AlignConfig) -> list[np.ndarray]:
 
 
 def build_model(cfg: AlignConfig, projector=None) -> TrajectoryLM:
-    encoder = TrajectoryEncoder.from_pretrained(cfg.checkpoint)
-    lm = load_language_model(cfg.lm)
-    sha = file_sha256(resolve_checkpoint(cfg.checkpoint) / WEIGHTS_NAME)
-    if projector is None:
-        torch.manual_seed(cfg.seed)
-        projector = projector_for(encoder.config, cfg.projector_input, lm.hidden_size, lm.name,
-                                  cfg.projector_hidden, encoder_sha256=sha)
-    elif projector.config.encoder_sha256 and projector.config.encoder_sha256 != sha:
-        raise InputError("projector was trained on a different encoder checkpoint (weights digest differs)")
-    return TrajectoryLM(encoder, projector, lm)
+    """The frozen encoder and language model of ``cfg`` with ``projector`` (or a fresh one)."""
+    return load_trajectory_lm(cfg.checkpoint, cfg.lm, projector, projector_input=cfg.projector_input,
+                              projector_hidden=cfg.projector_hidden, seed=cfg.seed)
 
 
 RESUMABLE = {"steps", "threads", "progress", "val_every"}
+
+
+class BalancedQuerySampler:
+    """Draws (query, trajectory) pairs: a query uniformly, then one of its answer classes with
+    probability proportional to frequency**``balance``, then a trajectory of that class.
+
+    ``balance`` 1 draws trajectories as they come (rare answers stay rare), 0 makes every
+    answer class equally likely; in between (0.5: square-root frequencies) rare answers such
+    as Q1 ``behind`` are seen often enough to be learnt without trading the common ones away.
+    """
+
+    def __init__(self, targets: dict[str, list[str]], balance: float):
+        self.queries = list(targets)
+        self.classes = {}
+        for q, labels in targets.items():
+            labels = np.asarray(labels)
+            names, inverse = np.unique(labels, return_inverse=True)
+            members = [np.flatnonzero(inverse == k) for k in range(len(names))]
+            p = np.array([len(m) for m in members], dtype=np.float64) ** balance
+            self.classes[q] = (members, p / p.sum())
+
+    def draw(self, rng: np.random.Generator, n: int) -> tuple[list[str], np.ndarray]:
+        qs = rng.choice(self.queries, size=n)
+        idx = np.empty(n, dtype=np.int64)
+        for j, q in enumerate(qs):
+            members, p = self.classes[q]
+            m = members[int(rng.choice(len(members), p=p))]
+            idx[j] = m[int(rng.integers(len(m)))]
+        return list(qs), idx
 
 
 def align(cfg: AlignConfig, resume: bool = False, force: bool = False) -> dict:
@@ -142,7 +163,8 @@ def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path)
     feats = tlm.encoder_inputs_batched(pool)  # (N, in_dim)
     if not resume:  # mu, sigma of the projector's input standardisation; resumed runs load them
         proj.set_input_statistics(feats)
-    targets = {q: answers(q, pool)[0] for q in cfg.queries}
+    targets = {q: answers(q, pool, tlm.encoder.kinematics)[0] for q in cfg.queries}
+    sampler = BalancedQuerySampler(targets, cfg.class_balance)
     val = random_trajectories(cfg.val_trajectories, cfg.random_seed + 1) if cfg.val_trajectories else []
     log.info("alignment pool: %d trajectories embedded in %.0f s; projector %d parameters (%s input)",
              len(pool), time.perf_counter() - t0, proj.num_parameters(), proj.config.input)
@@ -151,9 +173,10 @@ def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path)
         rng = np.random.default_rng([cfg.seed, global_step])  # the global batch of this step
         n = cfg.batch_size * world
         mine = slice(rank * cfg.batch_size, (rank + 1) * cfg.batch_size)
-        idx = rng.integers(0, len(pool), size=n)[mine]
-        qs = rng.choice(list(cfg.queries), size=n)[mine]
-        prompts = [tlm.format_prompt(user_text("bite", QUERIES[q].question, actions=pool[i])) for q, i in zip(qs, idx)]
+        qs, idx = sampler.draw(rng, n)
+        qs, idx = qs[mine], idx[mine]
+        prompts = [tlm.format_prompt(user_text(cfg.setup, QUERIES[q].question, actions=pool[i]))
+                   for q, i in zip(qs, idx)]
         # each rank's mean over its answer tokens, re-weighted so that the averaged gradient is
         # the gradient of the mean over all answer tokens of the global batch (= one process)
         scale = lambda n: n * world / sum_scalar(n)  # noqa: E731
@@ -163,17 +186,20 @@ def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path)
         return {"loss": mean_scalar(loss)}
 
     def validate() -> dict:
-        res = evaluate_qa(tlm, val, cfg.queries, setups=("bite",), progress=False, bf16=cfg.bf16)["accuracy"]["bite"]
+        res = evaluate_qa({cfg.setup: tlm}, val, cfg.queries, setups=(cfg.setup,), progress=False,
+                          bf16=cfg.bf16)["accuracy"][cfg.setup]
         acc = {q: r["overall"] for q, r in res.items()}
         acc["mean"] = float(np.mean(list(acc.values())))
+        acc.update({f"{q}_balanced": r["balanced"] for q, r in res.items()})
+        acc["balanced_mean"] = float(np.mean([r["balanced"] for r in res.values()]))
         return acc
 
     def save_best(figures: dict, done: int) -> None:
         proj.save_pretrained(run_dir / "best", extra={"align": cfg.to_dict(), "step": done,
                                                       **({"val": figures} if figures else {})})
 
-    settings = LoopSettings(cfg.steps, cfg.log_every, cfg.checkpoint_every, cfg.keep_checkpoints, "mean",
-                            cfg.progress, "align")
+    settings = LoopSettings(cfg.steps, cfg.log_every, cfg.checkpoint_every, cfg.keep_checkpoints,
+                            cfg.select_metric, cfg.progress, f"align {cfg.setup}")
     state = run_loop(run_dir, main_proc, proj, opt, settings, cfg.to_dict(), step,
                      lambda s: lr_at(s, cfg.steps, cfg.lr, cfg.warmup_steps, cfg.schedule, cfg.min_lr_ratio),
                      validate if val else None, save_best, resume,
