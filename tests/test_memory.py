@@ -102,3 +102,43 @@ def test_exact_bigru_memory_with_other_depths(num_layers):
         mem.step(int(a))
         if t % 13 == 0:
             assert np.abs(mem.embedding().numpy() - enc.embed_actions([acts[:t]])[0]).max() < 1e-5
+
+
+@pytest.mark.parametrize("arch", ["gru", "lstm"])
+def test_incremental_memory_keeps_constant_state(arch):
+    """10,000 steps leave no per-step buffer behind: the feature rows stay empty and the
+    memory's allocations do not grow between step 1,000 and step 10,000."""
+    import tracemalloc
+
+    torch.manual_seed(0)
+    enc = TrajectoryEncoder(EncoderConfig(arch=arch, hidden_size=8, head_hidden=8, embed_dim=8)).eval()
+    mem = TrajectoryMemory(enc, "incremental")
+    acts = np.random.default_rng(2).integers(0, 4, size=10_000)
+    for a in acts[:1000]:
+        mem.step(int(a))
+    tracemalloc.start()
+    before = tracemalloc.get_traced_memory()[0]
+    for a in acts[1000:]:
+        mem.step(int(a))
+    grown = tracemalloc.get_traced_memory()[0] - before
+    tracemalloc.stop()
+    assert mem.t == 10_000 and mem._rows.n == 0
+    assert grown < 64_000  # a row list would hold 9,000 x 7 floats (250 kB) by now
+    ref = enc.embed_actions([acts], output="pooled")[0]
+    assert np.abs(mem.embedding("pooled").numpy() - ref).max() < 1e-4
+
+
+@pytest.mark.parametrize("call", [
+    lambda m: m.reset(start_pose=(math.nan, 0, 0)),
+    lambda m: m.reset(start_pose=(1, 2)),
+    lambda m: m.reset(start_pose="abc"),
+    lambda m: (m.reset(start_pose=(0, 0, 0)), m.step(pose="abc")),
+    lambda m: (m.reset(start_pose=(0, 0, 0)), m.step(pose=(0, 0, math.inf))),
+    lambda m: (m.reset(start_pose=(0, 0, 0)), m.step(pose=[[0, 0, 0]])),
+])
+def test_bad_poses_are_input_errors(call):
+    enc = TrajectoryEncoder(EncoderConfig(hidden_size=8, head_hidden=8, embed_dim=8))
+    mem = TrajectoryMemory(enc)
+    with pytest.raises(InputError, match="three finite numbers") as e:
+        call(mem)
+    assert "\n" not in str(e.value)

@@ -20,8 +20,9 @@ def check_output_path(path: str | os.PathLike, what: str = "output") -> Path:
     would replace the link or the node with a regular file); so is a folder that cannot
     be created or written. Returns the path.
     """
+    trailing_sep = os.fspath(path).endswith(os.sep)  # Path() drops it: "new.parquet/" names a folder
     path = Path(path)
-    if str(path).endswith(os.sep) or path.is_dir():
+    if trailing_sep or path.is_dir():
         raise InputError(f"{path}: {what} is a directory; give a file name")
     if path.is_symlink():
         raise InputError(f"{path}: {what} is a symbolic link; give the real file's path")
@@ -48,7 +49,10 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as e:  # name the file the user asked for, not the hidden temporary one
+        raise OSError(e.errno, e.strerror or str(e), str(path)) from e
     os.close(fd)
     umask = os.umask(0)
     os.umask(umask)
@@ -59,6 +63,12 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         # finished file the usual permissions before it takes its place
         os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
+    except OSError as e:
+        if e.filename not in (None, str(tmp)):
+            raise
+        # a failed write (a full disk) names no file, or the hidden temporary one: name
+        # the destination, so that the error says which output could not be written
+        raise OSError(e.errno, e.strerror or str(e), str(path)) from e
     finally:
         if tmp.exists():
             tmp.unlink()

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from ..models.config import ARCHS, EncoderConfig
-from ..training.config import TrainConfig, load_yaml
-from .common import add_vlnce_arg, positive_int
+from ..training.config import TrainConfig, load_yaml, pop_encoder_options
+from .common import add_vlnce_arg, check_run_folder, positive_int, probability
 
 
 def register(sub) -> None:
@@ -22,7 +22,7 @@ def register(sub) -> None:
                         "within-group and on the cross-source benchmark, for one --archs architecture")
     p.add_argument("--data", required=True, help="training group file")
     p.add_argument("--exec-data", help="recipe grid: group file built with `bitnav data build --executions`")
-    p.add_argument("--hard-ratio", type=float, default=0.5, help="recipe grid: share of hard batches (default 0.5)")
+    p.add_argument("--hard-ratio", type=probability, default=0.5, help="recipe grid: share of hard batches (default 0.5)")
     add_vlnce_arg(p)
     p.add_argument("--val", required=True, help="validation group file")
     p.add_argument("--out", default="runs/ablate", help="ablation folder (default runs/ablate)")
@@ -39,8 +39,9 @@ def register(sub) -> None:
 def cmd_ablate(args) -> dict:
     from ..training.ablation import markdown_table, run_grid
 
+    check_run_folder(args.out, "ablation folder")
     d = load_yaml(args.config) if args.config else {}
-    enc = EncoderConfig.from_dict({**EncoderConfig().to_dict(), **(d.pop("encoder", {}) or {})})
+    enc = EncoderConfig.from_dict({**EncoderConfig().to_dict(), **pop_encoder_options(d, args.config)})
     d.update(data=args.data, val=args.val, max_steps=args.steps, val_max_groups=args.val_max_groups,
              epochs=d.get("epochs", 1000), warmup_steps=d.get("warmup_steps", min(50, args.steps // 5)),
              checkpoint_every=d.get("checkpoint_every", 100), length_buckets=d.get("length_buckets", 8),
@@ -49,7 +50,7 @@ def cmd_ablate(args) -> dict:
         d["threads"] = args.threads
     if args.grid == "recipe":
         return _recipe_grid(args, d, enc)
-    base = TrainConfig(**{**d, "encoder": enc})
+    base = TrainConfig.from_dict({**d, "encoder": enc})  # an unknown YAML key is one line, not a TypeError
     result = run_grid(base, args.out, tuple(args.features), tuple(args.archs))
     print(markdown_table(result["cells"]))
     print(f"wrote {args.out}/ablation.json, ablation.md, arch_loss.png, feature_recall.png")
@@ -69,7 +70,7 @@ def _recipe_grid(args, d: dict, enc: EncoderConfig) -> dict:
         raise InputError("--grid recipe trains one architecture: give exactly one --archs")
     if not 0 < args.hard_ratio <= 1:
         raise InputError(f"--hard-ratio must lie in (0, 1], got {args.hard_ratio}")
-    base = TrainConfig(**{**d, "encoder": replace(enc, arch=args.archs[0]), "val_max_groups": None})
+    base = TrainConfig.from_dict({**d, "encoder": replace(enc, arch=args.archs[0]), "val_max_groups": None})
     execs = real_executions(args.vlnce, "val_unseen", DEFAULT_POLICIES)
     result = run_recipe_grid(base, recipe_cells(args.data, args.exec_data, args.hard_ratio), args.out, execs)
     print(recipes_table(result))

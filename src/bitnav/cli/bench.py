@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..io import write_json
+from ..io import check_output_path, write_json
 from .common import add_vlnce_arg, print_json
 
 PARTS = ("training", "streaming", "prompt", "retrieval", "data")
@@ -29,6 +29,8 @@ def register(sub) -> None:
 
 
 def cmd_bench(args) -> dict:
+    if args.json:
+        check_output_path(args.json, "--json")  # before minutes of benchmarks
     from ..bench.common import environment
 
     res = {"environment": environment(), "quick": args.quick}

@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 
+from ..errors import InputError
 from ..io import check_output_path as check_writable  # noqa: F401  (the CLI's name for it)
 
 
@@ -30,23 +33,96 @@ def add_vlnce_arg(p: argparse.ArgumentParser) -> None:
                    help="VLN-CE data folder (default: $BITNAV_DATA, else ../shared/data/r2r_vlnce_v1-3)")
 
 
-def positive_int(text: str) -> int:
+class Parser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line, like every other error of the
+    CLI: ``bitnav: error: SUBCOMMAND: MESSAGE (see ... --help)``, exit status 2."""
+
+    def error(self, message: str):
+        where = self.prog[len("bitnav"):].strip() if self.prog.startswith("bitnav") else self.prog
+        message = " ".join(message.split())  # argparse messages may wrap; keep them on one line
+        self.exit(2, f"bitnav: error: {where + ': ' if where else ''}{message} (see {self.prog} --help)\n")
+
+
+# ---------------------------------------------------------------- argparse types
+# Each parses one flag value and raises argparse.ArgumentTypeError (a one-line usage
+# error, exit 2) before any work starts; the config dataclasses check the same ranges
+# again for values from YAML files and checkpoints.
+
+def _whole(text: str) -> int:
     try:
-        v = int(text)
+        return int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+
+
+def _finite(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
+def positive_int(text: str) -> int:
+    """A whole number >= 1 (counts, sizes, steps)."""
+    v = _whole(text)
     if v <= 0:
         raise argparse.ArgumentTypeError(f"expected a positive number, got {v}")
     return v
 
 
+def nonnegative_int(text: str) -> int:
+    """A whole number >= 0 (seeds, warm-up steps, ids)."""
+    v = _whole(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {v}")
+    return v
+
+
+def group_size(text: str) -> int:
+    """Trajectories per group: at least 2, or a group has no positive pair."""
+    v = _whole(text)
+    if v < 2:
+        raise argparse.ArgumentTypeError(f"expected at least 2 (a group needs a positive pair), got {v}")
+    return v
+
+
+def finite_positive_float(text: str) -> float:
+    """A finite number > 0 (learning rates, temperatures, ratios, radii)."""
+    v = _finite(text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return v
+
+
+def nonnegative_float(text: str) -> float:
+    """A finite number >= 0 (weight decay, costs)."""
+    v = _finite(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return v
+
+
+def probability(text: str) -> float:
+    """A finite number in [0, 1] (shares, probabilities)."""
+    v = _finite(text)
+    if not 0 <= v <= 1:
+        raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text!r}")
+    return v
+
+
+def check_run_folder(path: str | None, what: str = "run folder") -> None:
+    """Refuse a run or result folder that names an existing file, before any work."""
+    if path and os.path.lexists(path) and not os.path.isdir(path):
+        raise InputError(f"{path}: the {what} is a file; give a folder")
+
+
 def stored_config(run_dir: str, section: str, given: dict, may_change: set, conflicting: bool) -> dict:
     """The configuration stored in ``RUN_DIR/config.json`` for ``--resume``, updated with the
     few options that may change when a run continues (``given``, a dict of flag values)."""
-    import json
     from pathlib import Path
-
-    from ..errors import InputError
 
     stored = Path(run_dir) / "config.json"
     if not stored.exists():

@@ -3,18 +3,29 @@
 from __future__ import annotations
 
 import json
+import sys
 import time
 
 from ..data.augment import AugmentConfig
 from ..data.check import check_follower
 from ..data.follower import POLICIES, TRAIN_EXECUTIONS, FollowerConfig
-from ..data.groups import build_groups, manifest_header, read_groups, write_groups
+from ..data.groups import build_groups, manifest_header, manifest_path, read_groups, write_groups
 from ..data.plot import plot_group
 from ..data.procedural import ProceduralConfig, evaluation_trajectories, r2r_like_sources
 from ..data.sources import SOURCES, vlnce_sources
 from ..features.actions import Kinematics
-from ..io import atomic_path
-from .common import add_vlnce_arg, positive_int, print_json, print_table
+from ..io import atomic_path, check_output_path
+from .common import (
+    add_vlnce_arg,
+    finite_positive_float,
+    group_size,
+    nonnegative_float,
+    nonnegative_int,
+    positive_int,
+    print_json,
+    print_table,
+    probability,
+)
 
 
 def register(sub) -> None:
@@ -34,9 +45,9 @@ def register(sub) -> None:
     b.add_argument("--procedural", type=positive_int, metavar="N", default=None,
                    help="instead of VLN-CE, build N groups from procedural R2R-like paths")
     b.add_argument("--out", required=True, metavar="FILE.parquet", help="output group file")
-    b.add_argument("--variants", type=positive_int, default=10, help="trajectories per group (default 10)")
-    b.add_argument("--seed", type=int, default=0, help="augmentation seed (default 0)")
-    b.add_argument("--max-length-ratio", type=float, default=AugmentConfig.max_length_ratio,
+    b.add_argument("--variants", type=group_size, default=10, help="trajectories per group, at least 2 (default 10)")
+    b.add_argument("--seed", type=nonnegative_int, default=0, help="augmentation seed (default 0)")
+    b.add_argument("--max-length-ratio", type=finite_positive_float, default=AugmentConfig.max_length_ratio,
                    help="variant length cap relative to its source (default %(default)s)")
     b.add_argument("--max-length", type=positive_int, default=AugmentConfig.max_length,
                    help="absolute variant length cap (default %(default)s)")
@@ -48,7 +59,7 @@ def register(sub) -> None:
                         f"{' '.join(TRAIN_EXECUTIONS)}); distinct ones only, the rest of the group augmented")
     b.add_argument("--max-executions", type=positive_int, default=6,
                    help="at most this many real executions per group (default %(default)s)")
-    b.add_argument("--max-execution-ratio", type=float, default=1.3,
+    b.add_argument("--max-execution-ratio", type=finite_positive_float, default=1.3,
                    help="drop executions longer than this times the source (default %(default)s)")
     b.add_argument("--json", action="store_true", help="print the manifest as JSON")
     b.set_defaults(func=cmd_build)
@@ -60,12 +71,14 @@ def register(sub) -> None:
     add_vlnce_arg(c)
     c.add_argument("--split", default="val_unseen")
     c.add_argument("--policy", choices=POLICIES, default=FollowerConfig.policy)
-    c.add_argument("--turn-threshold", type=float, default=FollowerConfig.turn_threshold_deg,
+    c.add_argument("--turn-threshold", type=finite_positive_float, default=FollowerConfig.turn_threshold_deg,
                    help="threshold policy: re-aim above this heading error, degrees")
-    c.add_argument("--primitive-cost", type=float, default=FollowerConfig.primitive_cost,
+    c.add_argument("--primitive-cost", type=nonnegative_float, default=FollowerConfig.primitive_cost,
                    help="greedy policy: cost per action of a primitive")
-    c.add_argument("--waypoint-radius", type=float, default=FollowerConfig.waypoint_radius)
-    c.add_argument("--goal-radius", type=float, default=FollowerConfig.goal_radius)
+    c.add_argument("--waypoint-radius", type=finite_positive_float, default=FollowerConfig.waypoint_radius,
+                   help="an intermediate waypoint is reached within this many metres")
+    c.add_argument("--goal-radius", type=finite_positive_float, default=FollowerConfig.goal_radius,
+                   help="stop within this many metres of the last waypoint")
     c.add_argument("--json", action="store_true", help="print JSON")
     c.set_defaults(func=cmd_check)
 
@@ -73,7 +86,7 @@ def register(sub) -> None:
                         description="Plots every trajectory of a group in the start's local frame, "
                                     "start and end marked.")
     s.add_argument("file", help="group file (.parquet)")
-    s.add_argument("--group", type=int, default=0, help="group id (default 0)")
+    s.add_argument("--group", type=nonnegative_int, default=0, help="group id (default 0)")
     s.add_argument("--out", required=True, help="output PNG")
     s.set_defaults(func=cmd_show)
 
@@ -85,8 +98,8 @@ def register(sub) -> None:
     g.add_argument("--min-length", type=positive_int, default=20)
     g.add_argument("--max-length", type=positive_int, default=124)
     g.add_argument("--per-length", type=positive_int, default=10)
-    g.add_argument("--seed", type=int, default=0)
-    g.add_argument("--probs", type=float, nargs=3, default=[1 / 3, 1 / 3, 1 / 3],
+    g.add_argument("--seed", type=nonnegative_int, default=0)
+    g.add_argument("--probs", type=probability, nargs=3, default=[1 / 3, 1 / 3, 1 / 3],
                    metavar=("FWD", "LEFT", "RIGHT"))
     g.set_defaults(func=cmd_eval_set)
 
@@ -99,6 +112,8 @@ def _follower(args) -> FollowerConfig:
 
 def cmd_build(args) -> dict:
     t0 = time.perf_counter()
+    check_output_path(args.out, "--out")  # both files, before minutes of work
+    check_output_path(manifest_path(args.out), "the manifest beside --out")
     aug = AugmentConfig(variants=args.variants, max_length_ratio=args.max_length_ratio,
                         max_length=args.max_length, keep_end_heading=not args.free_end_heading)
     follower = FollowerConfig()
@@ -114,7 +129,7 @@ def cmd_build(args) -> dict:
         inputs = {**inputs, "executions": list(executions), "max_executions": args.max_executions,
                   "max_execution_ratio": args.max_execution_ratio}
         header = manifest_header(args.split, used, args.seed, aug, follower if used == "reference" else None, inputs)
-    table, stats = build_groups(sources, aug, seed=args.seed,
+    table, stats = build_groups(sources, aug, seed=args.seed, progress=sys.stderr.isatty(),  # no bars in logs
                                 kin=Kinematics(follower.step_length, follower.turn_angle_deg))
     manifest = write_groups(args.out, table, {**header, "counts": stats,
                                               "build_seconds": round(time.perf_counter() - t0, 2)})
@@ -146,6 +161,7 @@ def cmd_check(args) -> dict:
 
 
 def cmd_show(args) -> dict:
+    check_output_path(args.out, "--out")
     table = read_groups(args.file)
     result = plot_group(table, args.group, args.out)
     print(f"wrote {args.out}: group {args.group}, {len(result['variants'])} trajectories")
@@ -153,6 +169,7 @@ def cmd_show(args) -> dict:
 
 
 def cmd_eval_set(args) -> dict:
+    check_output_path(args.out, "--out")
     trajs = evaluation_trajectories(args.min_length, args.max_length, args.per_length, args.seed, args.probs)
     with atomic_path(args.out) as tmp:
         with open(tmp, "w") as f:

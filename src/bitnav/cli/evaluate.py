@@ -88,6 +88,8 @@ def register(sub) -> None:
 def cmd_retrieval(args) -> dict:
     from ..evaluation.encoder_eval import end_pose_baseline, evaluate_encoder
 
+    if args.json:
+        check_writable(args.json, "--json")  # before the work, not after it
     model = TrajectoryEncoder.from_pretrained(args.checkpoint)
     table = read_groups(args.data)
     if args.max_groups:
@@ -113,7 +115,7 @@ def cmd_cross_source(args) -> dict:
     from ..evaluation.cross_source import cross_source_benchmark, real_executions
 
     if args.json:
-        check_writable(args.json)
+        check_writable(args.json, "--json")
     encoders = {}
     for ck in args.checkpoint:
         name = resolve_checkpoint(ck).name if resolve_checkpoint(ck).name != "best" else resolve_checkpoint(ck).parent.name
@@ -145,6 +147,8 @@ def cross_source_table(res: dict) -> str:
 def cmd_probe(args) -> dict:
     from ..evaluation.probes import linear_probe
 
+    if args.json:
+        check_writable(args.json, "--json")
     model = TrajectoryEncoder.from_pretrained(args.checkpoint)
     result = {"checkpoint": str(resolve_checkpoint(args.checkpoint)),
               **linear_probe(model, tuple(args.queries), n_train=args.n_train)}
@@ -160,12 +164,14 @@ def cmd_probe(args) -> dict:
 def cmd_curve(args) -> dict:
     from ..evaluation.curves import plot_curve
 
+    check_writable(args.out, "--out")
     res = plot_curve(args.run, args.out, args.metric)
     print(f"wrote {args.out}: {res['train_rows']} train rows, {res['val_rows']} validation rows")
     return res
 
 
 def cmd_embed(args) -> dict:
+    check_writable(args.out, "--out")
     model = TrajectoryEncoder.from_pretrained(args.checkpoint)
     trajs = read_trajectories(args.trajectories)
     emb = model.embed_actions(trajs, output=args.output)

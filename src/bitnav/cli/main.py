@@ -3,32 +3,58 @@
 Each stage registers its subcommands from its own module; every handler is a thin call
 into the library and returns a JSON-serialisable result, so ``main([...])`` can be used
 from tests and notebooks.
+
+Errors end in one place, :func:`main`: bad input (:class:`InputError`, a usage error, or
+an ``OSError`` on a user's path: a folder that cannot be written, a full disk) becomes
+one line ``bitnav: error: ...`` on stderr and exit status 2; anything else is a bug and
+becomes one line and exit status 1. ``--debug`` adds the traceback.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
+import re
 import sys
+import traceback
 
 from ..errors import InputError
+from .common import Parser
 
 log = logging.getLogger("bitnav")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    from . import data
+# The module that registers each top-level command. Only the named command's module is
+# imported, so that `bitnav data ...` starts without importing torch (a second or more);
+# any other word (a typo, --help) registers them all.
+MODULES = ("data", "train", "evaluate", "ablate", "align", "bench")
+COMMAND_MODULES = {"data": "data", "train": "train", "eval": "evaluate", "embed": "evaluate",
+                   "ablate": "ablate", "align": "align", "bench": "bench"}
 
-    parser = argparse.ArgumentParser(
+
+def _modules_for(argv: list[str]) -> tuple[str, ...]:
+    """The CLI modules to register for this command line (all of them unless it names a
+    known command before any --help)."""
+    for word in argv:
+        if word in ("-h", "--help"):
+            break
+        if not word.startswith("-"):
+            return (COMMAND_MODULES[word],) if word in COMMAND_MODULES else MODULES
+    return MODULES
+
+
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The ``bitnav`` parser, with the subcommands that ``argv`` needs (default: all)."""
+    parser = Parser(
         prog="bitnav",
         description="BIT-Nav: trajectory memory for vision-language navigation. "
                     "Build contrastive trajectory groups from VLN-CE, train the BITE encoder, "
                     "evaluate retrieval, and bridge the memory into a language model.",
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="debug logging")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    data.register(sub)
-    for name in ("train", "evaluate", "ablate", "align", "bench"):
+    for name in MODULES if argv is None else _modules_for(argv):
         try:
             mod = __import__(f"bitnav.cli.{name}", fromlist=["register"])
         except ModuleNotFoundError as e:
@@ -39,24 +65,63 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def command_name(args: argparse.Namespace) -> str:
+    """The subcommand words the user typed, e.g. ``data build`` or ``eval retrieval``."""
+    words = [args.command] + [v for k, v in sorted(vars(args).items())
+                              if k.endswith("_command") and isinstance(v, str)]
+    return " ".join(w for w in words if w)
+
+
+def one_line(text: str) -> str:
+    """``text`` with its line breaks folded, so that an error is always one line."""
+    return re.sub(r"\s*\n\s*", " ", str(text).strip())
+
+
+def describe_os_error(e: OSError, what: str) -> str:
+    """``WHAT: PATH: WHY`` for an ``OSError`` (``WHAT: WHY`` where it names no path)."""
+    why = e.strerror or str(e) or type(e).__name__
+    path = e.filename
+    if path is not None and e.filename2 is not None:
+        path = f"{path} -> {e.filename2}"
+    return one_line(f"{what}: {path}: {why}" if path is not None else f"{what}: {why}")
+
+
+def _fail(message: str, status: int, debug: bool, from_python: bool) -> int:
+    """Print the error (with the traceback under ``--debug``); exit ``status``, or from
+    Python raise ``SystemExit(status)`` so that callers see the failure."""
+    if debug:
+        traceback.print_exc()
+    print(f"bitnav: error: {message}", file=sys.stderr)
+    if from_python:
+        raise SystemExit(status) from None
+    return status
+
+
 def main(argv: list[str] | None = None):
     """Run the CLI. Returns the handler's result when called from Python with ``argv``;
-    as a console script, exits 0 on success and 2 on bad input (one line on stderr)."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    as a console script, exits 0 on success and 2 on bad input (one line on stderr).
+    From Python, bad input raises ``SystemExit(2)`` and a bug raises itself."""
+    words = sys.argv[1:] if argv is None else argv
+    parser = build_parser(words)
+    args = parser.parse_args(words)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.INFO,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s", datefmt="%H:%M:%S")
+    from_python = argv is not None
     try:
         result = args.func(args)
     except InputError as e:
-        print(f"bitnav: error: {e}", file=sys.stderr)
-        if argv is not None:
-            raise SystemExit(2) from None
-        return 2
+        return _fail(one_line(e), 2, args.debug, from_python)
+    except OSError as e:  # a path of the user's: unwritable folder, full disk, a directory...
+        return _fail(describe_os_error(e, command_name(args)), 2, args.debug, from_python)
     except KeyboardInterrupt:
         print("bitnav: interrupted", file=sys.stderr)
         return 130
-    return result if argv is not None else 0
+    except Exception as e:  # a bug: one line here, the traceback under --debug or from Python
+        if from_python:
+            raise
+        return _fail(one_line(f"internal error in {command_name(args)}: {type(e).__name__}: {e} "
+                              "(run with --debug for the traceback)"), 1, args.debug, False)
+    return result if from_python else 0
 
 
 if __name__ == "__main__":

@@ -7,8 +7,17 @@ from dataclasses import fields
 from ..errors import InputError
 from ..features.motion import FEATURE_SETS
 from ..models.config import ARCHS, EncoderConfig
-from ..training.config import TrainConfig, load_yaml
-from .common import positive_int, print_table, stored_config
+from ..training.config import TrainConfig, load_yaml, pop_encoder_options
+from .common import (
+    check_run_folder,
+    finite_positive_float,
+    nonnegative_float,
+    nonnegative_int,
+    positive_int,
+    print_table,
+    probability,
+    stored_config,
+)
 
 # flag name -> TrainConfig field, for the options that have their own flag
 _FLAGS = ("epochs", "lr", "weight_decay", "optimizer", "schedule", "warmup_steps", "groups_per_batch",
@@ -35,21 +44,21 @@ def register(sub) -> None:
                                                        "only --epochs, --max-steps and --threads may change")
     p.add_argument("--force", action="store_true", help="clear --out if it holds another run")
     p.add_argument("--epochs", type=positive_int)
-    p.add_argument("--lr", type=float)
-    p.add_argument("--weight-decay", type=float)
+    p.add_argument("--lr", type=finite_positive_float)
+    p.add_argument("--weight-decay", type=nonnegative_float)
     p.add_argument("--optimizer", choices=("adamw", "adam", "sgd"))
     p.add_argument("--schedule", choices=("cosine", "constant"))
-    p.add_argument("--warmup-steps", type=int)
+    p.add_argument("--warmup-steps", type=nonnegative_int)
     p.add_argument("--groups-per-batch", type=positive_int, help="B_G (default 6)")
     p.add_argument("--accum-steps", type=positive_int, help="batches per optimiser step (default 1)")
-    p.add_argument("--tau", type=float, help="temperature (default 0.07)")
-    p.add_argument("--seed", type=int)
+    p.add_argument("--tau", type=finite_positive_float, help="temperature (default 0.07)")
+    p.add_argument("--seed", type=nonnegative_int)
     p.add_argument("--threads", type=positive_int, help="torch threads per process")
     p.add_argument("--max-steps", type=positive_int, help="stop after this many optimiser steps")
     p.add_argument("--length-buckets", type=positive_int, help="batch groups of similar length (default 1: off)")
     p.add_argument("--checkpoint-every", type=positive_int)
     p.add_argument("--val-max-groups", type=positive_int, help="validate on the first N groups only")
-    p.add_argument("--hard-negative-ratio", type=float, metavar="R",
+    p.add_argument("--hard-negative-ratio", type=probability, metavar="R",
                    help="share of batches built around the nearest end poses (default 0: all random)")
     p.add_argument("--init-from", metavar="ENCODER", help="start from this encoder's weights (same architecture)")
     p.add_argument("--bf16", action="store_true", default=None, help="bfloat16 autocast in the forward pass")
@@ -72,7 +81,7 @@ def config_from_args(args) -> tuple[TrainConfig, bool]:
     d: dict = {}
     if args.config:
         d.update(load_yaml(args.config))
-    enc = dict(d.pop("encoder", {}) or {})
+    enc = pop_encoder_options(d, args.config or "options")
     if args.features:
         enc["feature_set"] = args.features
     if args.arch:
@@ -83,17 +92,28 @@ def config_from_args(args) -> tuple[TrainConfig, bool]:
     d.update(given)
     unknown = set(d) - {f.name for f in fields(TrainConfig)}
     if unknown:
-        raise InputError(f"unknown training option(s): {', '.join(sorted(unknown))}")
+        raise InputError(f"unknown training option(s): {', '.join(sorted(map(str, unknown)))}")
     if not d.get("data"):
         raise InputError("--data is required (a group file from `bitnav data build`)")
-    d["encoder"] = EncoderConfig.from_dict({**EncoderConfig().to_dict(), **enc})
-    return TrainConfig(**d), False
+    return _checked_config(d, enc, args.config), False
+
+
+def _checked_config(d: dict, enc: dict, yaml_path: str | None) -> TrainConfig:
+    """The TrainConfig of options ``d`` and encoder options ``enc``. Flag values were
+    checked when parsed, so a bad value comes from the YAML file: its path leads the error."""
+    try:
+        return TrainConfig(**d, encoder=EncoderConfig.from_dict({**EncoderConfig().to_dict(), **enc}))
+    except InputError as e:
+        if not yaml_path:
+            raise
+        raise InputError(f"{yaml_path}: {e}") from None
 
 
 def cmd_train(args) -> dict:
     from ..training.loop import train
 
     cfg, resume = config_from_args(args)
+    check_run_folder(cfg.out)  # before any data is read (the runner checks again when it claims it)
     summary = train(cfg, resume=resume, force=args.force)
     best = summary.get("best") or {}
     rows = [("run", summary["run"]), ("steps", summary["global_step"]), ("epochs", summary["epochs_done"]),

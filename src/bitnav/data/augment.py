@@ -31,8 +31,9 @@ from typing import Sequence
 
 import numpy as np
 
+from ..configs import check_float, check_int, check_type
 from ..errors import InputError
-from ..features.actions import FORWARD, STOP, TURN_LEFT, TURN_RIGHT, Kinematics
+from ..features.actions import FORWARD, STOP, TURN_LEFT, TURN_RIGHT, Kinematics, parse_actions
 
 OPERATORS = ("swap_runs", "move_chunk", "zigzag", "look_around", "flip_turn")
 
@@ -48,6 +49,29 @@ class AugmentConfig:
     max_tries: int = 400  # candidates drawn per group before giving up
     keep_end_heading: bool = True  # variants end facing the source's final heading
     weights: tuple[float, ...] = (0.3, 0.3, 0.1, 0.15, 0.15)  # in OPERATORS order
+
+    def __post_init__(self):
+        # groups need two members: a contrastive loss has no positive in a group of one
+        check_int("augmentation", "variants", self.variants, low=2)
+        check_float("augmentation", "max_length_ratio", self.max_length_ratio, low=0, low_open=True)
+        check_int("augmentation", "max_length", self.max_length, low=1)
+        for name in ("min_extra", "max_flip_extra"):
+            check_int("augmentation", name, getattr(self, name), low=0)
+        for name in ("max_ops", "max_tries"):
+            check_int("augmentation", name, getattr(self, name), low=1)
+        check_type("augmentation", "keep_end_heading", self.keep_end_heading, bool)
+        self._check_weights()
+
+    def _check_weights(self) -> None:
+        """One finite non-negative weight per operator, not all zero."""
+        w = self.weights
+        if not isinstance(w, (tuple, list)) or len(w) != len(OPERATORS):
+            raise InputError(f"augmentation option weights: expected {len(OPERATORS)} numbers "
+                             f"({', '.join(OPERATORS)}), got {w!r}")
+        for name, v in zip(OPERATORS, w):
+            check_float("augmentation", f"weights ({name})", v, low=0)
+        if sum(w) <= 0:
+            raise InputError("augmentation option weights: at least one operator needs a weight above 0")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -230,7 +254,9 @@ def augment_group(source, cfg: AugmentConfig, rng: np.random.Generator,
         list of ``(actions, operators applied)``; shorter than ``cfg.variants`` only if
         ``cfg.max_tries`` candidates did not yield enough distinct variants.
     """
-    source = [int(a) for a in source]
+    source = [int(a) for a in parse_actions(source)]  # an id outside 0-3 is refused, not grouped
+    if not source:
+        raise InputError("augmentation needs a non-empty source trajectory")
     circle = lattice_circle(kin)
     steps, end_k, has_stop = decompose(source)
     cap = length_cap(len(source), cfg)

@@ -26,6 +26,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from ..configs import check_float, check_int, check_type
 from ..errors import InputError
 from ..features.actions import FORWARD, STOP, TURN_LEFT, TURN_RIGHT, Kinematics
 from ..features.motion import integrate_actions
@@ -54,8 +55,16 @@ class FollowerConfig:
     turn_angle_deg: float = 15.0
 
     def __post_init__(self):
+        check_type("follower", "policy", self.policy, str)
         if self.policy not in POLICIES:
             raise InputError(f"unknown follower policy {self.policy!r} (choose from {', '.join(POLICIES)})")
+        check_float("follower", "primitive_cost", self.primitive_cost, low=0)
+        # radii and angles of 0 or less can never be reached (the follower would walk to
+        # max_steps) and would give nonsense figures in check-follower
+        for name in ("turn_threshold_deg", "waypoint_radius", "goal_radius", "step_length"):
+            check_float("follower", name, getattr(self, name), low=0, low_open=True)
+        check_float("follower", "turn_angle_deg", self.turn_angle_deg, low=0, high=180, low_open=True)
+        check_int("follower", "max_steps", self.max_steps, low=1)
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -79,6 +88,15 @@ def _greedy_turn(u, v, theta, tu, tv, alpha, d, cost) -> int:
     return int(n[int(np.argmax(reward))])
 
 
+def _float_array(x, what: str) -> np.ndarray:
+    """``x`` as a float64 array; anything that is not numbers is refused by ``what``."""
+    try:
+        return np.asarray(x, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        shown = " ".join(repr(x).split())[:80]  # an array's repr spans lines
+        raise InputError(f"{what}: expected numbers, got {shown}") from None
+
+
 def follow_waypoints(start_uv, start_theta: float, waypoints_uv,
                      cfg: FollowerConfig = FollowerConfig()) -> np.ndarray:
     """Actions (int8, ending with STOP) that take an ideal agent through ``waypoints_uv``.
@@ -90,9 +108,16 @@ def follow_waypoints(start_uv, start_theta: float, waypoints_uv,
     Returns:
         (T,) int8 actions; at most ``cfg.max_steps`` moves before the STOP.
     """
-    wp = np.asarray(waypoints_uv, dtype=np.float64)
+    wp = _float_array(waypoints_uv, "waypoints")
     if wp.ndim != 2 or wp.shape[1] != 2 or len(wp) == 0:
         raise InputError(f"waypoints must have shape (K, 2), got {wp.shape}")
+    start_uv = _float_array(start_uv, "start position")
+    if start_uv.shape != (2,):
+        raise InputError(f"the start position must have shape (2,), got {start_uv.shape}")
+    start_theta = _float_array(start_theta, "start heading")
+    if start_theta.shape != ():
+        raise InputError(f"the start heading must be one number, got shape {start_theta.shape}")
+    start_theta = float(start_theta)
     if not (np.isfinite(wp).all() and np.isfinite(start_uv).all() and math.isfinite(start_theta)):
         raise InputError("waypoints or start pose hold NaN or infinite values")
     kin = Kinematics(cfg.step_length, cfg.turn_angle_deg)

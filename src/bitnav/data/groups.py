@@ -192,7 +192,10 @@ def read_groups(path: str | os.PathLike) -> GroupTable:
         raise InputError(f"{path}: missing required column(s) {', '.join(missing)} (is this a bitnav group file?)")
     if t.num_rows == 0:
         raise InputError(f"{path}: the file holds no trajectories")
+    for name in ("group_id", "variant"):
+        _check_integer_column(path, name, t.column(name).combine_chunks())
     acts_col = t.column("actions").combine_chunks()
+    _check_actions_column(path, acts_col)
     flat = np.asarray(acts_col.flatten().to_numpy(zero_copy_only=False), dtype=np.int64)
     offsets = np.asarray(acts_col.offsets.to_numpy())
     bad = (flat < 0) | (flat > 3)
@@ -211,6 +214,45 @@ def read_groups(path: str | os.PathLike) -> GroupTable:
         actions=actions, source_id=[str(x) for x in col("source_id")],
         scene_id=[str(x) for x in col("scene_id")], operators=[str(x) for x in col("operators")],
     )
+
+
+def _check_integer_column(path: Path, name: str, col: pa.Array) -> None:
+    """Refuse a column that is not whole numbers without gaps: a float would be
+    truncated (1.5 -> 1) and a string is no id. The message names the first bad row."""
+    if not pa.types.is_integer(col.type):
+        raise InputError(f"{path}: row 0: column {name} holds {col.type} values ({col[0].as_py()!r}); "
+                         "expected whole numbers")
+    if col.null_count:
+        row = int(np.argmax(np.asarray(col.is_null().to_numpy(zero_copy_only=False))))
+        raise InputError(f"{path}: row {row}: column {name} is empty (null)")
+
+
+def _check_actions_column(path: Path, col: pa.Array) -> None:
+    """Refuse an ``actions`` column that is not lists of whole numbers: action ids
+    stored as floats (1.5) or strings are not truncated or parsed, but refused."""
+    if not (pa.types.is_list(col.type) or pa.types.is_large_list(col.type)):
+        raise InputError(f"{path}: row 0: column actions holds {col.type} values; expected a list of action ids")
+    values = col.flatten()
+    row_of = lambda i: int(np.searchsorted(np.asarray(col.offsets.to_numpy()), i, side="right") - 1)  # noqa: E731
+    if not pa.types.is_integer(values.type):
+        i = _first_non_whole(values)
+        example = values[i].as_py() if len(values) else None
+        raise InputError(f"{path}: row {row_of(i) if len(values) else 0}: column actions holds {values.type} "
+                         f"values ({example!r}); expected whole action ids 0-3")
+    if values.null_count:
+        i = int(np.argmax(np.asarray(values.is_null().to_numpy(zero_copy_only=False))))
+        raise InputError(f"{path}: row {row_of(i)}: column actions holds an empty (null) action")
+
+
+def _first_non_whole(values: pa.Array) -> int:
+    """Index of the first float that is not a whole number (1.5, NaN), else 0: the
+    most telling value to quote."""
+    if not pa.types.is_floating(values.type) or not len(values):
+        return 0
+    v = np.asarray(values.to_numpy(zero_copy_only=False), dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        bad = ~np.isfinite(v) | (v != np.round(v))
+    return int(np.argmax(bad)) if bad.any() else 0
 
 
 def manifest_header(split: str | None, source: str, seed: int, aug: AugmentConfig,

@@ -19,20 +19,29 @@ def read_jsonl_trajectories(path: str | os.PathLike) -> list[np.ndarray]:
     if not path.exists():
         raise InputError(f"{path}: file not found")
     out = []
-    with open(path, encoding="utf-8") as f:
-        for n, line in enumerate(f, 1):
-            if not line.strip():
-                continue
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError as e:
-                raise InputError(f"{path}:{n}: not valid JSON ({e.msg})") from None
-            if not isinstance(rec, dict) or not isinstance(rec.get("actions"), list):
-                raise InputError(f"{path}:{n}: expected an object with an 'actions' list")
-            out.append(parse_record_actions(rec["actions"], f"{path}:{n}"))
+    try:
+        with open(path, encoding="utf-8") as f:
+            for n, line in enumerate(f, 1):
+                if line.strip():
+                    out.append(_record_actions(line, f"{path}:{n}"))
+    except UnicodeDecodeError:  # raised while reading, ahead of the line it is in
+        raise InputError(f"{path}: not UTF-8 text (expected JSON lines)") from None
     if not out:
         raise InputError(f"{path}: no trajectories in the file")
     return out
+
+
+def _record_actions(line: str, where: str) -> np.ndarray:
+    """The actions of one JSON line; errors name ``where`` (file and line number)."""
+    try:
+        rec = json.loads(line)
+    except json.JSONDecodeError as e:
+        raise InputError(f"{where}: not valid JSON ({e.msg})") from None
+    except (ValueError, RecursionError) as e:  # an integer of thousands of digits, deep nesting
+        raise InputError(f"{where}: not usable JSON ({type(e).__name__})") from None
+    if not isinstance(rec, dict) or not isinstance(rec.get("actions"), list):
+        raise InputError(f"{where}: expected an object with an 'actions' list")
+    return parse_record_actions(rec["actions"], where)
 
 
 def read_trajectories(path: str | os.PathLike) -> list[np.ndarray]:

@@ -55,7 +55,8 @@ def parse_action(a: int | str | np.integer) -> int:
         raise InputError(f"unknown action id {int(a)} (expected 0 stop, 1 forward, 2 turn-left, 3 turn-right)")
     if isinstance(a, str):
         key = a.strip().lower().replace("-", "_")
-        if key.isdigit():
+        # isdigit() also takes "²", which int() refuses, and int() refuses thousands of digits
+        if key.isdecimal() and len(key) <= 18:
             return parse_action(int(key))
         if key in _ALIASES:
             return _ALIASES[key]
@@ -72,7 +73,13 @@ def parse_actions(actions: Iterable[int | str] | np.ndarray) -> np.ndarray:
             i = int(np.argmax(bad))
             raise InputError(f"unknown action id {int(arr[i])} at step {i} (expected 0-3)")
         return arr.astype(np.int8)
-    return np.asarray([parse_action(a) for a in actions], dtype=np.int8)
+    if isinstance(actions, np.ndarray):
+        actions = actions.ravel()  # a 0-d array cannot be iterated; n-d ones read in order like ints
+    try:
+        items = iter(actions)
+    except TypeError:
+        raise InputError(f"actions must be a sequence of action ids or names, got {type(actions).__name__}") from None
+    return np.asarray([parse_action(a) for a in items], dtype=np.int8)
 
 
 def parse_record_actions(raw, where: str) -> np.ndarray:

@@ -41,6 +41,19 @@ from .kernels import GRUCell, Rows
 MODES = ("exact", "incremental")
 
 
+def _pose_array(pose, what: str) -> np.ndarray:
+    """``pose`` as a float64 array (x, y, theta); anything else (two numbers, a string,
+    NaN) is refused with one line naming ``what``."""
+    try:
+        p = np.asarray(pose, dtype=np.float64)
+    except (TypeError, ValueError, OverflowError):
+        p = None
+    if p is None or p.shape != (3,) or not np.isfinite(p).all():
+        shown = " ".join(repr(pose).split())[:80]  # an array's repr spans lines
+        raise InputError(f"{what} must be three finite numbers (x, y, theta), got {shown}")
+    return p
+
+
 class TrajectoryMemory:
     def __init__(self, encoder: TrajectoryEncoder, mode: str | None = None,
                  move_eps: float = 0.02, turn_eps_deg: float = 1.0):
@@ -65,6 +78,9 @@ class TrajectoryMemory:
         self.kin = encoder.kinematics
         self.move_eps, self.turn_eps = move_eps, math.radians(turn_eps_deg)
         self._cells = self._build_cells()
+        # only the torch read-out (exact mode without NumPy cells) re-reads the feature
+        # rows; the incremental mode keeps O(1) state, the exact Bi-GRU its own caches
+        self._keep_rows = mode == "exact" and self._cells is None
         head = [encoder.head.fc1, encoder.head.fc2]
         self._head = [(m.weight.detach().cpu().numpy().T.copy(), m.bias.detach().cpu().numpy().copy()) for m in head]
         self.reset()
@@ -94,8 +110,8 @@ class TrajectoryMemory:
         self._k = 0  # heading in turn units (action steps)
         self._c = np.zeros(2)
         self._theta = 0.0
-        self._pose0 = None if start_pose is None else np.asarray(start_pose, dtype=np.float64)
-        self._last_raw_theta = None if start_pose is None else float(start_pose[2])
+        self._pose0 = None if start_pose is None else _pose_array(start_pose, "start_pose")
+        self._last_raw_theta = None if start_pose is None else float(self._pose0[2])
         self._rows = Rows(len(self.columns))
         self._h = None  # incremental: recurrent state(s); exact bigru: layer-1 forward state
         self._sum = None  # incremental: running sum of top-layer outputs (float64)
@@ -124,7 +140,8 @@ class TrajectoryMemory:
                             float(a in (TURN_LEFT, TURN_RIGHT)), delta)
         else:
             row = self._pose_row(pose, a)
-        self._rows.append(row)
+        if self._keep_rows:
+            self._rows.append(row)
         self.t += 1
         self._cache = None
         if self.mode == "incremental":
@@ -159,9 +176,7 @@ class TrajectoryMemory:
                 self._a2[d].append(cell.input_gates(self._h[None], slice(0, H))[0])
 
     def _pose_row(self, pose, a) -> np.ndarray:
-        p = np.asarray(pose, dtype=np.float64)
-        if p.shape != (3,) or not np.isfinite(p).all():
-            raise InputError(f"a pose must be three finite numbers (x, y, theta), got {pose!r}")
+        p = _pose_array(pose, "pose")
         if self._pose0 is None:
             raise InputError("pose steps need reset(start_pose=(x, y, theta)) first")
         d_raw = p[2] - self._last_raw_theta

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-from ..configs import from_known_keys
+from ..configs import check_float, check_int, check_type, from_known_keys
 from ..errors import InputError
 from ..features.actions import Kinematics
 from ..features.motion import FEATURE_SETS, feature_dim
@@ -36,10 +36,25 @@ class EncoderConfig:
     turn_angle_deg: float = 15.0
 
     def __post_init__(self):
+        check_type("encoder", "arch", self.arch, str)
+        check_type("encoder", "feature_set", self.feature_set, str)
         if self.arch not in ARCHS:
             raise InputError(f"unknown architecture {self.arch!r} (choose from {', '.join(ARCHS)})")
         if self.feature_set not in FEATURE_SETS:
             raise InputError(f"unknown feature set {self.feature_set!r} (choose from {', '.join(FEATURE_SETS)})")
+        self._check_numbers()
+
+    def _check_numbers(self) -> None:
+        """Sizes and kinematics by type and range: a checkpoint's config.json with
+        ``hidden_size: "256"`` or ``-5`` is refused by name, not by a torch traceback."""
+        for name in ("hidden_size", "num_layers", "head_hidden", "embed_dim", "d_model", "nhead",
+                     "dim_feedforward", "max_len"):
+            check_int("encoder", name, getattr(self, name), low=1)
+        check_float("encoder", "dropout", self.dropout, low=0, high=1, high_open=True)
+        check_float("encoder", "step_length", self.step_length, low=0, low_open=True)
+        check_float("encoder", "turn_angle_deg", self.turn_angle_deg, low=0, high=180, low_open=True)
+        if self.arch == "transformer" and self.d_model % self.nhead:
+            raise InputError(f"encoder option d_model ({self.d_model}) must be a multiple of nhead ({self.nhead})")
 
     @property
     def input_dim(self) -> int:

@@ -161,17 +161,14 @@ class TrajectoryEncoder(nn.Module):
         """Load a folder written by :meth:`save_pretrained`, or a training run folder
         (its ``best/`` checkpoint). Never unpickles anything."""
         folder = resolve_checkpoint(path)
-        try:
-            meta = json.loads((folder / CONFIG_NAME).read_text())
-            cfg = EncoderConfig.from_dict(meta["encoder"])
-        except (json.JSONDecodeError, KeyError, TypeError) as e:
-            raise InputError(f"{folder / CONFIG_NAME}: not an encoder config ({e})") from None
+        cfg = _read_config(folder / CONFIG_NAME)
         model = cls(cfg)
         try:
             state = load_file(str(folder / WEIGHTS_NAME), device=map_location)
         except Exception as e:  # safetensors raises its own error types
             raise InputError(f"{folder / WEIGHTS_NAME}: unreadable weights ({e})") from None
         _rename_legacy_head(state, "")
+        _check_finite(state, folder / WEIGHTS_NAME)
         expected = model.state_dict()
         missing = sorted(set(expected) - set(state))
         unexpected = sorted(set(state) - set(expected))
@@ -187,6 +184,28 @@ class TrajectoryEncoder(nn.Module):
         model.load_state_dict(state)
         model.eval()
         return model
+
+
+def _read_config(path: Path) -> EncoderConfig:
+    """The encoder configuration of a checkpoint's ``config.json``; a bad file, a
+    missing ``encoder`` entry or a bad value (``hidden_size: "256"``) is refused with
+    the file named."""
+    try:
+        meta = json.loads(path.read_text())
+        return EncoderConfig.from_dict(meta["encoder"])
+    except (json.JSONDecodeError, UnicodeDecodeError, KeyError, TypeError) as e:
+        raise InputError(f"{path}: not an encoder config ({e})") from None
+    except InputError as e:
+        raise InputError(f"{path}: {e}") from None
+
+
+def _check_finite(state: dict, path: Path) -> None:
+    """Refuse weights that hold NaN or infinities (a run that diverged): they would
+    embed everything to NaN without a word."""
+    for name, tensor in state.items():
+        if tensor.is_floating_point() and not bool(torch.isfinite(tensor).all()):
+            raise InputError(f"{path}: tensor {name} holds NaN or infinite values; "
+                             "this checkpoint cannot be used")
 
 
 def resolve_checkpoint(path: str | os.PathLike) -> Path:

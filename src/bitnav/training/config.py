@@ -7,7 +7,7 @@ from pathlib import Path
 
 import yaml
 
-from ..configs import from_known_keys
+from ..configs import check_float, check_int, check_type, from_known_keys
 from ..errors import InputError
 from ..models.config import EncoderConfig
 
@@ -48,14 +48,42 @@ class TrainConfig:
     def __post_init__(self):
         if isinstance(self.encoder, dict):
             self.encoder = EncoderConfig.from_dict(self.encoder)
+        if not isinstance(self.encoder, EncoderConfig):
+            raise InputError(f"training option encoder: expected a mapping of encoder options, got {self.encoder!r}")
+        self._check_types()
+        self._check_numbers()
         if self.optimizer not in ("adamw", "adam", "sgd"):
             raise InputError(f"unknown optimizer {self.optimizer!r} (choose adamw, adam or sgd)")
         if self.schedule not in ("cosine", "constant"):
             raise InputError(f"unknown schedule {self.schedule!r} (choose cosine or constant)")
         if self.groups_per_batch < 2:
             raise InputError("groups_per_batch must be at least 2: negatives come from other groups")
-        if self.epochs < 1 or self.accum_steps < 1:
-            raise InputError("epochs and accum_steps must be at least 1")
+
+    def _check_types(self) -> None:
+        """Paths, names and switches: a YAML file can hold any type in any field."""
+        for name in ("data", "out", "optimizer", "schedule", "select_metric"):
+            check_type("training", name, getattr(self, name), str)
+        for name in ("val", "init_from"):
+            check_type("training", name, getattr(self, name), str, optional=True)
+        for name in ("bf16", "progress"):
+            check_type("training", name, getattr(self, name), bool)
+
+    def _check_numbers(self) -> None:
+        """Every count and rate by type and range, so a bad value fails here by name and
+        not as a traceback in the optimiser, or as a run that trains to NaN (tau 0)."""
+        for name in ("epochs", "groups_per_batch", "accum_steps", "length_buckets", "checkpoint_every",
+                     "keep_checkpoints", "log_every", "val_every"):
+            check_int("training", name, getattr(self, name), low=1)
+        for name in ("threads", "val_max_groups", "max_steps"):
+            check_int("training", name, getattr(self, name), low=1, optional=True)
+        check_int("training", "warmup_steps", self.warmup_steps, low=0)
+        check_int("training", "seed", self.seed, low=0)  # numpy refuses negative seeds
+        for name in ("lr", "tau"):
+            check_float("training", name, getattr(self, name), low=0, low_open=True)
+        for name in ("weight_decay", "grad_clip"):
+            check_float("training", name, getattr(self, name), low=0)
+        for name in ("momentum", "min_lr_ratio", "hard_negative_ratio"):
+            check_float("training", name, getattr(self, name), low=0, high=1)
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -74,8 +102,21 @@ def load_yaml(path: str | Path) -> dict:
         d = yaml.safe_load(path.read_text())
     except FileNotFoundError:
         raise InputError(f"{path}: file not found") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: not UTF-8 text (expected a YAML file)") from None
     except yaml.YAMLError as e:
         raise InputError(f"{path}: not valid YAML ({str(e).splitlines()[0]})") from None
     if not isinstance(d, dict):
         raise InputError(f"{path}: expected a mapping of option: value")
     return d
+
+
+def pop_encoder_options(d: dict, where: str = "config") -> dict:
+    """Remove and return the ``encoder`` mapping of options ``d`` (empty if absent);
+    anything but a mapping is refused naming ``where``."""
+    enc = d.pop("encoder", None)
+    if enc is None:
+        return {}
+    if not isinstance(enc, dict):
+        raise InputError(f"{where}: training option encoder: expected a mapping of encoder options, got {enc!r}")
+    return dict(enc)

@@ -1,0 +1,105 @@
+"""The navigator's data (Fig. 1): at step t, the instruction and the actions 1..t-1 in, action t out.
+
+Every R2R episode pairs a real instruction with a path. val_unseen has the official actions
+of every episode; the train split has only waypoints, so its actions come from the waypoint
+follower (which matches the official ones on val_unseen to a 0.96 length ratio and 0.07 m
+at the end; docs/data.md). The three episodes of a path share its actions but not their
+instruction.
+
+A training example is one decision: ``(episode, t)`` with target ``actions[t]`` and history
+``actions[:t]``. Forward steps are 63% of R2R actions and STOP 1.7%, so steps are drawn with
+class weights ``frequency ** -balance`` (``balance`` 0: as they come; 1: every action class
+equally likely).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+from tqdm.auto import tqdm
+
+from ..errors import InputError
+from ..features.actions import ACTION_NAMES, STOP
+from .follower import FollowerConfig, follow_episode
+from .vlnce import load_episodes, load_ground_truth, split_files
+
+NAV_ACTIONS = ("forward", "turn left", "turn right", "stop")  # the answer words, in VLN-CE id order below
+NAV_IDS = (1, 2, 3, 0)
+
+
+def action_word(a: int) -> str:
+    """The word the navigator answers for an action id."""
+    return {1: "forward", 2: "turn left", 3: "turn right", 0: "stop"}[int(a)]
+
+
+@dataclass
+class NavEpisode:
+    episode_id: str
+    trajectory_id: str
+    scene_id: str
+    instruction: str
+    actions: np.ndarray  # (T,) int8, ending with STOP
+    source: str  # "gt" or "follower"
+
+
+def navigation_episodes(root: str | os.PathLike | None, split: str, source: str = "auto",
+                        follower: FollowerConfig = FollowerConfig(), progress: bool = True,
+                        limit: int | None = None) -> list[NavEpisode]:
+    """Every episode of a split with its instruction and actions.
+
+    Args:
+        source: ``gt`` (official actions; the split needs a gt file), ``follower`` (the
+            waypoint follower on the path, once per path), or ``auto`` (gt where it exists).
+    """
+    if source not in ("auto", "gt", "follower"):
+        raise InputError(f"unknown action source {source!r} (choose auto, gt or follower)")
+    _, gt_file, _ = split_files(root, split, "guide")
+    if source == "auto":
+        source = "gt" if gt_file.exists() else "follower"
+    episodes = load_episodes(root, split)[:limit]
+    gts = load_ground_truth(root, split) if source == "gt" else {}
+    by_path: dict[str, np.ndarray] = {}
+    out = []
+    for ep in tqdm(episodes, desc=f"{split} episodes ({source})", unit="ep", disable=not progress):
+        if not ep.instruction.strip():
+            raise InputError(f"{split}: episode {ep.episode_id} has an empty instruction")
+        if source == "gt":
+            if ep.episode_id not in gts:
+                raise InputError(f"{gt_file}: episode {ep.episode_id}: no ground-truth record")
+            actions = gts[ep.episode_id].actions
+        else:
+            if ep.trajectory_id not in by_path:
+                by_path[ep.trajectory_id] = follow_episode(ep, follower)
+            actions = by_path[ep.trajectory_id]
+        actions = np.asarray(actions, dtype=np.int8)
+        if len(actions) == 0 or actions[-1] != STOP:
+            raise InputError(f"{split}: episode {ep.episode_id}: actions must end with STOP")
+        out.append(NavEpisode(ep.episode_id, ep.trajectory_id, ep.scene_id, ep.instruction.strip(), actions,
+                              "gt" if source == "gt" else "follower"))
+    if not out:
+        raise InputError(f"{split}: no episodes")
+    return out
+
+
+def decision_steps(episodes: list[NavEpisode]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every decision of every episode: ``(episode index, t, target action)``, each (N,)."""
+    ep = np.concatenate([np.full(len(e.actions), i) for i, e in enumerate(episodes)])
+    t = np.concatenate([np.arange(len(e.actions)) for e in episodes])
+    y = np.concatenate([e.actions for e in episodes]).astype(np.int64)
+    return ep, t, y
+
+
+def step_weights(targets: np.ndarray, balance: float) -> np.ndarray:
+    """Sampling probability of each decision: class weight frequency ** -balance, normalised."""
+    if not 0.0 <= balance <= 1.0:
+        raise InputError(f"balance must lie in [0, 1], got {balance}")
+    counts = np.bincount(targets, minlength=4).astype(np.float64)
+    w = np.where(counts > 0, counts, 1.0) ** -balance
+    p = w[targets]
+    return p / p.sum()
+
+
+def class_counts(targets: np.ndarray) -> dict[str, int]:
+    return {ACTION_NAMES[a]: int((targets == a).sum()) for a in range(4)}

@@ -1,0 +1,119 @@
+"""Model cards: a README.md in every saved model folder, written from measured figures.
+
+A card says what the model is, how it was trained (the command), what it measured and on
+which data (each figure with the command that printed it), and how to load it. Cards are
+generated from the JSON files of the run, never typed by hand, so they cannot drift from
+the numbers.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+from ..io import write_text
+
+
+def markdown_table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
+    """A Markdown table; floats with 4 decimals."""
+    fmt = lambda v: f"{v:.4f}" if isinstance(v, float) else str(v)  # noqa: E731
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(fmt(v) for v in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def write_model_card(folder: str | Path, title: str, summary: str, sections: dict[str, str],
+                     load: str, tags: Sequence[str] = ("bitnav", "trajectory-memory", "r2r")) -> Path:
+    """Write ``folder/README.md``: YAML front matter (Hugging Face card style), a summary,
+    one section per entry of ``sections`` (heading -> Markdown) and a loading snippet."""
+    folder = Path(folder)
+    parts = ["---", "library_name: bitnav", "tags:"] + [f"- {t}" for t in tags] + ["---", "", f"# {title}", "",
+                                                                                   summary.strip(), ""]
+    for heading, body in sections.items():
+        parts += [f"## {heading}", "", body.strip(), ""]
+    parts += ["## Loading", "", "```python", load.strip(), "```", ""]
+    write_text(folder / "README.md", "\n".join(parts))
+    return folder / "README.md"
+
+
+def _read(folder: Path, name: str) -> dict | None:
+    import json
+
+    p = folder / name
+    return json.loads(p.read_text()) if p.exists() else None
+
+
+def encoder_card(folder: str | Path, train_command: str) -> Path:
+    """The card of a shipped encoder folder, from the JSON results saved beside its weights:
+    ``train_results.json``, ``val_unseen_retrieval.json``, ``cross_source.json``, ``probes.json``."""
+    folder = Path(folder)
+    cfg = (_read(folder, "config.json") or {}).get("encoder", {})
+    train = _read(folder, "train_results.json") or {}
+    sections = {"Training": f"```bash\n{train_command.strip()}\n```\n\n"
+                            f"{train.get('global_step', '?')} optimiser steps, {train.get('train_seconds', '?')} s "
+                            "of training steps on 2 CPU cores; the checkpoint with the best validation Recall@9 "
+                            f"(step {train.get('best_step', '?')})."}
+    ret = _read(folder, "val_unseen_retrieval.json")
+    if ret:
+        base = ret["end_pose_baseline"]
+        rows = [(k, ret[k], base[k]) for k in ("recall@1", "recall@5", "recall@9", "map@r")]
+        sections["Within-group retrieval (val_unseen groups)"] = (
+            f"`bitnav eval retrieval --checkpoint {folder} --data data/r2r_val_unseen_groups.parquet` "
+            f"({ret['pool']} trajectories: the official actions of each path and its augmented variants)\n\n"
+            + markdown_table(("metric", "encoder", "end-pose nearest neighbour"), rows))
+    xs = _read(folder, "cross_source.json")
+    if xs:
+        name = next(iter(xs["checkpoints"]))
+        rows = [(p, r[f"{name}/z"]["top1"], r[f"{name}/pooled"]["top1"], r["end_pose"]["top1"],
+                 r["resampled_path"]["top1"]) for p, r in xs["policies"].items()]
+        sections["Cross-source retrieval (real executions, val_unseen)"] = (
+            f"`bitnav eval cross-source --checkpoint {folder}`: each path's execution by the waypoint follower "
+            f"is the query, the official actions of all {xs['paths']} paths the gallery; top-1.\n\n"
+            + markdown_table(("follower policy", "z", "pooled", "end-pose NN", "resampled-path NN"), rows))
+    probes = _read(folder, "probes.json")
+    if probes:
+        rows = [(o, probes[o]["q1"], probes[o]["q2"]) for o in ("z", "pooled", "majority") if o in probes]
+        sections["Linear probes (Sec. IV-C protocol)"] = (
+            f"`bitnav eval probe --checkpoint {folder}`\n\n" + markdown_table(("input", "Q1", "Q2"), rows))
+    arch = cfg.get("arch", "?")
+    summary = (f"BITE trajectory encoder ({arch}, {cfg.get('feature_set', '?')} motion features, "
+               f"{cfg.get('num_layers', '?')} layers of {cfg.get('hidden_size', '?')}): action sequences on the "
+               "R2R lattice (forward 0.25 m, turns of 15 degrees) to a 128-D unit vector z; trained with "
+               "multi-positive InfoNCE on R2R train groups. Memory mode: "
+               f"{'incremental (O(1) a step)' if arch in ('gru', 'lstm') else 'exact (re-reads the prefix)'}.")
+    load = (f'from bitnav.models import TrajectoryEncoder\nfrom bitnav.memory import TrajectoryMemory\n\n'
+            f'encoder = TrajectoryEncoder.from_pretrained("{folder}")\nmemory = TrajectoryMemory(encoder)\n'
+            'memory.step("forward")\nz = memory.embedding("z")')
+    return write_model_card(folder, folder.name, summary, sections, load)
+
+
+def projector_card(folder: str | Path, align_command: str, qa_json: str | Path | None = None) -> Path:
+    """The card of a shipped projector folder, from ``projector_config.json``,
+    ``align_results.json`` and (optionally) a QA result."""
+    import json
+
+    folder = Path(folder)
+    meta = _read(folder, "projector_config.json") or {}
+    cfg = meta.get("projector", {})
+    res = _read(folder, "align_results.json") or {}
+    sections = {"Alignment": f"```bash\n{align_command.strip()}\n```\n\n{res.get('global_step', '?')} steps, "
+                             f"{res.get('train_seconds', '?')} s of training steps on 2 CPU cores; best validation "
+                             f"at step {res.get('best_step', '?')}: "
+                             + ", ".join(f"{k} {v:.3f}" for k, v in (res.get("best") or {}).items()
+                                         if not k.endswith("_balanced"))}
+    if qa_json and Path(qa_json).exists():
+        qa = json.loads(Path(qa_json).read_text())
+        setups = list(qa["accuracy"])
+        rows = [(q, *[qa["accuracy"][s][q]["overall"] for s in setups], *[qa["accuracy"][s][q]["balanced"]
+                                                                         for s in setups])
+                for q in qa["accuracy"][setups[0]]]
+        sections[f"Trajectory QA ({qa.get('source', '')})"] = (
+            f"`bitnav eval qa` ({qa['trajectories']} trajectories); accuracy, then balanced accuracy\n\n"
+            + markdown_table(("query", *setups, *[f"{s} (bal.)" for s in setups]), rows))
+    summary = (f"Projector of Eq. (16) (Linear-GELU-Linear, {cfg.get('hidden_dim', '?')} hidden) from the "
+               f"{cfg.get('input', '?')} output ({cfg.get('in_dim', '?')}-D) into {cfg.get('lm_name', '?')} "
+               f"({cfg.get('out_dim', '?')}-D): one soft token for the whole path. Only the projector was trained.")
+    load = ('from bitnav.bridge.alignment import load_trajectory_lm\nfrom bitnav.bridge.projector import '
+            f'TrajectoryProjector\n\nmodel = load_trajectory_lm("models/bite_r2r_7d_gru", "smollm2",\n'
+            f'                           TrajectoryProjector.from_pretrained("{folder}"))')
+    return write_model_card(folder, folder.name, summary, sections, load)

@@ -1,0 +1,622 @@
+"""The kept corpus of bad inputs (issue 14), and property tests of the parsers.
+
+Every probe runs the real CLI in a subprocess (``python -m bitnav ...``) and must end
+with exit status 2, exactly one line on stderr that starts with ``bitnav: error:``, no
+traceback, and its work folder exactly as it was: no output file, no temporary file,
+no empty run folder, a symlink or device still what it was.
+
+The probes run concurrently (each is a separate process that spends most of its time
+importing torch) once per module; each parametrised test then checks one of them.
+"""
+
+from __future__ import annotations
+
+import errno
+import hashlib
+import json
+import math
+import os
+import stat
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra import numpy as hnp
+
+from bitnav.cli.main import describe_os_error, main
+from bitnav.configs import check_float, check_int
+from bitnav.data.augment import AugmentConfig, augment_group, length_cap
+from bitnav.data.follower import FollowerConfig, follow_waypoints
+from bitnav.data.groups import build_groups, read_groups, write_groups
+from bitnav.data.procedural import r2r_like_sources
+from bitnav.data.trajectories import read_trajectories
+from bitnav.errors import InputError
+from bitnav.features.actions import STOP, Kinematics, parse_actions
+from bitnav.features.motion import FEATURE_SETS, feature_dim, motion_features
+from bitnav.io import atomic_path
+from bitnav.memory import TrajectoryMemory
+from bitnav.models import EncoderConfig, TrajectoryEncoder
+from bitnav.training.config import TrainConfig
+
+TINY = EncoderConfig(hidden_size=16, head_hidden=16, embed_dim=8)
+WORKERS = max(3, os.cpu_count() or 1)  # the probes wait on imports more than they compute
+# a process as root writes into a mode 0555 folder anyway: those probes need a normal user
+AS_ROOT = hasattr(os, "geteuid") and os.geteuid() == 0
+
+
+# ---------------------------------------------------------------------------- inputs
+
+def _groups(d: Path) -> None:
+    """A valid group file and three that store columns with the wrong types."""
+    table, stats = build_groups(r2r_like_sources(6), AugmentConfig(variants=4), progress=False)
+    write_groups(d / "g.parquet", table, {"counts": stats})
+    gid, var = pa.array([0, 0, 1, 1], pa.int32()), pa.array([0, 1, 0, 1], pa.int16())
+    ints = pa.array([[1, 1, 0]] * 4, pa.list_(pa.int8()))
+    pq.write_table(pa.table({"group_id": gid, "variant": var, "actions": pa.array(
+        [[1.0, 0.0], [1.0, 0.0], [1.0, 1.5, 0.0], [1.0, 0.0]], pa.list_(pa.float64()))}), d / "float_actions.parquet")
+    pq.write_table(pa.table({"group_id": gid, "variant": var, "actions": pa.array(
+        [["forward", "stop"]] * 4, pa.list_(pa.string()))}), d / "string_actions.parquet")
+    pq.write_table(pa.table({"group_id": pa.array(["a", "a", "b", "b"]), "variant": var, "actions": ints}),
+                   d / "string_group_id.parquet")
+
+
+def _encoders(d: Path) -> None:
+    """A tiny encoder, and broken copies: NaN weights, bad config values, random bytes."""
+    torch.manual_seed(0)
+    enc = TrajectoryEncoder(TINY)
+    enc.save_pretrained(d / "enc")
+    with torch.no_grad():
+        next(enc.parameters())[0, 0] = float("nan")
+    enc.save_pretrained(d / "enc_nan")
+    for name, value in (("enc_str", "256"), ("enc_neg", -5)):
+        TrajectoryEncoder(TINY).save_pretrained(d / name)
+        cfg = json.loads((d / name / "config.json").read_text())
+        cfg["encoder"]["hidden_size"] = value
+        (d / name / "config.json").write_text(json.dumps(cfg))
+    TrajectoryEncoder(TINY).save_pretrained(d / "enc_bytes")
+    (d / "enc_bytes" / "model.safetensors").write_bytes(np.random.default_rng(0).bytes(2000))
+
+
+def _texts(d: Path) -> None:
+    """Trajectory files and training configs, good and bad."""
+    (d / "t.jsonl").write_text('{"actions": [1, 1, 2, 0]}\n{"actions": ["forward", "stop"]}\n')
+    g = d / "g.parquet"
+    tiny = "encoder: {hidden_size: 16, head_hidden: 16, embed_dim: 8}\n"
+    for name, line in (("epochs_many", 'epochs: "many"'), ("lr_nan", "lr: .nan")):
+        (d / f"{name}.yaml").write_text(f"data: {g}\n{tiny}{line}\n")
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("inputs")
+    _groups(d)
+    _encoders(d)
+    _texts(d)
+    return d
+
+
+# ---------------------------------------------------------------------------- probes
+
+@dataclass
+class Probe:
+    argv: list  # after `python -m bitnav`; paths may be Path objects
+    expect: str  # a piece of the error line (case-insensitive)
+    check: Callable[[], None] | None = None  # a further check afterwards (a device still a device)
+    skip: str | None = None
+
+
+def _dir(p: Path) -> Path:
+    p.mkdir(parents=True, exist_ok=True)
+    return p
+
+
+def _file(p: Path, text: str = "keep me\n") -> Path:
+    p.write_text(text)
+    return p
+
+
+def _link(w: Path) -> Path:
+    """A symlink to a file that must stay as it is."""
+    target = _file(w / "target.txt")
+    (w / "link").symlink_to(target)
+    return w / "link"
+
+
+def _readonly(w: Path) -> tuple[Path, str | None]:
+    ro = _dir(w / "ro")
+    ro.chmod(0o555)
+    return ro, "running as root: a mode 0555 folder does not stop writes" if os.access(ro, os.W_OK) else None
+
+
+def _ro_probe(w: Path, argv_of: Callable[[Path], list]) -> Probe:
+    ro, skip = _readonly(w)
+    return Probe(argv_of(ro / "out"), "not writable", skip=skip)
+
+
+def _dev_full_untouched() -> None:
+    assert stat.S_ISCHR(os.stat("/dev/full").st_mode)
+
+
+def _old_run(w: Path) -> Path:
+    run = _dir(w / "old")
+    _file(run / "config.json", '{"train": {"seed": 0}}\n')
+    _file(run / "metrics.jsonl", '{"step": 1}\n')
+    return run
+
+
+def _build(w: Path, *extra) -> list:
+    return ["data", "build", "--procedural", "5", "--variants", "3", *extra]
+
+
+def _embed(i: Path, w: Path, *extra, checkpoint="enc", trajectories="t.jsonl", out="e.npy") -> list:
+    return ["embed", "--checkpoint", i / checkpoint, "--trajectories", i / trajectories,
+            "--out", w / out if isinstance(out, str) else out, *extra]
+
+
+def _train(i: Path, w: Path, *extra) -> list:
+    return ["train", "--data", i / "g.parquet", "--out", w / "run", "--threads", "1", "--no-progress",
+            "--max-steps", "1", "--features", "2d", *extra]
+
+
+def _yaml(i: Path, w: Path, name: str) -> list:
+    return ["train", "--config", i / f"{name}.yaml", "--out", w / "run", "--threads", "1", "--no-progress"]
+
+
+def _manifest_is_a_folder(w: Path) -> Probe:
+    _dir(w / "o.parquet.manifest.json")
+    return Probe(_build(w, "--out", w / "o.parquet"), "manifest")
+
+
+PROBES: dict[str, Callable[[Path, Path], Probe]] = {
+    # data build: numbers (issue: -1 seed and NaN ratio gave tracebacks; -1 ratio and 1 variant were accepted)
+    "build --seed -1": lambda i, w: Probe(_build(w, "--seed", "-1", "--out", w / "o.parquet"), "--seed"),
+    "build --max-length-ratio nan": lambda i, w: Probe(
+        _build(w, "--max-length-ratio", "nan", "--out", w / "o.parquet"), "--max-length-ratio"),
+    "build --max-length-ratio -1": lambda i, w: Probe(
+        _build(w, "--max-length-ratio", "-1", "--out", w / "o.parquet"), "--max-length-ratio"),
+    "build --variants 1": lambda i, w: Probe(
+        ["data", "build", "--procedural", "5", "--variants", "1", "--out", w / "o.parquet"], "at least 2"),
+    "build --variants ten": lambda i, w: Probe(
+        ["data", "build", "--procedural", "5", "--variants", "ten", "--out", w / "o.parquet"], "--variants"),
+    "build --procedural 0": lambda i, w: Probe(
+        ["data", "build", "--procedural", "0", "--out", w / "o.parquet"], "--procedural"),
+    "build --max-execution-ratio inf": lambda i, w: Probe(
+        _build(w, "--max-execution-ratio", "inf", "--out", w / "o.parquet"), "--max-execution-ratio"),
+    "build without --out": lambda i, w: Probe(_build(w), "--out"),
+    # data build: output paths
+    "build --out DIR/": lambda i, w: Probe(_build(w, "--out", _dir(w / "d.parquet")), "directory"),
+    "build --out NEW/": lambda i, w: Probe(_build(w, "--out", f"{w / 'new.parquet'}{os.sep}"), "directory"),
+    "build --out /dev/full": lambda i, w: Probe(_build(w, "--out", "/dev/full"), "special file",
+                                                check=_dev_full_untouched),
+    "build --out SYMLINK": lambda i, w: Probe(_build(w, "--out", _link(w)), "symbolic link"),
+    "build --out READ-ONLY/x": lambda i, w: _ro_probe(w, lambda o: _build(w, "--out", o / "o.parquet")),
+    "build --out FILE/x": lambda i, w: Probe(_build(w, "--out", _file(w / "afile") / "o.parquet"), "is a file"),
+    "build manifest path is a DIR": lambda i, w: _manifest_is_a_folder(w),
+    "build --out /proc/...": lambda i, w: Probe(_build(w, "--out", "/proc/bitnav-probe/o.parquet"), "/proc"),
+    "build --out NAME-TOO-LONG": lambda i, w: Probe(_build(w, "--out", w / ("x" * 300 + ".parquet")), "too long"),
+    # data check-follower: radii and angles (issue: -1 goal radius printed a turns ratio of 43.5)
+    "check-follower --goal-radius -1": lambda i, w: Probe(
+        ["data", "check-follower", "--goal-radius", "-1"], "--goal-radius"),
+    "check-follower --waypoint-radius nan": lambda i, w: Probe(
+        ["data", "check-follower", "--waypoint-radius", "nan"], "--waypoint-radius"),
+    "check-follower --turn-threshold 0": lambda i, w: Probe(
+        ["data", "check-follower", "--policy", "threshold", "--turn-threshold", "0"], "--turn-threshold"),
+    "check-follower --primitive-cost -0.5": lambda i, w: Probe(
+        ["data", "check-follower", "--primitive-cost", "-0.5"], "--primitive-cost"),
+    # data show: column types (issue: float actions truncated, string ids accepted)
+    "show: actions stored as floats": lambda i, w: Probe(
+        ["data", "show", i / "float_actions.parquet", "--out", w / "s.png"], "row 2: column actions holds double"),
+    "show: actions stored as strings": lambda i, w: Probe(
+        ["data", "show", i / "string_actions.parquet", "--out", w / "s.png"], "column actions holds string"),
+    "show: group_id stored as strings": lambda i, w: Probe(
+        ["data", "show", i / "string_group_id.parquet", "--out", w / "s.png"], "row 0: column group_id"),
+    "show: missing file": lambda i, w: Probe(["data", "show", w / "none.parquet", "--out", w / "s.png"],
+                                             "file not found"),
+    "show --group -1": lambda i, w: Probe(["data", "show", i / "g.parquet", "--group", "-1", "--out", w / "s.png"],
+                                          "--group"),
+    "show --out DIR/": lambda i, w: Probe(["data", "show", i / "g.parquet", "--out", _dir(w / "d.png")], "directory"),
+    # data eval-set
+    "eval-set --probs nan 1 1": lambda i, w: Probe(
+        ["data", "eval-set", "--probs", "nan", "1", "1", "--out", w / "e.jsonl"], "--probs"),
+    "eval-set --probs 2 1 1": lambda i, w: Probe(
+        ["data", "eval-set", "--probs", "2", "1", "1", "--out", w / "e.jsonl"], "--probs"),
+    "eval-set --probs 0 0 0": lambda i, w: Probe(
+        ["data", "eval-set", "--probs", "0", "0", "0", "--out", w / "e.jsonl"], "probs must be"),
+    "eval-set lengths swapped": lambda i, w: Probe(
+        ["data", "eval-set", "--min-length", "30", "--max-length", "20", "--out", w / "e.jsonl"], "min_length"),
+    "eval-set --seed -3": lambda i, w: Probe(["data", "eval-set", "--seed", "-3", "--out", w / "e.jsonl"], "--seed"),
+    "eval-set --out READ-ONLY/x": lambda i, w: _ro_probe(w, lambda o: ["data", "eval-set", "--out", o / "e.jsonl"]),
+    "eval-set --out SYMLINK": lambda i, w: Probe(["data", "eval-set", "--out", _link(w)], "symbolic link"),
+    # embed: checkpoints (issue: "256" and -5 gave tracebacks, NaN weights embedded to NaN)
+    'embed: config hidden_size "256"': lambda i, w: Probe(_embed(i, w, checkpoint="enc_str"), "hidden_size"),
+    "embed: config hidden_size -5": lambda i, w: Probe(_embed(i, w, checkpoint="enc_neg"), "hidden_size"),
+    "embed: NaN weights": lambda i, w: Probe(_embed(i, w, checkpoint="enc_nan"), "NaN or infinite"),
+    "embed --out DIR/": lambda i, w: Probe(_embed(i, w, out=_dir(w / "d.npy")), "directory"),
+    "embed --out READ-ONLY/x": lambda i, w: _ro_probe(w, lambda o: _embed(i, w, out=o / "e.npy")),
+    "embed: trajectories is a folder": lambda i, w: Probe(
+        ["embed", "--checkpoint", i / "enc", "--trajectories", _dir(w / "tr"), "--out", w / "e.npy"],
+        "is a directory"),
+    # eval: result files are checked before the work (issue: --json DIR/ failed after all of it)
+    "eval retrieval --json DIR/": lambda i, w: Probe(
+        ["eval", "retrieval", "--checkpoint", i / "enc", "--data", i / "g.parquet", "--json", _dir(w / "r")],
+        "directory"),
+    "eval probe --json DIR/": lambda i, w: Probe(
+        ["eval", "probe", "--checkpoint", i / "enc", "--json", _dir(w / "p")], "directory"),
+    "eval curve --out DIR/": lambda i, w: Probe(["eval", "curve", w / "norun", "--out", _dir(w / "c.png")],
+                                                "directory"),
+    # train: flags (issue: -1 seed and NaN lr gave tracebacks; tau 0 trained to NaN)
+    "train --seed -1": lambda i, w: Probe(_train(i, w, "--seed", "-1"), "--seed"),
+    "train --lr nan": lambda i, w: Probe(_train(i, w, "--lr", "nan"), "--lr"),
+    "train --tau 0": lambda i, w: Probe(_train(i, w, "--tau", "0"), "--tau"),
+    # train: config files (issue: epochs "many" gave a traceback)
+    'train YAML epochs: "many"': lambda i, w: Probe(_yaml(i, w, "epochs_many"),
+                                                    "epochs_many.yaml: training option epochs"),
+    "train YAML lr: .nan": lambda i, w: Probe(_yaml(i, w, "lr_nan"), "lr_nan.yaml: training option lr"),
+    # train: run folders (issue: a file as --out gave a traceback; failed starts left empty folders)
+    "train --out FILE": lambda i, w: Probe(_train(i, w, "--out", _file(w / "afile")), "is a file"),
+    "train --out holds another run": lambda i, w: Probe(_train(i, w, "--out", _old_run(w)), "holds another run"),
+    "train: missing data file": lambda i, w: Probe(
+        ["train", "--data", w / "none.parquet", "--out", w / "run", "--threads", "1"], "file not found"),
+    "train --groups-per-batch 999": lambda i, w: Probe(_train(i, w, "--groups-per-batch", "999"), "too few groups"),
+    "train --init-from random bytes": lambda i, w: Probe(_train(i, w, "--init-from", i / "enc_bytes"),
+                                                         "unreadable weights"),
+    # ablate, bench, the command line itself
+    "ablate --out FILE": lambda i, w: Probe(
+        ["ablate", "--data", i / "g.parquet", "--val", i / "g.parquet", "--out", _file(w / "afile")], "is a file"),
+    "bench --json DIR/": lambda i, w: Probe(["bench", "--quick", "--json", _dir(w / "b")], "directory"),
+    "bench --json /dev/full": lambda i, w: Probe(["bench", "--quick", "--json", "/dev/full"], "special file",
+                                                 check=_dev_full_untouched),
+    "unknown subcommand": lambda i, w: Probe(["data", "fly"], "invalid choice"),
+    "unknown option": lambda i, w: Probe(["data", "eval-set", "--out", w / "e.jsonl", "--fast"], "unrecognized"),
+}
+
+
+def _snapshot(root: Path) -> dict:
+    """Everything under ``root``: kind, and a link's target or a file's content hash."""
+    out = {}
+    for dirpath, dirnames, filenames in os.walk(root):
+        for name in dirnames + filenames:
+            p = Path(dirpath, name)
+            st_ = p.lstat()
+            if stat.S_ISLNK(st_.st_mode):
+                out[str(p.relative_to(root))] = ("link", os.readlink(p))
+            elif stat.S_ISREG(st_.st_mode):
+                out[str(p.relative_to(root))] = ("file", hashlib.sha256(p.read_bytes()).hexdigest())
+            else:
+                out[str(p.relative_to(root))] = ("dir" if stat.S_ISDIR(st_.st_mode) else "other", st_.st_mode)
+    return out
+
+
+def _run(argv: list, cwd: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "HF_HUB_OFFLINE": "1",
+           "TOKENIZERS_PARALLELISM": "false"}
+    return subprocess.run([sys.executable, "-m", "bitnav", *map(str, argv)], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def corpus(inputs, tmp_path_factory) -> dict:
+    """Every probe, run once: ``name -> (probe, completed process, snapshot before, after)``."""
+    prepared = {}
+    for n, (name, make) in enumerate(PROBES.items()):
+        w = tmp_path_factory.mktemp(f"probe{n}")
+        probe = make(inputs, w)
+        prepared[name] = (probe, w, _snapshot(w))
+    before_inputs = _snapshot(inputs)
+
+    def one(name):
+        probe, w, before = prepared[name]
+        done = None if probe.skip else _run(probe.argv, w)
+        return name, (probe, done, before, _snapshot(w))
+
+    with ThreadPoolExecutor(WORKERS) as pool:
+        results = dict(pool.map(one, prepared))
+    for _, w, _ in prepared.values():
+        for p in w.rglob("*"):  # let the tmp cleanup remove read-only folders
+            if p.is_dir() and not p.is_symlink():
+                p.chmod(0o755)
+    assert _snapshot(inputs) == before_inputs, "a probe changed the shared inputs"
+    return results
+
+
+def test_corpus_is_large_enough():
+    assert len(PROBES) >= 40
+
+
+@pytest.mark.parametrize("name", list(PROBES))
+def test_bad_input_is_one_line_and_exit_2(corpus, name):
+    probe, done, before, after = corpus[name]
+    if probe.skip:
+        pytest.skip(probe.skip)
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2, (done.returncode, done.stderr[-2000:])
+    assert "Traceback" not in done.stderr
+    assert len(lines) == 1 and lines[0].startswith("bitnav: error: "), done.stderr[-2000:]
+    assert probe.expect.lower() in lines[0].lower(), lines[0]
+    assert after == before, f"the work folder changed: {set(after.items()) ^ set(before.items())}"
+    if probe.check:
+        probe.check()
+
+
+# ---------------------------------------------------------------------------- the error boundary
+
+def test_debug_flag_shows_the_traceback(tmp_path):
+    argv = ["--debug", "data", "build", "--procedural", "3", "--out", "/dev/full"]
+    done = subprocess.run([sys.executable, "-m", "bitnav", *argv], capture_output=True, text=True, timeout=120,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert done.returncode == 2
+    assert "Traceback" in done.stderr and done.stderr.strip().splitlines()[-1].startswith("bitnav: error: ")
+
+
+def test_main_from_python_raises_system_exit_2(tmp_path, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["data", "eval-set", "--seed", "-1", "--out", str(tmp_path / "e.jsonl")])
+    assert e.value.code == 2
+    with pytest.raises(SystemExit) as e:  # an OSError on a user's path, from Python as well
+        main(["data", "eval-set", "--out", str(tmp_path / ("x" * 300))])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("bitnav: error: data eval-set: ") and "too long" in err[-1]
+
+
+def test_a_bug_is_one_line_and_exit_1_from_the_console(monkeypatch, capsys, tmp_path):
+    import bitnav.cli.data as data_cli
+
+    def boom(args):
+        raise RuntimeError("something internal\nwith two lines")
+
+    monkeypatch.setattr(data_cli, "cmd_eval_set", boom)
+    monkeypatch.setattr(sys, "argv", ["bitnav", "data", "eval-set", "--out", str(tmp_path / "e.jsonl")])
+    assert main() == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["bitnav: error: internal error in data eval-set: RuntimeError: something internal with two "
+                   "lines (run with --debug for the traceback)"]
+    with pytest.raises(RuntimeError):  # from Python, a bug stays itself
+        main(["data", "eval-set", "--out", str(tmp_path / "e.jsonl")])
+
+
+def test_os_error_names_what_path_and_why():
+    e = OSError(errno.EACCES, "Permission denied", "/ro/g.parquet")
+    assert describe_os_error(e, "data build") == "data build: /ro/g.parquet: Permission denied"
+    assert describe_os_error(OSError(errno.ENOSPC, "No space left on device"), "embed") == \
+        "embed: No space left on device"
+
+
+def test_a_failed_write_names_the_destination_and_leaves_nothing(tmp_path):
+    out = tmp_path / "e.npy"
+    with pytest.raises(OSError) as e:
+        with atomic_path(out):
+            raise OSError(errno.ENOSPC, "No space left on device")  # what a write to a full disk raises
+    assert e.value.errno == errno.ENOSPC and e.value.filename == str(out)
+    assert list(tmp_path.iterdir()) == []
+
+
+# ---------------------------------------------------------------------------- Python-API probes
+
+def _nan_checkpoint(d: Path) -> Path:
+    enc = TrajectoryEncoder(TINY)
+    with torch.no_grad():
+        enc.head.fc2.bias[0] = float("inf")
+    return enc.save_pretrained(d / "enc")
+
+
+def _posed_memory() -> TrajectoryMemory:
+    mem = TrajectoryMemory(TrajectoryEncoder(TINY))
+    mem.reset(start_pose=(0, 0, 0))
+    return mem
+
+
+API_PROBES = {
+    "from_pretrained: inf weights": (lambda d: TrajectoryEncoder.from_pretrained(_nan_checkpoint(d)),
+                                     "head.fc2.bias holds NaN"),
+    "from_pretrained: hidden_size '256'": (
+        lambda d: (TrajectoryEncoder(TINY).save_pretrained(d / "e"),
+                   (d / "e/config.json").write_text(json.dumps({"encoder": {**TINY.to_dict(), "hidden_size": "256"}})),
+                   TrajectoryEncoder.from_pretrained(d / "e")), "config.json: encoder option hidden_size"),
+    "TrainConfig(epochs='many')": (lambda d: TrainConfig(data="g", epochs="many"), "training option epochs"),
+    "TrainConfig(lr=nan)": (lambda d: TrainConfig(data="g", lr=math.nan), "training option lr"),
+    "TrainConfig(tau=0)": (lambda d: TrainConfig(data="g", tau=0), "training option tau"),
+    "TrainConfig(lr='1e-3'), YAML's string": (lambda d: TrainConfig(data="g", lr="1e-3"), "write numbers like 1.0e-3"),
+    "read_trajectories: not UTF-8": (lambda d: (d.joinpath("t.jsonl").write_bytes(b'{"actions": [1]}\n\xff\xfe\n'),
+                                                read_trajectories(d / "t.jsonl")), "not UTF-8 text"),
+    "TrainConfig(threads=True)": (lambda d: TrainConfig(data="g", threads=True), "training option threads"),
+    "EncoderConfig(dropout=1)": (lambda d: EncoderConfig(dropout=1.0), "encoder option dropout"),
+    "EncoderConfig(nhead=3, transformer)": (lambda d: EncoderConfig(arch="transformer", nhead=3), "multiple of nhead"),
+    "AugmentConfig(max_length_ratio=-1)": (lambda d: AugmentConfig(max_length_ratio=-1), "max_length_ratio"),
+    "AugmentConfig(variants=1)": (lambda d: AugmentConfig(variants=1), "augmentation option variants"),
+    "AugmentConfig(weights=(0,)*5)": (lambda d: AugmentConfig(weights=(0, 0, 0, 0, 0)), "weights"),
+    "FollowerConfig(goal_radius=-1)": (lambda d: FollowerConfig(goal_radius=-1), "follower option goal_radius"),
+    "FollowerConfig(waypoint_radius=nan)": (lambda d: FollowerConfig(waypoint_radius=math.nan), "waypoint_radius"),
+    "memory.reset(start_pose=(nan, 0, 0))": (
+        lambda d: TrajectoryMemory(TrajectoryEncoder(TINY)).reset(start_pose=(math.nan, 0, 0)), "start_pose"),
+    "memory.reset(start_pose=(1, 2))": (
+        lambda d: TrajectoryMemory(TrajectoryEncoder(TINY)).reset(start_pose=(1, 2)), "start_pose"),
+    "memory.step(pose='abc')": (lambda d: _posed_memory().step(pose="abc"), "pose must be three finite numbers"),
+    "memory.step(1.5)": (lambda d: TrajectoryMemory(TrajectoryEncoder(TINY)).step(1.5), "not an action"),
+    "read_groups: actions 1.5": (lambda d: (_groups(d), read_groups(d / "float_actions.parquet")), "1.5"),
+    "parse_actions(None)": (lambda d: parse_actions(None), "sequence of action"),
+    "parse_actions(['²'])": (lambda d: parse_actions(["²"]), "unknown action name"),
+    "follow_waypoints: 3-D start": (lambda d: follow_waypoints([0, 0, 0], 0.0, [[1, 1]]), "start position"),
+}
+
+
+@pytest.mark.parametrize("name", list(API_PROBES))
+def test_api_bad_input_is_one_line_input_error(tmp_path, name):
+    call, expect = API_PROBES[name]
+    with pytest.raises(InputError) as e:
+        call(tmp_path)
+    assert expect in str(e.value) and "\n" not in str(e.value)
+
+
+def test_config_checks_name_the_field():
+    with pytest.raises(InputError, match=r"^x option n: expected a whole number >= 1, got '3'$"):
+        check_int("x", "n", "3", low=1)
+    with pytest.raises(InputError, match=r"in \(0, 1\]"):
+        check_float("x", "r", 0, low=0, high=1, low_open=True)
+    check_float("x", "r", 10 ** 400, low=0)  # a huge int is finite
+    check_int("x", "n", None, optional=True)
+
+
+# ---------------------------------------------------------------------------- property tests
+
+FAST = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
+                                                                        HealthCheck.too_slow])
+
+
+def mostly(valid, junk):
+    """``valid`` four times in five, else ``junk``: enough good inputs get through for the
+    output checks to run, enough bad ones for the refusals."""
+    return st.integers(0, 4).flatmap(lambda k: junk if k == 0 else valid)
+
+
+def with_one_bad_field(valid: dict, junk):
+    """Keyword arguments from ``valid`` (a dict of strategies), now and then one of them
+    replaced by ``junk``."""
+    def spoil(kw, bad):
+        return kw if bad is None else {**kw, bad[0]: bad[1]}
+    return st.builds(spoil, st.fixed_dictionaries(valid),
+                     mostly(st.none(), st.tuples(st.sampled_from(sorted(valid)), junk)))
+
+
+scalars = st.one_of(st.integers(-5, 8), st.integers(), st.floats(), st.text(max_size=8), st.booleans(), st.none(),
+                    st.sampled_from(["forward", "STOP", "turn-left", "TURN_RIGHT", "move_forward", "2", " 1 ", "²"]))
+action_like = st.one_of(
+    st.lists(scalars, max_size=30), st.lists(st.integers(0, 3), max_size=60), st.text(max_size=20), scalars,
+    hnp.arrays(st.sampled_from([np.int8, np.int64, np.uint8, np.float64, np.bool_]), hnp.array_shapes(min_dims=0)),
+)
+
+
+def _well_formed_actions(a: np.ndarray) -> None:
+    assert isinstance(a, np.ndarray) and a.dtype == np.int8 and a.ndim == 1
+    assert ((a >= 0) & (a <= 3)).all()
+
+
+@FAST
+@given(action_like)
+def test_parse_actions_accepts_or_refuses(actions):
+    try:
+        a = parse_actions(actions)
+    except InputError:
+        return
+    _well_formed_actions(a)
+
+
+json_values = st.recursive(st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=6),
+                           lambda kids: st.lists(kids, max_size=4) | st.dictionaries(st.text(max_size=6), kids,
+                                                                                      max_size=3), max_leaves=12)
+good_line = st.builds(lambda v: json.dumps({"actions": v}), st.lists(
+    st.one_of(st.integers(0, 3), st.sampled_from(["forward", "stop", "turn-left", "TURN_RIGHT"])),
+    min_size=1, max_size=12))
+bad_line = st.one_of(
+    st.builds(lambda v: json.dumps({"actions": v}), st.lists(scalars, max_size=12)),
+    st.builds(json.dumps, json_values), st.text(alphabet=st.characters(blacklist_categories=("Cs",)), max_size=30),
+)
+jsonl_lines = mostly(st.one_of(good_line, st.just("")), bad_line)
+
+
+@FAST
+@given(st.one_of(st.lists(jsonl_lines, max_size=5).map("\n".join).map(str.encode), st.binary(max_size=60)))
+def test_read_trajectories_accepts_or_refuses(tmp_path_factory, data):
+    path = tmp_path_factory.mktemp("jl", numbered=True) / "t.jsonl"
+    path.write_bytes(data)
+    try:
+        trajs = read_trajectories(path)
+    except InputError as e:
+        assert "\n" not in str(e)
+        return
+    assert trajs
+    for a in trajs:
+        _well_formed_actions(a)
+        assert a.size > 0
+
+
+kinematics = st.builds(Kinematics, st.floats(0.01, 10), st.floats(0.5, 180))
+
+
+@FAST
+@given(action_like, st.one_of(st.sampled_from(sorted(FEATURE_SETS)), st.text(max_size=4)), kinematics)
+def test_motion_features_accepts_or_refuses(actions, feature_set, kin):
+    try:
+        f = motion_features(actions, feature_set, kin)
+    except InputError:
+        return
+    assert f.dtype == np.float32 and f.shape == (len(parse_actions(actions)), feature_dim(feature_set))
+    assert np.isfinite(f).all()
+
+
+junk = st.one_of(st.integers(-3, 3), st.floats(), st.text(max_size=3), st.none(), st.booleans())
+augment_configs = with_one_bad_field({
+    "variants": st.integers(2, 8), "max_length_ratio": st.floats(0.5, 3), "max_length": st.integers(1, 80),
+    "max_tries": st.integers(1, 60), "keep_end_heading": st.booleans()}, junk)
+
+
+@FAST
+@given(mostly(st.lists(st.integers(0, 3), min_size=1, max_size=40), action_like), augment_configs,
+       mostly(st.sampled_from([15.0, 30.0, 45.0, 90.0]), st.sampled_from([7.0, 100.0, 7.5])),
+       st.integers(0, 2 ** 32 - 1))
+def test_augment_group_accepts_or_refuses(source, cfg_kw, turn, seed):
+    try:
+        cfg = AugmentConfig(**cfg_kw)
+        group = augment_group(source, cfg, np.random.default_rng(seed), kin=Kinematics(0.25, turn))
+    except InputError:
+        return
+    src = parse_actions(source).tolist()
+    assert group[0] == (src, []) and 1 <= len(group) <= cfg.variants
+    assert len({tuple(a) for a, _ in group}) == len(group)  # all distinct
+    for acts, ops in group[1:]:
+        _well_formed_actions(np.asarray(acts, dtype=np.int8))
+        assert len(acts) <= length_cap(len(src), cfg) and ops
+
+
+finite = st.floats(-20, 20)
+any_coords = st.one_of(
+    hnp.arrays(np.float64, st.tuples(st.integers(0, 4), st.integers(0, 3)), elements=st.floats()),
+    st.lists(st.lists(st.floats(), max_size=3), max_size=3), st.text(max_size=4), st.none(), st.floats(),
+)
+followers = with_one_bad_field({
+    "policy": st.sampled_from(["greedy", "threshold"]), "waypoint_radius": st.floats(0.1, 2),
+    "goal_radius": st.floats(0.1, 2), "turn_threshold_deg": st.floats(1, 90),
+    "primitive_cost": st.floats(0, 0.1), "max_steps": st.integers(1, 150)}, junk)
+
+
+@FAST
+@given(mostly(st.lists(finite, min_size=2, max_size=2), any_coords), mostly(finite, any_coords),
+       mostly(hnp.arrays(np.float64, st.tuples(st.integers(1, 5), st.just(2)), elements=finite), any_coords),
+       followers)
+def test_follow_waypoints_accepts_or_refuses(start, theta, waypoints, cfg_kw):
+    try:
+        cfg = FollowerConfig(**cfg_kw)
+        acts = follow_waypoints(start, theta, waypoints, cfg)
+    except InputError:
+        return
+    _well_formed_actions(acts)
+    assert acts[-1] == STOP and len(acts) <= cfg.max_steps + 1 and (acts[:-1] != STOP).all()
+
+
+field_values = st.one_of(st.integers(-2, 3), st.floats(), st.text(max_size=3), st.none(), st.booleans(),
+                         st.lists(st.integers(), max_size=2))
+
+
+@FAST
+@given(st.sampled_from(["epochs", "lr", "tau", "seed", "warmup_steps", "threads", "hard_negative_ratio", "bf16",
+                        "val", "optimizer", "groups_per_batch", "min_lr_ratio"]), field_values,
+       st.sampled_from(["hidden_size", "dropout", "num_layers", "step_length", "arch"]), field_values)
+def test_configs_accept_or_refuse_any_value(train_field, train_value, enc_field, enc_value):
+    try:
+        TrainConfig(data="g.parquet", **{train_field: train_value})
+    except InputError as e:
+        assert train_field in str(e) or "optimizer" in str(e) or "groups_per_batch" in str(e)
+    try:
+        EncoderConfig(**{enc_field: enc_value})
+    except InputError as e:
+        assert enc_field in str(e) or "architecture" in str(e)
