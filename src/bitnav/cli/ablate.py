@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from ..models.config import ARCHS, EncoderConfig
-from ..training.config import TrainConfig, load_yaml, pop_encoder_options
+from ..errors import InputError
+from ..models.config import ARCHS
 from .common import add_vlnce_arg, check_run_folder, positive_int, probability
 
 
@@ -37,42 +37,22 @@ def register(sub) -> None:
 
 
 def cmd_ablate(args) -> dict:
-    from ..training.ablation import markdown_table, run_grid
+    from ..training.ablation import grid_base_config, markdown_table, run_grid
 
     check_run_folder(args.out, "ablation folder")
-    d = load_yaml(args.config) if args.config else {}
-    enc = EncoderConfig.from_dict({**EncoderConfig().to_dict(), **pop_encoder_options(d, args.config)})
-    d.update(data=args.data, val=args.val, max_steps=args.steps, val_max_groups=args.val_max_groups,
-             epochs=d.get("epochs", 1000), warmup_steps=d.get("warmup_steps", min(50, args.steps // 5)),
-             checkpoint_every=d.get("checkpoint_every", 100), length_buckets=d.get("length_buckets", 8),
-             progress=not args.no_progress)
-    if args.threads:
-        d["threads"] = args.threads
+    base = grid_base_config(args.data, args.val, args.steps, args.val_max_groups, args.config, args.threads,
+                            progress=not args.no_progress)
     if args.grid == "recipe":
-        return _recipe_grid(args, d, enc)
-    base = TrainConfig.from_dict({**d, "encoder": enc})  # an unknown YAML key is one line, not a TypeError
+        from ..training.recipes import recipes_table, run_recipe_ablation
+
+        if len(args.archs) != 1:
+            raise InputError("--grid recipe trains one architecture: give exactly one --archs")
+        result = run_recipe_ablation(base, args.archs[0], args.data, args.exec_data, args.hard_ratio, args.out,
+                                     args.vlnce)
+        print(recipes_table(result))
+        print(f"wrote {args.out}/recipes.json, recipes.md, recipes.png")
+        return result
     result = run_grid(base, args.out, tuple(args.features), tuple(args.archs))
     print(markdown_table(result["cells"]))
     print(f"wrote {args.out}/ablation.json, ablation.md, arch_loss.png, feature_recall.png")
-    return result
-
-
-def _recipe_grid(args, d: dict, enc: EncoderConfig) -> dict:
-    from dataclasses import replace
-
-    from ..errors import InputError
-    from ..evaluation.cross_source import DEFAULT_POLICIES, real_executions
-    from ..training.recipes import recipe_cells, recipes_table, run_recipe_grid
-
-    if not args.exec_data:
-        raise InputError("--grid recipe needs --exec-data (groups built with `bitnav data build --executions`)")
-    if len(args.archs) != 1:
-        raise InputError("--grid recipe trains one architecture: give exactly one --archs")
-    if not 0 < args.hard_ratio <= 1:
-        raise InputError(f"--hard-ratio must lie in (0, 1], got {args.hard_ratio}")
-    base = TrainConfig.from_dict({**d, "encoder": replace(enc, arch=args.archs[0]), "val_max_groups": None})
-    execs = real_executions(args.vlnce, "val_unseen", DEFAULT_POLICIES)
-    result = run_recipe_grid(base, recipe_cells(args.data, args.exec_data, args.hard_ratio), args.out, execs)
-    print(recipes_table(result))
-    print(f"wrote {args.out}/recipes.json, recipes.md, recipes.png")
     return result

@@ -46,6 +46,19 @@ def register(sub) -> None:
     x.add_argument("--json", metavar="OUT.json", help="write the results here")
     x.set_defaults(func=cmd_cross_source)
 
+    rs = esub.add_parser("resolution", help="embedding distance against end distance for pairs of real paths",
+                         description="For every pair of paths of the split (official actions), the distance "
+                                     "between their dead-reckoned end positions against the cosine distance of "
+                                     "their embeddings, beside the distance between two real executions of the "
+                                     "same path (follower vs official). Writes a PNG and the numbers as JSON.")
+    add_vlnce_arg(rs)
+    rs.add_argument("--checkpoint", nargs="+", required=True, help="one or more encoder folders")
+    rs.add_argument("--split", default="val_unseen", help="a split with gt actions (default val_unseen)")
+    rs.add_argument("--policy", default="greedy", help="the follower setting of the second execution")
+    rs.add_argument("--output", choices=("z", "hidden", "pooled"), default="z")
+    rs.add_argument("--out", required=True, metavar="OUT.png", help="the figure; OUT.json beside it")
+    rs.set_defaults(func=cmd_resolution)
+
     pr = esub.add_parser("probe", help="linear probes for Q1/Q2 on z and on the pooled vector",
                          description="Logistic regression fitted on held-out random trajectories reads "
                                      "the paper's queries (Q1 final heading, Q2 most frequent action) from "
@@ -116,10 +129,7 @@ def cmd_cross_source(args) -> dict:
 
     if args.json:
         check_writable(args.json, "--json")
-    encoders = {}
-    for ck in args.checkpoint:
-        name = resolve_checkpoint(ck).name if resolve_checkpoint(ck).name != "best" else resolve_checkpoint(ck).parent.name
-        encoders[name if name not in encoders else ck] = TrajectoryEncoder.from_pretrained(ck)
+    encoders = _named_encoders(args.checkpoint)
     execs = real_executions(args.vlnce, args.split, args.policies)
     res = cross_source_benchmark(encoders, execs, args.outputs)
     result = {"split": args.split, "checkpoints": {n: str(resolve_checkpoint(c)) for n, c in zip(encoders, args.checkpoint)},
@@ -128,6 +138,38 @@ def cmd_cross_source(args) -> dict:
     if args.json:
         write_json(args.json, result)
     return result
+
+
+def _named_encoders(checkpoints) -> dict:
+    """name -> encoder, named by folder (a run folder by its own name, not ``best``)."""
+    encoders = {}
+    for ck in checkpoints:
+        folder = resolve_checkpoint(ck)
+        name = folder.parent.name if folder.name == "best" else folder.name
+        encoders[name if name not in encoders else str(ck)] = TrajectoryEncoder.from_pretrained(ck)
+    return encoders
+
+
+def cmd_resolution(args) -> dict:
+    from pathlib import Path
+
+    from ..evaluation.cross_source import real_executions
+    from ..evaluation.resolution import plot_resolution, resolution
+
+    check_writable(args.out, "--out")
+    json_out = Path(args.out).with_suffix(".json")
+    check_writable(json_out, "the JSON beside --out")
+    encoders = _named_encoders(args.checkpoint)
+    execs = real_executions(args.vlnce, args.split, [args.policy])
+    res = {n: resolution(m, execs["gt"], execs["queries"][args.policy], args.output) for n, m in encoders.items()}
+    plot_resolution(res, args.out, f"{args.split}: {res[next(iter(res))]['paths']} paths, second execution: "
+                                   f"follower {args.policy}")
+    write_json(json_out, {"split": args.split, "policy": args.policy, "results": res})
+    for n, r in res.items():
+        print(f"{n}: resolution {r['resolution_m']} m; same path p50/p95 {r['same_path_p50']:.4f}/"
+              f"{r['same_path_p95']:.4f}; confusable pairs (end > 0.5 m apart) {r['confusable_pairs']}")
+    print(f"wrote {args.out} and {json_out}")
+    return res
 
 
 def cross_source_table(res: dict) -> str:

@@ -65,7 +65,7 @@ def rank_metrics(query: np.ndarray, gallery: np.ndarray, target: np.ndarray, met
 
 
 def real_executions(root: str | os.PathLike | None, split: str, policies: Sequence[str],
-                    progress: bool = True) -> dict:
+                    progress: bool = True, max_paths: int | None = None) -> dict:
     """The split's gt actions per path and each follower setting's execution of every path.
 
     Returns:
@@ -80,7 +80,7 @@ def real_executions(root: str | os.PathLike | None, split: str, policies: Sequen
                          "benchmark needs them (val_unseen has them)")
     episodes = load_episodes(root, split)
     gts = load_ground_truth(root, split)
-    paths = list(group_by_path(episodes).items())
+    paths = list(group_by_path(episodes).items())[:max_paths]
     if not paths:
         raise InputError(f"split {split!r}: no paths, so the gallery would be empty")
     ids, gallery, queries = [], [], {p: [] for p in configs}

@@ -17,12 +17,28 @@ from dataclasses import replace
 from pathlib import Path
 
 from ..io import write_json, write_text
-from ..models.config import ARCHS
+from ..models.config import ARCHS, EncoderConfig
 from ..plotting import pyplot, save_figure
-from ..training.config import TrainConfig
+from .config import TrainConfig, load_yaml, pop_encoder_options
 
 log = logging.getLogger(__name__)
 FEATURE_ORDER = ("2d", "3d", "5d", "7d")
+
+
+def grid_base_config(data: str, val: str, steps: int = 300, val_max_groups: int | None = 300,
+                     config_yaml: str | None = None, threads: int | None = None, progress: bool = True) -> TrainConfig:
+    """The shared configuration of an ablation grid: ``steps`` optimiser steps a cell (a short
+    warm-up, checkpoints every 100 steps, length buckets), options of ``config_yaml`` on top
+    of the defaults; validation on the first ``val_max_groups`` groups."""
+    d = load_yaml(config_yaml) if config_yaml else {}
+    enc = EncoderConfig.from_dict({**EncoderConfig().to_dict(), **pop_encoder_options(d, config_yaml)})
+    d.update(data=data, val=val, max_steps=steps, val_max_groups=val_max_groups,
+             epochs=d.get("epochs", 1000), warmup_steps=d.get("warmup_steps", min(50, steps // 5)),
+             checkpoint_every=d.get("checkpoint_every", 100), length_buckets=d.get("length_buckets", 8),
+             progress=progress)
+    if threads:
+        d["threads"] = threads
+    return TrainConfig.from_dict({**d, "encoder": enc})  # an unknown YAML key is one line, not a TypeError
 
 
 def run_grid(base: TrainConfig, out: str | Path, features=FEATURE_ORDER, archs=ARCHS, resume: bool = True) -> dict:

@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from ..data.groups import read_groups
-from ..evaluation.cross_source import cross_source_benchmark
+from ..errors import InputError
+from ..evaluation.cross_source import DEFAULT_POLICIES, cross_source_benchmark, real_executions
 from ..evaluation.encoder_eval import end_pose_baseline, evaluate_encoder
 from ..io import write_json, write_text
 from ..models.encoder import TrajectoryEncoder
@@ -39,6 +40,22 @@ def recipe_cells(aug_data: str, exec_data: str, hard_ratio: float = 0.5) -> dict
         "random/+executions": {"data": exec_data, "hard_negative_ratio": 0.0},
         f"hard{hard_ratio:g}/+executions": {"data": exec_data, "hard_negative_ratio": hard_ratio},
     }
+
+
+def run_recipe_ablation(base: TrainConfig, arch: str, aug_data: str, exec_data: str | None, hard_ratio: float,
+                        out: str | Path, vlnce: str | None = None) -> dict:
+    """The recipe grid as ``bitnav ablate --grid recipe`` runs it: one architecture, every
+    cell validated on all validation groups and on the cross-source benchmark of val_unseen."""
+    from dataclasses import replace
+
+    if not exec_data:
+        raise InputError("the recipe grid needs groups with real executions (`bitnav data build --executions`)")
+    if not 0 < hard_ratio <= 1:
+        raise InputError(f"the hard-negative ratio must lie in (0, 1], got {hard_ratio}")
+    base = copy.deepcopy(base)
+    base.encoder, base.val_max_groups = replace(base.encoder, arch=arch), None
+    execs = real_executions(vlnce, "val_unseen", DEFAULT_POLICIES)
+    return run_recipe_grid(base, recipe_cells(aug_data, exec_data, hard_ratio), out, execs)
 
 
 def run_recipe_grid(base: TrainConfig, cells: dict[str, dict], out: str | Path, executions: dict,
