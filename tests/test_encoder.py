@@ -100,3 +100,14 @@ def test_wrong_feature_width_is_rejected():
     m = TrajectoryEncoder(EncoderConfig(feature_set="7d"))
     with pytest.raises(InputError, match="feature set"):
         m(torch.zeros(2, 5, 5), torch.tensor([5, 5]))
+
+
+@pytest.mark.parametrize("arch", ["gru", "lstm", "bigru"])
+def test_prefix_embeddings_equal_encoding_each_prefix(arch):
+    torch.manual_seed(0)
+    enc = TrajectoryEncoder(EncoderConfig(arch=arch, hidden_size=16, head_hidden=16, embed_dim=8))
+    actions = np.random.default_rng(1).integers(0, 4, size=23)
+    for output in ("z", "pooled"):
+        got = enc.prefix_embeddings(actions, output)
+        ref = np.stack([enc.embed_actions([actions[:t]], output=output)[0] for t in range(1, 24)])
+        np.testing.assert_allclose(got, ref, atol=1e-5)

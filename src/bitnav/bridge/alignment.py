@@ -177,7 +177,8 @@ class TrajectoryLM:
 
     def train_step(self, optimizer: torch.optim.Optimizer, prompts, answers, actions_list=None,
                    encoder_inputs=None, images=None, autocast_bf16: bool = False, grad_clip: float = 1.0,
-                   before_step: Callable | None = None, loss_scale: Callable[[int], float] | None = None) -> float:
+                   before_step: Callable | None = None, loss_scale: Callable[[int], float] | None = None,
+                   prefix_cache: bool = True) -> float:
         """One optimiser step. The optimiser must hold projector parameters only.
 
         ``before_step(parameters)`` runs between backward and the update: the hook where
@@ -185,22 +186,69 @@ class TrajectoryLM:
         multiplies the loss that is back-propagated (data parallelism weighs every answer
         token of the global batch equally with it). Returns the unscaled loss.
         """
-        own = {id(p) for p in self.projector.parameters()}
+        trainable = self.trainable_parameters()
+        own = {id(p) for p in trainable}
         if any(id(p) not in own for g in optimizer.param_groups for p in g["params"]):
-            raise ValueError("the optimiser holds parameters outside the projector; only the projector trains")
+            raise ValueError("the optimiser holds parameters outside the projector and the language model's "
+                             "adapters; only those train")
         self.projector.train()
         optimizer.zero_grad(set_to_none=True)
-        e = self.trajectory_vectors(actions_list, encoder_inputs)
-        out = self.loss(prompts, answers, e, images, autocast_bf16)
+        # no memory given: a prompt without a <traj> token (the navigator's text setups, LoRA only)
+        e = (None if actions_list is None and encoder_inputs is None
+             else self.trajectory_vectors(actions_list, encoder_inputs))
+        out = self.loss(prompts, answers, e, images, autocast_bf16, prefix_cache=prefix_cache)
         loss = out["loss"]
         (loss * (loss_scale(out["answer_tokens"]) if loss_scale else 1.0)).backward()
         if before_step is not None:
-            before_step(list(self.projector.parameters()))
+            before_step(trainable)
         if grad_clip:
-            torch.nn.utils.clip_grad_norm_(self.projector.parameters(), grad_clip)
+            torch.nn.utils.clip_grad_norm_(trainable, grad_clip)
         if torch.isfinite(loss):
             optimizer.step()  # a non-finite loss stops the run before these weights are kept
         return float(loss.detach())
+
+    @torch.no_grad()
+    def candidate_log_probs(self, prompts: Sequence[str], e_traj: torch.Tensor | None, candidates: Sequence[str],
+                            autocast_bf16: bool = False, prefix_cache: bool = True) -> torch.Tensor:
+        """log p(candidate + EOS | prompt) for every prompt and candidate answer, (N, C).
+
+        Teacher-forced scoring of a closed answer set (the navigator's four actions): the
+        model's distribution over the answers without sampling; its argmax is the model's
+        choice. Every (prompt, candidate) pair is one row, left-padded so that all answers end
+        the rows: only the last few positions' logits are computed (a vocabulary-sized row per
+        token would not fit for long prompts). Positions are passed explicitly, so padding
+        never shifts them.
+        """
+        tok = self.lm.tokenizer
+        cand_ids = [tok(c, add_special_tokens=False)["input_ids"] + [self.eos_id] for c in candidates]
+        K = max(len(c) for c in cand_ids)
+        rows_p = [p for p in prompts for _ in candidates]
+        e = None if e_traj is None else e_traj.repeat_interleave(len(candidates), dim=0)
+        prompt_ids, extra = self._encode(rows_p)
+        n_pre = self.shared_prefix_length(prompt_ids) if prefix_cache and self.lm.kind == "causal" else 0
+        rows = [p[n_pre:] + cand_ids[i % len(candidates)] for i, p in enumerate(prompt_ids)]
+        ids, att = self._pad(rows, left=True)  # (R, L): every answer ends its row
+        pos = (n_pre + att.cumsum(1) - 1).clamp(min=0)
+        kw = dict(extra, **self._mm_types(ids))
+        if self.lm.kind == "causal":
+            kw["position_ids"] = pos
+        with self._autocast(autocast_bf16):
+            if n_pre:
+                kw["cache"] = self._prefix_cache(tuple(prompt_ids[0][:n_pre]), autocast_bf16, len(rows))
+                att = torch.cat([att.new_ones(len(rows), n_pre), att], dim=1)
+            with self.injector.inject(e) if e is not None else contextlib.nullcontext():
+                logits = self.lm.model(input_ids=ids, attention_mask=att, logits_to_keep=K + 1, **kw).logits
+        logp = torch.log_softmax(logits.float()[:, :-1], dim=-1)  # (R, K, V): position i predicts i + 1
+        tail = ids[:, -K:]  # the last K tokens of every row: its answer, after some prompt tokens
+        picked = logp.gather(-1, tail[..., None])[..., 0]  # (R, K)
+        keep = torch.stack([torch.arange(K) >= K - len(cand_ids[i % len(candidates)]) for i in range(len(rows))])
+        return (picked * keep.to(picked.device)).sum(1).view(len(prompts), len(candidates)).cpu()
+
+    def trainable_parameters(self) -> list[torch.nn.Parameter]:
+        """The projector's parameters and, after :func:`bitnav.bridge.lora.add_lora`, the
+        language model's adapter weights: everything else stays frozen."""
+        lora = [p for n, p in self.lm.model.named_parameters() if p.requires_grad and "lora_" in n]
+        return list(self.projector.parameters()) + lora
 
     # ---------------------------------------------------------------- inference
     @torch.no_grad()

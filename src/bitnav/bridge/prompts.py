@@ -54,6 +54,31 @@ def user_text(setup: str, question: str, actions: Sequence[int] | None = None,
     return "\n".join(parts)
 
 
+# The navigator (Fig. 1): the next action from the instruction and the memory.
+NAV_QUESTION = "What is the next action? Answer forward, turn left, turn right or stop."
+NAV_SETUPS = ("no_history", "text_history", "bite", "summary", "bite_only")  # bite_only: no instruction
+
+
+def nav_user_text(setup: str, instruction: str, history) -> str:
+    """The navigator's user turn at one decision: ``history`` holds the actions so far.
+
+    ``bite`` and ``summary`` carry the memory in one token; ``text_history`` writes every
+    past action out; ``no_history`` sees only the instruction and the last action line;
+    ``bite_only`` is the memory token without the instruction (what the memory alone gives).
+    """
+    if setup not in NAV_SETUPS:
+        raise InputError(f"unknown navigator setup {setup!r} (choose from {', '.join(NAV_SETUPS)})")
+    if setup != "bite_only" and not str(instruction).strip():
+        raise InputError("the navigator needs an instruction (it is empty)")
+    qa_setup = "bite" if setup == "bite_only" else setup
+    text_history = setup == "text_history"
+    actions = list(history) if len(history) else None
+    if text_history and actions is None:  # the first decision: nothing to write out yet
+        qa_setup = "no_history"
+    return user_text(qa_setup, NAV_QUESTION, actions=actions,
+                     instruction=None if setup == "bite_only" else str(instruction).strip())
+
+
 def chat(tokenizer, text: str, answer: str | None = None) -> str:
     """Chat-formatted prompt (up to the assistant's turn); plain text when no template."""
     if getattr(tokenizer, "chat_template", None):
@@ -66,4 +91,5 @@ def chat(tokenizer, text: str, answer: str | None = None) -> str:
     return f"User: {text}\nAssistant:"
 
 
-__all__ = ["SETUPS", "TOKEN_SETUPS", "ACTION_NAMES", "chat", "history_text", "user_text"]
+__all__ = ["SETUPS", "TOKEN_SETUPS", "NAV_SETUPS", "NAV_QUESTION", "ACTION_NAMES", "chat", "history_text",
+           "nav_user_text", "user_text"]

@@ -6,10 +6,10 @@ from ..bridge.projector import PROJECTOR_INPUTS
 from ..errors import InputError
 from ..queries import QUERIES
 from ..training.config import load_yaml
-from .common import positive_int, print_table, stored_config
+from .common import finite_positive_float, nonnegative_int, positive_int, print_table, probability, stored_config
 
 _FLAGS = ("steps", "batch_size", "lr", "seed", "threads", "random_trajectories", "val_trajectories",
-          "val_every", "checkpoint_every", "warmup_steps")
+          "val_every", "checkpoint_every", "warmup_steps", "class_balance", "select_metric")
 
 
 def register(sub) -> None:
@@ -31,15 +31,21 @@ def register(sub) -> None:
     p.add_argument("--force", action="store_true", help="clear --out if it holds another run")
     p.add_argument("--steps", type=positive_int)
     p.add_argument("--batch-size", type=positive_int)
-    p.add_argument("--lr", type=float)
-    p.add_argument("--warmup-steps", type=int)
-    p.add_argument("--seed", type=int)
+    p.add_argument("--lr", type=finite_positive_float)
+    p.add_argument("--warmup-steps", type=nonnegative_int)
+    p.add_argument("--seed", type=nonnegative_int)
     p.add_argument("--threads", type=positive_int)
-    p.add_argument("--random-trajectories", type=int)
-    p.add_argument("--val-trajectories", type=int)
+    p.add_argument("--random-trajectories", type=nonnegative_int)
+    p.add_argument("--val-trajectories", type=nonnegative_int)
+    p.add_argument("--class-balance", type=probability,
+                   help="answer classes drawn with p ~ frequency**B: 1 as they come, 0 uniform (default 0.5)")
+    p.add_argument("--select-metric", choices=("mean", "balanced_mean"),
+                   help="validation figure that picks best/ (default mean)")
     p.add_argument("--val-every", type=positive_int)
     p.add_argument("--checkpoint-every", type=positive_int)
     p.add_argument("--fp32", action="store_true", help="no bfloat16 autocast")
+    p.add_argument("--no-prefix-cache", action="store_true",
+                   help="recompute the shared chat header every step (for timing the cache; same loss)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_align)
 
@@ -50,6 +56,8 @@ def cmd_align(args) -> dict:
     given = {k: getattr(args, k) for k in _FLAGS if getattr(args, k) is not None}
     if args.fp32:
         given["bf16"] = False
+    if args.no_prefix_cache:
+        given["prefix_cache"] = False
     if args.no_progress:
         given["progress"] = False
     if args.resume:

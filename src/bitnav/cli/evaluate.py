@@ -84,6 +84,9 @@ def register(sub) -> None:
     if importlib.util.find_spec("bitnav.cli.qa") is not None:
         from . import qa
         qa.register(esub)
+    from . import navigate
+
+    navigate.register_eval(esub)
 
     e = sub.add_parser("embed", help="embed trajectories with a trained encoder",
                        description="Writes one L2-normalised embedding per trajectory, in input order, as "

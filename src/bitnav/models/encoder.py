@@ -144,6 +144,29 @@ class TrajectoryEncoder(nn.Module):
         self.train(was_training)
         return out
 
+    @torch.no_grad()
+    def prefix_embeddings(self, actions: Sequence[int], output: str = "z") -> np.ndarray:
+        """The memory after every step: row t is the output for ``actions[:t + 1]``, (T, D).
+
+        A causal encoder (``gru``, ``lstm``) reads the sequence once: the masked mean of a
+        prefix is the running mean of the outputs. Other encoders encode every prefix.
+        """
+        self.config.output_dim(output)
+        T = len(actions)
+        if T == 0:
+            raise InputError("no actions: the memory of an empty path has no prefixes")
+        was_training = self.training
+        self.eval()
+        if self.config.arch in ("gru", "lstm"):
+            x, lengths = self.featurize([actions])
+            h = self.backbone(x, lengths)[0].float()  # (T, pooled_dim)
+            pooled = h.cumsum(0) / torch.arange(1, T + 1, dtype=h.dtype)[:, None]  # (T, pooled_dim)
+            out = getattr(self.head_outputs(pooled), output).numpy()
+        else:
+            out = self.embed_actions([actions[:t] for t in range(1, T + 1)], output=output)
+        self.train(was_training)
+        return out
+
     # ------------------------------------------------------------------ persistence
     def save_pretrained(self, path: str | os.PathLike, extra: dict | None = None) -> Path:
         """Write ``config.json`` and ``model.safetensors`` into a folder (Hugging Face layout)."""

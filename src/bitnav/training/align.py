@@ -54,6 +54,7 @@ class AlignConfig:
     min_lr_ratio: float = 0.1
     grad_clip: float = 1.0
     bf16: bool = True  # bfloat16 autocast through the language model
+    prefix_cache: bool = True  # reuse the keys/values of the chat header before <traj> (same loss, fewer FLOPs)
     seed: int = 0
     val_trajectories: int = 120
     select_metric: str = "mean"  # best/ by this validation figure: mean accuracy or balanced_mean
@@ -182,7 +183,8 @@ def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path)
         scale = lambda n: n * world / sum_scalar(n)  # noqa: E731
         loss = tlm.train_step(opt, prompts, [targets[q][i] for q, i in zip(qs, idx)],
                               encoder_inputs=feats[torch.as_tensor(idx)], autocast_bf16=cfg.bf16,
-                              grad_clip=cfg.grad_clip, before_step=average_gradients, loss_scale=scale)
+                              grad_clip=cfg.grad_clip, before_step=average_gradients, loss_scale=scale,
+                              prefix_cache=cfg.prefix_cache)
         return {"loss": mean_scalar(loss)}
 
     def validate() -> dict:

@@ -1,0 +1,95 @@
+"""``bitnav train-nav`` and ``bitnav eval nav``: the navigator of Fig. 1."""
+
+from __future__ import annotations
+
+from ..bridge.prompts import NAV_SETUPS
+from .common import (
+    add_vlnce_arg,
+    check_run_folder,
+    finite_positive_float,
+    nonnegative_int,
+    positive_int,
+    print_table,
+    probability,
+    stored_config,
+)
+
+_FLAGS = ("setup", "lm", "checkpoint", "init_projector", "lora_rank", "steps", "batch_size", "lr", "seed", "threads",
+          "class_balance", "val_episodes", "val_every", "checkpoint_every", "max_train_episodes", "vlnce")
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "train-nav", help="train the navigator: next action from the instruction and the memory",
+        description="R2R train episodes (every instruction; the follower's actions) at decision steps drawn with "
+                    "class weights; the target is the next action as a word. Setups: no_history, text_history, "
+                    "bite (memory token), summary (fixed summary token), bite_only (memory token, no "
+                    "instruction). The projector trains; --lora-rank adds LoRA adapters on the language model "
+                    "(needed by the setups without a token). Validated on val_unseen (official actions). "
+                    "Resumable; runs under torchrun.")
+    p.add_argument("--setup", choices=NAV_SETUPS, help="default bite")
+    p.add_argument("--checkpoint", help="the frozen encoder (default: the shipped default encoder)")
+    p.add_argument("--lm", help="language model spec (default smollm2)")
+    p.add_argument("--out", help="run folder (default runs/nav)")
+    p.add_argument("--init-projector", help="start from an aligned projector (e.g. models/projector_smollm2)")
+    p.add_argument("--lora-rank", type=nonnegative_int, help="LoRA rank on q/v projections (default 0: none)")
+    add_vlnce_arg(p)
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue a run (--steps, --val-every, --threads may change)")
+    p.add_argument("--force", action="store_true", help="clear --out if it holds another run")
+    p.add_argument("--steps", type=positive_int)
+    p.add_argument("--batch-size", type=positive_int)
+    p.add_argument("--lr", type=finite_positive_float)
+    p.add_argument("--seed", type=nonnegative_int)
+    p.add_argument("--threads", type=positive_int)
+    p.add_argument("--class-balance", type=probability, help="class weight frequency**-B (default 0.5)")
+    p.add_argument("--val-episodes", type=nonnegative_int, help="val_unseen episodes to validate on (default 60)")
+    p.add_argument("--val-every", type=positive_int)
+    p.add_argument("--checkpoint-every", type=positive_int)
+    p.add_argument("--max-train-episodes", type=positive_int, help="the first N train episodes only")
+    p.add_argument("--fp32", action="store_true", help="no bfloat16 autocast")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_train_nav)
+
+
+def register_eval(esub) -> None:
+    e = esub.add_parser(
+        "nav", help="the navigator on val_unseen: next-action figures and the free-space closed loop",
+        description="Open loop (teacher forced): accuracy, balanced accuracy, per class, confusion, stop "
+                    "precision/recall/F1, by step bin. Closed loop: the model's own actions executed on the lattice "
+                    "in free space (no walls) until stop or 2x the official length: distance to goal, success "
+                    "within 3 m, SPL-style efficiency, share that stop.")
+    e.add_argument("--run", required=True, help="a train-nav run folder (its best/) or saved navigator folder")
+    e.add_argument("--episodes", type=positive_int, default=200, help="val_unseen episodes (default 200)")
+    e.add_argument("--closed-loop", type=nonnegative_int, default=50, help="episodes for the closed loop (default 50)")
+    e.add_argument("--json", required=True, metavar="OUT.json")
+    add_vlnce_arg(e)
+    e.add_argument("--no-progress", action="store_true")
+    e.set_defaults(func=cmd_eval_nav)
+
+
+def cmd_train_nav(args) -> dict:
+    from ..training.navigate import RESUMABLE, NavConfig, train_nav
+
+    given = {k: getattr(args, k) for k in _FLAGS if getattr(args, k, None) is not None}
+    if args.fp32:
+        given["bf16"] = False
+    if args.no_progress:
+        given["progress"] = False
+    if args.resume:
+        d = stored_config(args.resume, "nav", given, RESUMABLE, args.force)
+        cfg, resume = NavConfig.from_dict(d), True
+    else:
+        if args.out:
+            check_run_folder(args.out, "run folder")
+            given["out"] = args.out
+        cfg, resume = NavConfig.from_dict(given), False
+    s = train_nav(cfg, resume=resume, force=args.force)
+    print_table([("run", s["run"]), ("steps", s["global_step"]), ("train seconds", s["train_seconds"])] +
+                [(f"val {k}", v) for k, v in (s.get("best") or {}).items()], title=f"navigator ({cfg.setup}) trained")
+    return s
+
+
+def cmd_eval_nav(args) -> dict:
+    from ..evaluation.navigation_run import run_eval_nav
+
+    return run_eval_nav(args.run, args.json, args.episodes, args.closed_loop, args.vlnce, not args.no_progress)

@@ -1,0 +1,159 @@
+"""Evaluating the navigator: the next action, teacher forced (open loop), and its own actions
+executed on the lattice (closed loop in free space).
+
+Open loop: at every decision of every episode the model scores the four answers (forward,
+turn left, turn right, stop) given the official history; its choice is the best score.
+Reported: accuracy, balanced accuracy, per-class accuracy and the confusion matrix, stop
+precision / recall / F1, and everything by step bin.
+
+Closed loop: the model's own actions are executed by dead reckoning on the lattice (there
+are no walls here: free space, no collisions) until it says stop or has taken twice the
+official number of actions. The memory is stepped once per decision, as on a robot
+(:class:`bitnav.memory.TrajectoryMemory`). Reported: distance to the goal (the end of the
+official actions, in the start frame), success within 3 m (R2R's radius), an SPL-style
+efficiency (success x official length / max(official, taken)) and the share that stop.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from ..bridge.alignment import TrajectoryLM
+from ..bridge.prompts import nav_user_text
+from ..data.navigation import NAV_ACTIONS, NAV_IDS, NavEpisode, decision_steps
+from ..features.actions import STOP
+from ..features.motion import integrate_actions
+from ..features.summary import summary_vectors
+
+STEP_BINS = ((0, 15), (15, 35), (35, 55), (55, 75), (75, 100), (100, 140))
+SUCCESS_M = 3.0
+
+
+class DecisionMemory:
+    """The projector input at every decision of a set of episodes: the memory of the actions
+    before step t (an empty history reads as one STOP, a step that moves nothing)."""
+
+    def __init__(self, tlm: TrajectoryLM, episodes: Sequence[NavEpisode]):
+        self.input = tlm.projector.config.input
+        self.by_path: dict[str, np.ndarray] = {}
+        enc = tlm.encoder
+        empty = self._vectors(enc, np.array([STOP], dtype=np.int8))[0]
+        for ep in episodes:
+            if ep.trajectory_id not in self.by_path:  # the episodes of a path share its actions
+                rest = self._vectors(enc, ep.actions[:-1]) if len(ep.actions) > 1 else np.zeros((0, len(empty)))
+                self.by_path[ep.trajectory_id] = np.vstack([empty[None], rest]).astype(np.float32)  # (T, D)
+
+    def _vectors(self, enc, actions) -> np.ndarray:
+        if self.input == "summary":
+            return summary_vectors([actions[:t] for t in range(1, len(actions) + 1)], enc.kinematics)
+        return enc.prefix_embeddings(actions, self.input)
+
+    def get(self, episodes: Sequence[NavEpisode], ep_idx, t) -> torch.Tensor:
+        return torch.from_numpy(np.stack([self.by_path[episodes[e].trajectory_id][s] for e, s in zip(ep_idx, t)]))
+
+
+def nav_prompts(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], ep_idx, t) -> list[str]:
+    return [tlm.format_prompt(nav_user_text(setup, episodes[e].instruction, episodes[e].actions[:s]))
+            for e, s in zip(ep_idx, t)]
+
+
+def action_scores(tlm: TrajectoryLM, setup: str, prompts: list[str], inputs: torch.Tensor | None,
+                  bf16: bool = False) -> np.ndarray:
+    """log p of each answer in ``NAV_ACTIONS`` order, (N, 4)."""
+    e = tlm.projector(inputs.to(tlm.device)) if inputs is not None and setup in ("bite", "summary", "bite_only") \
+        else None
+    return tlm.candidate_log_probs(prompts, e, NAV_ACTIONS, autocast_bf16=bf16).numpy()
+
+
+def classification_report(y_true: np.ndarray, y_pred: np.ndarray, t: np.ndarray, bins=STEP_BINS) -> dict:
+    """Accuracy, balanced accuracy, per class, confusion, stop P/R/F1, by step bin (ids in NAV_IDS order)."""
+    names = dict(zip(NAV_IDS, NAV_ACTIONS))
+    right = (y_true == y_pred).astype(float)
+    per_class = {names[a]: {"accuracy": float(right[y_true == a].mean()), "n": int((y_true == a).sum())}
+                 for a in NAV_IDS if (y_true == a).any()}
+    conf = [[int(((y_true == a) & (y_pred == b)).sum()) for b in NAV_IDS] for a in NAV_IDS]
+    tp = int(((y_true == STOP) & (y_pred == STOP)).sum())
+    prec = tp / max(int((y_pred == STOP).sum()), 1)
+    rec = tp / max(int((y_true == STOP).sum()), 1)
+    out = {"decisions": int(len(y_true)), "accuracy": float(right.mean()),
+           "balanced": float(np.mean([v["accuracy"] for v in per_class.values()])), "per_class": per_class,
+           "confusion": {"labels": list(NAV_ACTIONS), "matrix": conf},
+           "stop": {"precision": prec, "recall": rec, "f1": 2 * prec * rec / (prec + rec) if prec + rec else 0.0},
+           "by_step": {}}
+    for lo, hi in bins:
+        sel = (t >= lo) & (t < hi)
+        if sel.any():
+            out["by_step"][f"{lo}-{hi}"] = float(right[sel].mean())
+    return out
+
+
+@torch.no_grad()
+def open_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], batch_size: int = 16,
+              progress: bool = True, bf16: bool = False, keep_scores: bool = False) -> dict:
+    """Teacher-forced next-action figures over every decision of ``episodes``."""
+    ep_idx, t, y = decision_steps(list(episodes))
+    memory = DecisionMemory(tlm, episodes) if setup in ("bite", "summary", "bite_only") else None
+    scores = np.empty((len(y), 4), dtype=np.float32)
+    for s in tqdm(range(0, len(y), batch_size), desc=f"nav {setup}", unit="batch", disable=not progress):
+        sl = slice(s, s + batch_size)
+        prompts = nav_prompts(tlm, setup, episodes, ep_idx[sl], t[sl])
+        inputs = memory.get(episodes, ep_idx[sl], t[sl]) if memory is not None else None
+        scores[sl] = action_scores(tlm, setup, prompts, inputs, bf16)
+    pred = np.asarray(NAV_IDS)[scores.argmax(1)]
+    out = classification_report(y, pred, t)
+    if keep_scores:
+        out["scores"], out["episode"], out["t"] = scores, ep_idx, t
+    return out
+
+
+def goal_in_start_frame(ep: NavEpisode) -> np.ndarray:
+    return integrate_actions(ep.actions).c[-1]
+
+
+@torch.no_grad()
+def closed_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], max_ratio: float = 2.0,
+                progress: bool = True, bf16: bool = False) -> dict:
+    """Execute the model's own actions in free space (no walls), one memory step per decision."""
+    from ..memory import TrajectoryMemory
+
+    token = setup in ("bite", "summary", "bite_only")
+    source = tlm.projector.config.input
+    empty = DecisionMemory(tlm, [])._vectors(tlm.encoder, np.array([STOP], dtype=np.int8))[0] if token else None
+    rows = []
+    for ep in tqdm(episodes, desc=f"closed loop {setup}", unit="ep", disable=not progress):
+        memory = TrajectoryMemory(tlm.encoder) if token and source != "summary" else None
+        taken: list[int] = []
+        limit = int(max_ratio * len(ep.actions))
+        while len(taken) < limit:
+            prompt = tlm.format_prompt(nav_user_text(setup, ep.instruction, np.asarray(taken, dtype=np.int8)))
+            if not token:
+                inputs = None
+            elif not taken:
+                inputs = torch.from_numpy(np.asarray(empty, dtype=np.float32))[None]
+            elif memory is None:
+                inputs = torch.from_numpy(summary_vectors([np.asarray(taken, dtype=np.int8)], tlm.encoder.kinematics))
+            else:
+                inputs = memory.embedding(source)[None]  # the robot's loop: one memory step per decision
+            a = int(np.asarray(NAV_IDS)[action_scores(tlm, setup, [prompt], inputs, bf16).argmax(1)[0]])
+            taken.append(a)
+            if a == STOP:
+                break
+            if memory is not None:
+                memory.step(a)
+        end = integrate_actions(np.asarray(taken, dtype=np.int8)).c[-1]
+        dist = float(np.linalg.norm(end - goal_in_start_frame(ep)))
+        gt_len = float((ep.actions == 1).sum()) * 0.25
+        own_len = float((np.asarray(taken) == 1).sum()) * 0.25
+        success = dist < SUCCESS_M and taken[-1] == STOP
+        rows.append({"episode": ep.episode_id, "steps": len(taken), "stopped": taken[-1] == STOP,
+                     "distance_m": dist, "success": bool(success),
+                     "spl": float(success) * gt_len / max(gt_len, own_len, 1e-9)})
+    return {"episodes": len(rows), "free_space": True,
+            "success": float(np.mean([r["success"] for r in rows])),
+            "spl": float(np.mean([r["spl"] for r in rows])),
+            "stopped": float(np.mean([r["stopped"] for r in rows])),
+            "distance_m_median": float(np.median([r["distance_m"] for r in rows])), "per_episode": rows}

@@ -1,0 +1,207 @@
+"""Navigator training (Fig. 1): the next action from the instruction and the memory token.
+
+The frozen encoder's memory of actions 1..t-1 fills the ``<traj>`` token; the instruction and
+the last action line follow; the target is action t as a word (forward, turn left, turn right,
+stop), with the loss on the answer tokens only. Setups (``bitnav.bridge.prompts.NAV_SETUPS``):
+instruction only (``no_history``), instruction + every past action as text
+(``text_history``), instruction + BITE token (``bite``), instruction + summary token
+(``summary``), and the BITE token without the instruction (``bite_only``).
+
+What trains: the projector of the token setups (the paper's recipe), and with ``lora_rank``
+> 0 also low-rank adapters on the language model, which the setups without a token need to
+learn anything at all. Decisions are drawn with class weights (STOP is 1.7% of actions);
+everything else is the shared runner of :mod:`bitnav.training.runner`.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..bridge.alignment import TrajectoryLM, load_trajectory_lm
+from ..bridge.lora import add_lora, save_lora
+from ..bridge.projector import TrajectoryProjector
+from ..bridge.prompts import NAV_SETUPS
+from ..configs import from_known_keys
+from ..data.navigation import NAV_ACTIONS, action_word, decision_steps, navigation_episodes, step_weights
+from ..errors import InputError
+from ..evaluation.navigation import DecisionMemory, nav_prompts, open_loop
+from ..io import write_json
+from ..models.api import shipped_model
+from .distributed import average_gradients, barrier, mean_scalar, sum_scalar
+from .runner import LoopSettings, check_resume_config, lr_at, run_folder, run_loop, write_config
+
+log = logging.getLogger(__name__)
+RESUMABLE = {"steps", "threads", "progress", "val_every"}
+
+
+@dataclass
+class NavConfig:
+    checkpoint: str = field(default_factory=lambda: str(shipped_model("default")))  # the frozen encoder
+    lm: str = "smollm2"
+    setup: str = "bite"
+    out: str = "runs/nav"
+    projector_input: str = "pooled"  # of the bite setups; summary uses the summary vector
+    init_projector: str | None = None  # start the projector from an aligned one (QA alignment)
+    lora_rank: int = 0  # > 0: LoRA adapters on the language model's q/v projections
+    lora_alpha: int = 16
+    vlnce: str | None = None
+    train_split: str = "train"  # follower actions
+    val_split: str = "val_unseen"  # official actions
+    max_train_episodes: int | None = None
+    class_balance: float = 0.5  # decisions drawn with class weight frequency ** -class_balance
+    steps: int = 1000
+    batch_size: int = 16
+    lr: float = 1e-3
+    warmup_steps: int = 50
+    min_lr_ratio: float = 0.1
+    grad_clip: float = 1.0
+    bf16: bool = True
+    seed: int = 0
+    val_episodes: int = 60  # val_unseen episodes for validation (teacher forced, every decision)
+    val_every: int = 250
+    checkpoint_every: int = 50
+    keep_checkpoints: int = 2
+    log_every: int = 10
+    threads: int | None = None
+    progress: bool = True
+
+    def __post_init__(self):
+        if self.setup not in NAV_SETUPS:
+            raise InputError(f"unknown navigator setup {self.setup!r} (choose from {', '.join(NAV_SETUPS)})")
+        if not self.token_setup and self.lora_rank == 0:
+            raise InputError(f"setup {self.setup!r} has no memory token, so nothing trains without LoRA "
+                             "(give --lora-rank, e.g. 8)")
+        if not 0.0 <= self.class_balance <= 1.0:
+            raise InputError(f"class_balance must lie in [0, 1], got {self.class_balance}")
+        for name in ("steps", "batch_size", "val_every", "checkpoint_every", "log_every"):
+            if getattr(self, name) < 1:
+                raise InputError(f"navigator option {name} must be at least 1, got {getattr(self, name)}")
+
+    @property
+    def token_setup(self) -> bool:
+        return self.setup in ("bite", "summary", "bite_only")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "NavConfig":
+        return from_known_keys(cls, d, "navigator")
+
+
+# ---------------------------------------------------------------------------- training
+
+def build_navigator(cfg: NavConfig) -> TrajectoryLM:
+    """Encoder + language model + projector (fresh or from ``init_projector``) [+ LoRA]."""
+    proj_input = "summary" if cfg.setup == "summary" else cfg.projector_input
+    init = TrajectoryProjector.from_pretrained(cfg.init_projector) if cfg.init_projector else None
+    if init is not None and init.config.input != proj_input:
+        raise InputError(f"{cfg.init_projector}: its input is {init.config.input!r}, the setup needs {proj_input!r}")
+    tlm = load_trajectory_lm(cfg.checkpoint, cfg.lm, init, projector_input=proj_input, seed=cfg.seed)
+    if cfg.lora_rank:
+        torch.manual_seed(cfg.seed)
+        add_lora(tlm.lm, cfg.lora_rank, cfg.lora_alpha)
+    return tlm
+
+
+def train_nav(cfg: NavConfig, resume: bool = False, force: bool = False) -> dict:
+    """Train the navigator of one setup; returns the summary written to ``out/results.json``."""
+    with run_folder(cfg.out, resume, force, cfg.threads) as (rank, world, run_dir):
+        return _train_nav(cfg, resume, rank, world, run_dir)
+
+
+def _train_nav(cfg: NavConfig, resume: bool, rank: int, world: int, run_dir: Path) -> dict:
+    main_proc = rank == 0
+    if resume:
+        check_resume_config(run_dir, "nav", cfg.to_dict(), RESUMABLE)
+    t0 = time.perf_counter()
+    train_eps = navigation_episodes(cfg.vlnce, cfg.train_split, "follower", progress=cfg.progress and main_proc,
+                                    limit=cfg.max_train_episodes)
+    val_eps = navigation_episodes(cfg.vlnce, cfg.val_split, "gt", progress=False)[:cfg.val_episodes]
+    tlm = build_navigator(cfg)
+    projector_ids = {id(q) for q in tlm.projector.parameters()}
+    params = [q for q in tlm.trainable_parameters() if cfg.token_setup or id(q) not in projector_ids]
+    opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=0.0)
+    module = _TrainedParts(tlm)
+    write_config(run_dir, main_proc, {"nav": cfg.to_dict(), "world_size": world,
+                                      "trainable_parameters": sum(p.numel() for p in params)})
+    memory = DecisionMemory(tlm, train_eps) if cfg.token_setup else None
+    if memory is not None and not resume and not cfg.init_projector:
+        all_vecs = np.vstack(list(memory.by_path.values()))
+        tlm.projector.set_input_statistics(torch.from_numpy(all_vecs))
+    ep_idx, steps_t, targets = decision_steps(train_eps)
+    p = step_weights(targets, cfg.class_balance)
+    log.info("navigator %s: %d train episodes, %d decisions, %d trainable parameters; ready in %.0f s",
+             cfg.setup, len(train_eps), len(targets), sum(q.numel() for q in params), time.perf_counter() - t0)
+
+    def step(global_step: int) -> dict:
+        rng = np.random.default_rng([cfg.seed, global_step])
+        n = cfg.batch_size * world
+        pick = rng.choice(len(targets), size=n, p=p)[rank * cfg.batch_size:(rank + 1) * cfg.batch_size]
+        prompts = nav_prompts(tlm, cfg.setup, train_eps, ep_idx[pick], steps_t[pick])
+        answers = [action_word(a) for a in targets[pick]]
+        inputs = memory.get(train_eps, ep_idx[pick], steps_t[pick]) if memory is not None else None
+        scale = lambda k: k * world / sum_scalar(k)  # noqa: E731  every answer token of the global batch alike
+        loss = tlm.train_step(opt, prompts, answers, encoder_inputs=inputs, autocast_bf16=cfg.bf16,
+                              grad_clip=cfg.grad_clip, before_step=average_gradients, loss_scale=scale)
+        return {"loss": mean_scalar(loss)}
+
+    def validate() -> dict:
+        res = open_loop(tlm, cfg.setup, val_eps, progress=False, bf16=cfg.bf16)
+        return {"accuracy": res["accuracy"], "balanced": res["balanced"], "stop_f1": res["stop"]["f1"]}
+
+    def save_best(figures: dict, done: int) -> None:
+        save_navigator(tlm, cfg, run_dir / "best", {"step": done, **({"val": figures} if figures else {})})
+
+    settings = LoopSettings(cfg.steps, cfg.log_every, cfg.checkpoint_every, cfg.keep_checkpoints, "balanced",
+                            cfg.progress, f"nav {cfg.setup}")
+    state = run_loop(run_dir, main_proc, module, opt, settings, cfg.to_dict(), step,
+                     lambda s: lr_at(s, cfg.steps, cfg.lr, cfg.warmup_steps, "cosine", cfg.min_lr_ratio),
+                     validate if val_eps else None, save_best, resume,
+                     validate_at=lambda done: done % cfg.val_every == 0)
+    summary = {"run": str(run_dir), "global_step": state["global_step"], "best": state["best"],
+               "best_step": state["best_step"], "train_seconds": round(state["train_seconds"], 1),
+               "config": cfg.to_dict()}
+    if main_proc:
+        write_json(run_dir / "results.json", summary)
+    barrier()
+    return summary
+
+
+class _TrainedParts(torch.nn.Module):
+    """What a navigator checkpoint holds: the projector and the LoRA adapter weights."""
+
+    def __init__(self, tlm: TrajectoryLM):
+        super().__init__()
+        self.projector = tlm.projector
+        self._lm = [tlm.lm]  # not a submodule: the frozen model stays out of the checkpoint
+
+    def state_dict(self, *args, **kwargs):
+        out = {f"projector.{k}": v for k, v in self.projector.state_dict().items()}
+        out.update({f"lora.{n}": p.detach() for n, p in self._lm[0].model.named_parameters() if "lora_" in n})
+        return out
+
+    def load_state_dict(self, state, strict: bool = True):
+        self.projector.load_state_dict({k[len("projector."):]: v for k, v in state.items()
+                                        if k.startswith("projector.")})
+        named = dict(self._lm[0].model.named_parameters())
+        with torch.no_grad():
+            for k, v in state.items():
+                if k.startswith("lora."):
+                    named[k[len("lora."):]].copy_(v)
+        return torch.nn.modules.module._IncompatibleKeys([], [])
+
+
+def save_navigator(tlm: TrajectoryLM, cfg: NavConfig, folder: Path, extra: dict) -> None:
+    """``projector.safetensors`` (+ the LoRA adapter folder ``lora/``) and ``nav_config.json``."""
+    folder = Path(folder)
+    tlm.projector.save_pretrained(folder, extra={"nav": cfg.to_dict(), **extra})
+    if cfg.lora_rank:
+        save_lora(tlm.lm, folder / "lora")
+    write_json(folder / "nav_config.json", {"nav": cfg.to_dict(), "answers": list(NAV_ACTIONS), **extra})

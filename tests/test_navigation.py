@@ -1,0 +1,113 @@
+"""The navigator: prompts, answer scoring, decision memories, training and both evaluation loops (tiny models)."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from lm_helpers import tiny_llama
+
+from bitnav.bridge.alignment import TrajectoryLM
+from bitnav.bridge.projector import projector_for
+from bitnav.bridge.prompts import TRAJ_TOKEN, nav_user_text
+from bitnav.cli.main import main
+from bitnav.data.navigation import NAV_ACTIONS, decision_steps, navigation_episodes, step_weights
+from bitnav.errors import InputError
+from bitnav.evaluation.navigation import DecisionMemory, classification_report
+from bitnav.models import EncoderConfig, TrajectoryEncoder
+
+TINY = EncoderConfig(arch="gru", hidden_size=16, head_hidden=16, embed_dim=8)
+
+
+def _tlm(seed=0):
+    torch.manual_seed(seed)
+    enc = TrajectoryEncoder(TINY)
+    lm = tiny_llama(seed=seed)
+    return TrajectoryLM(enc, projector_for(enc.config, "pooled", lm.hidden_size, lm.name), lm)
+
+
+def test_nav_prompts():
+    assert nav_user_text("bite", "Go left.", [1, 2]).startswith(TRAJ_TOKEN)
+    assert "Instruction: Go left." in nav_user_text("no_history", "Go left.", [])
+    assert "Instruction" not in nav_user_text("bite_only", "Go left.", [1])
+    assert "[Action 2] turn left" in nav_user_text("text_history", "Go.", [1, 2])
+    with pytest.raises(InputError, match="instruction"):
+        nav_user_text("bite", "  ", [1])
+
+
+@pytest.mark.parametrize("cached", [False, True])
+def test_candidate_scores_equal_a_manual_forward(cached):
+    tlm = _tlm()
+    prompts = [tlm.format_prompt(nav_user_text("bite", "Walk to the door.", [1, 1, 2])),
+               tlm.format_prompt(nav_user_text("bite", "Turn around and stop.", [3]))]
+    e = torch.randn(2, tlm.lm.hidden_size)
+    got = tlm.candidate_log_probs(prompts, e, NAV_ACTIONS, prefix_cache=cached)
+    tok = tlm.lm.tokenizer
+    for i, p in enumerate(prompts):
+        for j, c in enumerate(NAV_ACTIONS):
+            ids = tok(p, add_special_tokens=False)["input_ids"]
+            ans = tok(c, add_special_tokens=False)["input_ids"] + [tlm.eos_id]
+            with tlm.injector.inject(e[i:i + 1]):
+                logits = tlm.lm.model(input_ids=torch.tensor([ids + ans])).logits[0]
+            logp = torch.log_softmax(logits.float(), -1)
+            ref = sum(float(logp[len(ids) - 1 + k, a]) for k, a in enumerate(ans))
+            assert abs(float(got[i, j]) - ref) < 1e-4
+
+
+def test_classification_report_against_counts():
+    y = np.array([1, 1, 2, 3, 0, 0, 1])
+    p = np.array([1, 2, 2, 3, 0, 1, 1])
+    r = classification_report(y, p, np.arange(7))
+    assert abs(r["accuracy"] - 5 / 7) < 1e-12
+    assert r["per_class"]["forward"] == {"accuracy": 2 / 3, "n": 3} and r["per_class"]["stop"]["accuracy"] == 0.5
+    assert abs(r["balanced"] - np.mean([2 / 3, 1, 1, 0.5])) < 1e-12
+    assert r["stop"]["precision"] == 1.0 and r["stop"]["recall"] == 0.5 and abs(r["stop"]["f1"] - 2 / 3) < 1e-12
+    assert sum(map(sum, r["confusion"]["matrix"])) == 7
+
+
+def test_step_weights_raise_the_rare_classes():
+    y = np.array([1] * 90 + [2] * 8 + [0] * 2)
+    natural, sqrt, uniform = (step_weights(y, b) for b in (0.0, 0.5, 1.0))
+    share = lambda w: w[y == 0].sum()  # noqa: E731
+    assert abs(share(natural) - 0.02) < 1e-12 and share(natural) < share(sqrt) < share(uniform)
+    assert abs(share(uniform) - 1 / 3) < 1e-12
+
+
+def test_decision_memory_is_the_memory_before_each_step(vlnce_root):
+    eps = navigation_episodes(vlnce_root, "val_unseen", "gt", progress=False, limit=3)
+    tlm = _tlm()
+    mem = DecisionMemory(tlm, eps)
+    ep_idx, t, y = decision_steps(eps)
+    assert y[t == 0].size == 3 and (y[np.r_[np.flatnonzero(t == 0)[1:] - 1, len(y) - 1]] == 0).all()  # STOP last
+    got = mem.get(eps, ep_idx[:5], t[:5])
+    ref0 = tlm.encoder.embed_actions([[0]], output="pooled")[0]
+    np.testing.assert_allclose(got[0], ref0, atol=1e-5)  # no history: one STOP
+    ref3 = tlm.encoder.embed_actions([eps[0].actions[:3]], output="pooled")[0]
+    np.testing.assert_allclose(got[3], ref3, atol=1e-5)
+
+
+def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
+    enc = tmp_path / "enc"
+    torch.manual_seed(0)
+    TrajectoryEncoder(TINY).save_pretrained(enc)
+    lm = tiny_llama(hidden=32)
+    lm.model.save_pretrained(tmp_path / "lm")
+    lm.tokenizer.save_pretrained(tmp_path / "lm")
+    common = ["--checkpoint", str(enc), "--lm", "hf:" + str(tmp_path / "lm"), "--vlnce", str(vlnce_root),
+              "--max-train-episodes", "12", "--steps", "4", "--batch-size", "4", "--val-episodes", "2",
+              "--val-every", "2", "--checkpoint-every", "2", "--no-progress", "--threads", "1", "--fp32"]
+    s = main(["train-nav", "--setup", "bite", "--out", str(tmp_path / "bite"), *common])
+    assert s["global_step"] == 4 and {"accuracy", "balanced", "stop_f1"} <= set(s["best"])
+    with pytest.raises(SystemExit):  # nothing to train without a token or LoRA
+        main(["train-nav", "--setup", "no_history", "--out", str(tmp_path / "x"), *common])
+    s2 = main(["train-nav", "--setup", "text_history", "--lora-rank", "2", "--out", str(tmp_path / "text"), *common])
+    assert (tmp_path / "text" / "best" / "lora" / "adapter_config.json").exists() and s2["global_step"] == 4
+    resumed = main(["train-nav", "--resume", str(tmp_path / "bite"), "--steps", "6", "--no-progress"])
+    assert resumed["global_step"] == 6
+    r = main(["eval", "nav", "--run", str(tmp_path / "bite"), "--episodes", "2", "--closed-loop", "2",
+              "--json", str(tmp_path / "nav.json"), "--vlnce", str(vlnce_root), "--no-progress"])
+    saved = json.loads((tmp_path / "nav.json").read_text())
+    assert saved["open_loop"]["decisions"] == r["open_loop"]["decisions"] > 0
+    cl = saved["closed_loop"]
+    assert cl["episodes"] == 2 and cl["free_space"] and 0 <= cl["success"] <= 1
+    assert all(row["steps"] >= 1 for row in cl["per_episode"])
