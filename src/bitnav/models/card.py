@@ -117,3 +117,18 @@ def projector_card(folder: str | Path, align_command: str, qa_json: str | Path |
             f'TrajectoryProjector\n\nmodel = load_trajectory_lm("models/bite_r2r_7d_gru", "smollm2",\n'
             f'                           TrajectoryProjector.from_pretrained("{folder}"))')
     return write_model_card(folder, folder.name, summary, sections, load)
+
+
+def fixed_inputs() -> list:
+    """Nine fixed trajectories (lengths 20 to 124, seed 0): the regression input of every shipped model."""
+    from ..data.procedural import evaluation_trajectories
+
+    return evaluation_trajectories(per_length=1)[::13]
+
+
+def fixed_input_record(encoder) -> dict:
+    """What a shipped encoder gives on :func:`fixed_inputs`: z and pooled, rounded to 1e-6."""
+    trajs = fixed_inputs()
+    return {"lengths": [len(t) for t in trajs],
+            "z": [[round(float(v), 6) for v in row] for row in encoder.embed_actions(trajs, output="z")],
+            "pooled_sum": [round(float(v), 5) for v in encoder.embed_actions(trajs, output="pooled").sum(1)]}
