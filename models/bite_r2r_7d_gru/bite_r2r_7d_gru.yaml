@@ -1,8 +1,9 @@
-# The causal (incremental-memory) encoder: 7-D one-way GRU, on the R2R train groups, validated on val_unseen.
-# Build the data first:
-#   bitnav data build --split train --out data/r2r_train_groups.parquet
+# The causal (incremental-memory) encoder, the default memory encoder: 7-D one-way GRU on the
+# R2R train groups with real follower executions (docs/encoder.md, "Real executions"),
+# validated on val_unseen. Build the data first:
+#   bitnav data build --split train --executions --out data/r2r_train_groups_exec.parquet
 #   bitnav data build --split val_unseen --out data/r2r_val_unseen_groups.parquet
-data: data/r2r_train_groups.parquet
+data: data/r2r_train_groups_exec.parquet
 val: data/r2r_val_unseen_groups.parquet
 out: runs/bite_r2r_7d_gru
 encoder:
