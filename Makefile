@@ -14,21 +14,16 @@ OUT ?= runs/demo
 
 venv: .venv/.installed
 
-# The demo: real val_unseen groups, one drawn, the shipped encoder's retrieval figures,
-# and the streaming memory asking SmolLM2 about a path (when the shipped models exist).
+# The demo: real val_unseen data when found (else procedural), the shipped models, and a
+# self-contained report (runs/demo/report.html) checked in headless Chromium when present.
 demo: .venv/.installed
-	$(PY) -m bitnav data build --vlnce $(VLNCE) --split val_unseen --out $(OUT)/val_unseen_groups.parquet
-	$(PY) -m bitnav data show $(OUT)/val_unseen_groups.parquet --group 0 --out $(OUT)/group0.png
-	@if [ -f models/bite_r2r_7d/model.safetensors ]; then \
-	  $(PY) -m bitnav eval retrieval --checkpoint models/bite_r2r_7d --data $(OUT)/val_unseen_groups.parquet \
-	    --json $(OUT)/retrieval.json; \
-	else echo "models/bite_r2r_7d not found: skipping the retrieval step"; fi
-	@if [ -f models/projector_smollm2/projector.safetensors ]; then \
-	  $(PY) examples/memory_loop.py; \
-	else echo "models/projector_smollm2 not found: skipping the language-model step"; fi
+	BITNAV_DATA=$(VLNCE) $(PY) -m bitnav demo --out $(OUT)
+	@if [ -x /usr/bin/chromium ]; then python3 tools/browser_check.py $(OUT)/report.html \
+	  --screenshot $(OUT)/report.png > $(OUT)/browser_check.json && echo "browser check: $(OUT)/browser_check.json"; \
+	else echo "chromium not found: skipping the browser check"; fi
 
 test: .venv/.installed
-	$(PY) -m pytest tests
+	$(PY) -m pytest -rs tests
 
 lint: .venv/.installed
 	.venv/bin/ruff check src tests examples benchmarks

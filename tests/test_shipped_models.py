@@ -43,4 +43,4 @@ def test_shipped_projector_matches_its_encoder():
     proj = shipped_model("projector")
     if not (proj / "projector.safetensors").exists():
         pytest.skip("no shipped projector")
-    check_projector_encoder(shipped_model("default"), TrajectoryProjector.from_pretrained(proj))
+    check_projector_encoder(shipped_model("projector_encoder"), TrajectoryProjector.from_pretrained(proj))

@@ -27,9 +27,10 @@ log = logging.getLogger("bitnav")
 # The module that registers each top-level command. Only the named command's module is
 # imported, so that `bitnav data ...` starts without importing torch (a second or more);
 # any other word (a typo, --help) registers them all.
-MODULES = ("data", "train", "evaluate", "ablate", "align", "navigate", "bench")
+MODULES = ("data", "train", "evaluate", "ablate", "align", "navigate", "bench", "report")
 COMMAND_MODULES = {"data": "data", "train": "train", "eval": "evaluate", "embed": "evaluate",
-                   "ablate": "ablate", "align": "align", "train-nav": "navigate", "bench": "bench"}
+                   "ablate": "ablate", "align": "align", "train-nav": "navigate", "bench": "bench",
+                   "report": "report", "demo": "report"}
 
 
 def _modules_for(argv: list[str]) -> tuple[str, ...]:

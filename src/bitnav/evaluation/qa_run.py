@@ -44,7 +44,7 @@ R2R_BINS = ((1, 35), (35, 55), (55, 75), (75, 100), (100, 140))
 
 @dataclass
 class QAConfig:
-    checkpoint: str = field(default_factory=lambda: str(shipped_model("default")))  # the frozen encoder
+    checkpoint: str = field(default_factory=lambda: str(shipped_model("projector_encoder")))  # the frozen encoder
     projector: str = field(default_factory=lambda: str(shipped_model("projector")))  # fills the bite token
     summary_projector: str = field(default_factory=lambda: str(shipped_model("summary_projector")))
     lm: str = "smollm2"
