@@ -232,15 +232,9 @@ def qa_encoder_for(projector_dir: Path) -> Path | None:
 
 def token_table(models: dict, query: str, steps: list[int]) -> dict:
     """Prompt tokens of every setup by step: Qwen3's tokenizer (the paper's) and the backend's."""
-    from ..bridge.backends import qwen3_tokenizer
-    from ..bridge.prompts import chat
-    from .qa import token_counts
+    from .qa_run import qa_token_counts
 
-    any_model = next(iter(models.values()))
-    qwen = qwen3_tokenizer()
-    qwen.add_special_tokens({"additional_special_tokens": ["<traj>"]})
-    return {"steps": steps, "qwen3": token_counts(qwen, lambda t: chat(qwen, t), query, steps),
-            "backend": token_counts(any_model.lm.tokenizer, any_model.format_prompt, query, steps)}
+    return qa_token_counts(next(iter(models.values())), query, steps)
 
 
 def qa_protocol(cfg, models: dict, tokens: dict, history_items: int | None = None,
@@ -253,9 +247,8 @@ def qa_protocol(cfg, models: dict, tokens: dict, history_items: int | None = Non
     many of the protocol's items, spread evenly (quick runs).
     """
     from ..io import check_output_path
-    from .qa import evaluate_qa
     from .qa_report import write_report
-    from .qa_run import protocol_trajectories
+    from .qa_run import ask_and_score, protocol_trajectories
 
     out_path = check_output_path(cfg.json, "QA result")
     trajs, source, bins = protocol_trajectories(cfg)
@@ -266,17 +259,7 @@ def qa_protocol(cfg, models: dict, tokens: dict, history_items: int | None = Non
     if history_items and "text_history" in cfg.setups and history_items < len(trajs):
         subsets = {"text_history": spread(len(trajs), history_items)}
         source += f"; text history on {len(subsets['text_history'])} of them, evenly spread"
-    res = evaluate_qa(models, trajs, cfg.queries, cfg.setups, cfg.batch_size, cfg.max_new_tokens,
-                      progress=cfg.progress, bf16=cfg.bf16, subsets=subsets, bins=bins)
-    result = {"config": cfg.to_dict(), "protocol": cfg.protocol, "trajectories": len(trajs), "source": source,
-              "bins": [list(b) for b in bins], "lm": cfg.lm, "max_new_tokens": cfg.max_new_tokens,
-              "precision": {s: "float32" if not cfg.bf16 or s == "text_history" else "bfloat16 autocast"
-                            for s in cfg.setups},
-              "answered": {s: len(res["per_item"][s]["index"]) for s in cfg.setups},
-              "checkpoint": cfg.checkpoint,
-              "projectors": {s: m.projector.config.to_dict() for s, m in models.items()},
-              "accuracy": res["accuracy"], "tokens": tokens, "lengths": [len(t) for t in trajs],
-              "per_item": res["per_item"]}
+    result = ask_and_score(cfg, models, trajs, source, bins, tokens, subsets)
     write_json(out_path, result)
     write_report(result, Path(out_path).parent)
     return result

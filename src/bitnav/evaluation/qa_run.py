@@ -144,23 +144,33 @@ def run_qa(cfg: QAConfig) -> dict:
     any_model = next(iter(models.values()))
     subsets = ({"text_history": first_per_length(trajs, cfg.history_per_length)}
                if cfg.history_per_length and cfg.protocol != "r2r" else None)
-    res = evaluate_qa(models, trajs, cfg.queries, cfg.setups, cfg.batch_size, cfg.max_new_tokens,
-                      progress=cfg.progress, bf16=cfg.bf16, subsets=subsets, bins=bins)
-    steps = list(range(1, 125))
-    qwen = qwen3_tokenizer()
-    qwen.add_special_tokens({"additional_special_tokens": ["<traj>"]})
-    tokens = {"steps": steps,
-              "qwen3": token_counts(qwen, lambda t: chat(qwen, t), cfg.queries[0], steps),
-              "backend": token_counts(any_model.lm.tokenizer, any_model.format_prompt, cfg.queries[0], steps)}
-    result = {"config": cfg.to_dict(), "protocol": cfg.protocol, "trajectories": len(trajs), "source": source,
-              "bins": [list(b) for b in bins], "lm": cfg.lm, "max_new_tokens": cfg.max_new_tokens,
-              "precision": {s: "float32" if not cfg.bf16 or s == "text_history" else "bfloat16 autocast"
-                            for s in cfg.setups},
-              "answered": {s: len(res["per_item"][s]["index"]) for s in cfg.setups},
-              "checkpoint": cfg.checkpoint,
-              "projectors": {s: m.projector.config.to_dict() for s, m in models.items()},
-              "accuracy": res["accuracy"], "tokens": tokens, "lengths": [len(t) for t in trajs],
-              "per_item": res["per_item"]}
+    tokens = qa_token_counts(any_model, cfg.queries[0])
+    result = ask_and_score(cfg, models, trajs, source, bins, tokens, subsets)
     write_json(out_path, result)
     result["table"] = write_report(result, Path(out_path).parent)
     return result
+
+
+def qa_token_counts(model: TrajectoryLM, query: str, steps=tuple(range(1, 125))) -> dict:
+    """Prompt tokens of every setup by step, with the Qwen3 tokenizer and the model's own."""
+    qwen = qwen3_tokenizer()
+    qwen.add_special_tokens({"additional_special_tokens": ["<traj>"]})
+    return {"steps": list(steps), "qwen3": token_counts(qwen, lambda t: chat(qwen, t), query, steps),
+            "backend": token_counts(model.lm.tokenizer, model.format_prompt, query, steps)}
+
+
+def ask_and_score(cfg: QAConfig, models: dict[str, TrajectoryLM], trajs, source: str, bins, tokens: dict,
+                  subsets: dict | None = None) -> dict:
+    """The QA result of ``bitnav eval qa`` (accuracy, per-item correctness, tokens, provenance)
+    for trajectories and models already at hand."""
+    res = evaluate_qa(models, trajs, cfg.queries, cfg.setups, cfg.batch_size, cfg.max_new_tokens,
+                      progress=cfg.progress, bf16=cfg.bf16, subsets=subsets, bins=bins)
+    return {"config": cfg.to_dict(), "protocol": cfg.protocol, "trajectories": len(trajs), "source": source,
+            "bins": [list(b) for b in bins], "lm": cfg.lm, "max_new_tokens": cfg.max_new_tokens,
+            "precision": {s: "float32" if not cfg.bf16 or s == "text_history" else "bfloat16 autocast"
+                          for s in cfg.setups},
+            "answered": {s: len(res["per_item"][s]["index"]) for s in cfg.setups},
+            "checkpoint": cfg.checkpoint,
+            "projectors": {s: m.projector.config.to_dict() for s, m in models.items()},
+            "accuracy": res["accuracy"], "tokens": tokens, "lengths": [len(t) for t in trajs],
+            "per_item": res["per_item"]}
