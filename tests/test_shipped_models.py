@@ -44,3 +44,18 @@ def test_shipped_projector_matches_its_encoder():
     if not (proj / "projector.safetensors").exists():
         pytest.skip("no shipped projector")
     check_projector_encoder(shipped_model("projector_encoder"), TrajectoryProjector.from_pretrained(proj))
+
+
+def test_shipped_projector_on_its_fixed_input():
+    from bitnav.bridge.projector import TrajectoryProjector
+    from bitnav.models.api import shipped_model
+    from bitnav.models.card import projector_fixed_input_record
+
+    proj = shipped_model("projector")
+    if not (proj / "fixed_input.json").exists():
+        pytest.skip("no shipped projector")
+    stored = json.loads((proj / "fixed_input.json").read_text())
+    got = projector_fixed_input_record(TrajectoryEncoder.from_pretrained(shipped_model("projector_encoder")),
+                                       TrajectoryProjector.from_pretrained(proj))
+    np.testing.assert_allclose(got["norm"], stored["norm"], rtol=1e-3)
+    np.testing.assert_allclose(got["first"], stored["first"], atol=2e-4)

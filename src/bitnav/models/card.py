@@ -87,7 +87,8 @@ def encoder_card(folder: str | Path, train_command: str) -> Path:
     return write_model_card(folder, folder.name, summary, sections, load)
 
 
-def projector_card(folder: str | Path, align_command: str, qa_json: str | Path | None = None) -> Path:
+def projector_card(folder: str | Path, align_command: str, qa_json: str | Path | None = None,
+                   encoder: str = "models/bite_r2r_7d_gru") -> Path:
     """The card of a shipped projector folder, from ``projector_config.json``,
     ``align_results.json`` and (optionally) a QA result."""
     import json
@@ -104,17 +105,19 @@ def projector_card(folder: str | Path, align_command: str, qa_json: str | Path |
     if qa_json and Path(qa_json).exists():
         qa = json.loads(Path(qa_json).read_text())
         setups = list(qa["accuracy"])
-        rows = [(q, *[qa["accuracy"][s][q]["overall"] for s in setups], *[qa["accuracy"][s][q]["balanced"]
-                                                                         for s in setups])
-                for q in qa["accuracy"][setups[0]]]
+        first = qa["accuracy"][setups[0]]
+        balanced = all("balanced" in first[q] for q in first)  # results before per-class scoring lack it
+        rows = [(q, *[qa["accuracy"][s][q]["overall"] for s in setups],
+                 *([qa["accuracy"][s][q]["balanced"] for s in setups] if balanced else [])) for q in first]
         sections[f"Trajectory QA ({qa.get('source', '')})"] = (
-            f"`bitnav eval qa` ({qa['trajectories']} trajectories); accuracy, then balanced accuracy\n\n"
-            + markdown_table(("query", *setups, *[f"{s} (bal.)" for s in setups]), rows))
+            f"`bitnav eval qa` ({qa['trajectories']} trajectories); accuracy"
+            + (", then balanced accuracy" if balanced else "") + "\n\n"
+            + markdown_table(("query", *setups, *([f"{s} (bal.)" for s in setups] if balanced else [])), rows))
     summary = (f"Projector of Eq. (16) (Linear-GELU-Linear, {cfg.get('hidden_dim', '?')} hidden) from the "
                f"{cfg.get('input', '?')} output ({cfg.get('in_dim', '?')}-D) into {cfg.get('lm_name', '?')} "
                f"({cfg.get('out_dim', '?')}-D): one soft token for the whole path. Only the projector was trained.")
     load = ('from bitnav.bridge.alignment import load_trajectory_lm\nfrom bitnav.bridge.projector import '
-            f'TrajectoryProjector\n\nmodel = load_trajectory_lm("models/bite_r2r_7d_gru", "smollm2",\n'
+            f'TrajectoryProjector\n\nmodel = load_trajectory_lm("{encoder}", "smollm2",  # the encoder it was aligned to\n'
             f'                           TrajectoryProjector.from_pretrained("{folder}"))')
     return write_model_card(folder, folder.name, summary, sections, load)
 
@@ -132,3 +135,22 @@ def fixed_input_record(encoder) -> dict:
     return {"lengths": [len(t) for t in trajs],
             "z": [[round(float(v), 6) for v in row] for row in encoder.embed_actions(trajs, output="z")],
             "pooled_sum": [round(float(v), 5) for v in encoder.embed_actions(trajs, output="pooled").sum(1)]}
+
+
+def projector_fixed_input_record(encoder, projector) -> dict:
+    """What a shipped projector makes of the encoder's output on :func:`fixed_inputs`: the
+    token's norm and first eight values, rounded."""
+    import torch
+
+    trajs = fixed_inputs()
+    source = projector.config.input
+    if source == "summary":
+        from ..features.summary import summary_vectors
+
+        x = torch.from_numpy(summary_vectors(trajs, encoder.kinematics))
+    else:
+        x = torch.from_numpy(encoder.embed_actions(trajs, output=source))
+    with torch.no_grad():
+        tok = projector(x)
+    return {"input": source, "norm": [round(float(v), 4) for v in tok.norm(dim=1)],
+            "first": [[round(float(v), 5) for v in row[:8]] for row in tok]}
