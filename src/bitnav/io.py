@@ -84,3 +84,30 @@ def write_text(path: str | os.PathLike, text: str) -> None:
     """Write a text file atomically."""
     with atomic_path(path) as tmp:
         tmp.write_text(text)
+
+
+def hub_snapshot(name: str, what: str) -> Path | None:
+    """A Hugging Face Hub repository id (``owner/name``) that is not a local path, downloaded
+    (or taken from the local cache) with ``huggingface_hub``; None for anything else.
+
+    Downloads happen only when a hub id is named, as Hugging Face users expect; with
+    ``HF_HUB_OFFLINE=1`` only the cache is used, and a miss is one clear error.
+    """
+    import re
+
+    text = str(name)
+    if Path(text).exists() or not re.fullmatch(r"[A-Za-z0-9][\w.-]*/[\w.-]+", text) or text.startswith("."):
+        return None
+    try:
+        from huggingface_hub import snapshot_download
+        from huggingface_hub.errors import HFValidationError
+    except ImportError:
+        return None
+    try:
+        return Path(snapshot_download(text))
+    except HFValidationError:
+        return None
+    except Exception as e:  # offline, no such repo, no network: one line
+        offline = os.environ.get("HF_HUB_OFFLINE") not in (None, "", "0")
+        why = "HF_HUB_OFFLINE is set and it is not in the local cache" if offline else f"{type(e).__name__}: {e}"
+        raise InputError(f"{text}: not a local {what}, and the Hugging Face Hub could not provide it ({why})") from None

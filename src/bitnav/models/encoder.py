@@ -18,7 +18,7 @@ from .._version import __version__
 from ..errors import InputError
 from ..features.actions import Kinematics
 from ..features.motion import motion_features_ragged
-from ..io import atomic_path, write_json
+from ..io import atomic_path, hub_snapshot, write_json
 from .backbones import build_backbone
 from .config import EncoderConfig
 
@@ -238,6 +238,9 @@ def resolve_checkpoint(path: str | os.PathLike) -> Path:
         if (cand / WEIGHTS_NAME).exists() and (cand / CONFIG_NAME).exists():
             return cand
     if not path.exists():
+        hub = hub_snapshot(str(path), "checkpoint")  # owner/name on the Hugging Face Hub
+        if hub is not None:
+            return resolve_checkpoint(hub)
         raise InputError(f"{path}: checkpoint not found")
     raise InputError(f"{path}: no {CONFIG_NAME} + {WEIGHTS_NAME} here or in {path / 'best'}")
 
