@@ -171,7 +171,7 @@ def _frozen_check(lm, n_steps=3):
     assert all(torch.equal(before_lm[k], v) for k, v in lm.model.state_dict().items())
     assert all(torch.equal(before_enc[k], v) for k, v in tlm.encoder.state_dict().items())
     assert any(not torch.equal(before_proj[k], v) for k, v in tlm.projector.state_dict().items())
-    with pytest.raises(ValueError, match="only the projector trains"):
+    with pytest.raises(ValueError, match="outside the projector"):
         tlm.train_step(torch.optim.SGD(list(tlm.projector.parameters()) + [next(lm.model.parameters())], lr=0.1),
                        prompts, ["a", "b"], acts)
 
