@@ -27,7 +27,7 @@ from ..evaluation.qa import evaluate_qa
 from ..io import write_json
 from ..queries import QUERIES, answers
 from .distributed import average_gradients, barrier, mean_scalar, sum_scalar
-from .runner import LoopSettings, check_resume_config, lr_at, run_folder, run_loop, write_config
+from .runner import LoopSettings, lr_at, run_folder, run_loop, write_config
 
 log = logging.getLogger(__name__)
 
@@ -145,14 +145,12 @@ class BalancedQuerySampler:
 
 def align(cfg: AlignConfig, resume: bool = False, force: bool = False) -> dict:
     """Train the projector; returns the summary written to ``out/results.json``."""
-    with run_folder(cfg.out, resume, force, cfg.threads) as (rank, world, run_dir):
+    with run_folder(cfg.out, resume, force, cfg.threads, "align", cfg.to_dict(), RESUMABLE) as (rank, world, run_dir):
         return _align(cfg, resume, rank, world, run_dir)
 
 
 def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path) -> dict:
     main_proc = rank == 0
-    if resume:
-        check_resume_config(run_dir, "align", cfg.to_dict(), RESUMABLE)
     tlm = build_model(cfg)
     proj = tlm.projector
     opt = torch.optim.AdamW(proj.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)

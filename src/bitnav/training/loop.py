@@ -17,7 +17,7 @@ from ..losses.infonce import multi_positive_infonce
 from ..models.encoder import TrajectoryEncoder, count_parameters
 from .config import TrainConfig
 from .distributed import average_gradients, barrier, mean_scalar
-from .runner import LoopSettings, check_resume_config, lr_at, run_folder, run_loop, write_config
+from .runner import LoopSettings, lr_at, run_folder, run_loop, write_config
 
 log = logging.getLogger(__name__)
 # options a resumed run may change
@@ -47,14 +47,12 @@ def train(cfg: TrainConfig, resume: bool = False, force: bool = False, interrupt
     optimiser steps as if the process had been killed right after a checkpoint (for tests
     of resumption; the schedule does not change).
     """
-    with run_folder(cfg.out, resume, force, cfg.threads) as (rank, world, run_dir):
+    with run_folder(cfg.out, resume, force, cfg.threads, "train", cfg.to_dict(), RESUMABLE) as (rank, world, run_dir):
         return _train(cfg, resume, interrupt_after, rank, world, run_dir)
 
 
 def _train(cfg: TrainConfig, resume: bool, interrupt_after, rank: int, world: int, run_dir) -> dict:
     main_proc = rank == 0
-    if resume:
-        check_resume_config(run_dir, "train", cfg.to_dict(), RESUMABLE)
     _seed_everything(cfg.seed)
     model = TrajectoryEncoder(cfg.encoder)
     if cfg.init_from and not resume:

@@ -34,7 +34,7 @@ from ..evaluation.navigation import DecisionMemory, nav_prompts, open_loop
 from ..io import write_json
 from ..models.api import shipped_model
 from .distributed import average_gradients, barrier, mean_scalar, sum_scalar
-from .runner import LoopSettings, check_resume_config, lr_at, run_folder, run_loop, write_config
+from .runner import LoopSettings, lr_at, run_folder, run_loop, write_config
 
 log = logging.getLogger(__name__)
 RESUMABLE = {"steps", "threads", "progress", "val_every"}
@@ -112,14 +112,12 @@ def build_navigator(cfg: NavConfig) -> TrajectoryLM:
 
 def train_nav(cfg: NavConfig, resume: bool = False, force: bool = False) -> dict:
     """Train the navigator of one setup; returns the summary written to ``out/results.json``."""
-    with run_folder(cfg.out, resume, force, cfg.threads) as (rank, world, run_dir):
+    with run_folder(cfg.out, resume, force, cfg.threads, "nav", cfg.to_dict(), RESUMABLE) as (rank, world, run_dir):
         return _train_nav(cfg, resume, rank, world, run_dir)
 
 
 def _train_nav(cfg: NavConfig, resume: bool, rank: int, world: int, run_dir: Path) -> dict:
     main_proc = rank == 0
-    if resume:
-        check_resume_config(run_dir, "nav", cfg.to_dict(), RESUMABLE)
     t0 = time.perf_counter()
     train_eps = navigation_episodes(cfg.vlnce, cfg.train_split, "follower", progress=cfg.progress and main_proc,
                                     limit=cfg.max_train_episodes)

@@ -101,13 +101,15 @@ def _holds_a_run(run_dir: Path) -> bool:
 
 
 @contextlib.contextmanager
-def run_folder(out: str | Path, resume: bool, force: bool = False, threads: int | None = None
+def run_folder(out: str | Path, resume: bool, force: bool = False, threads: int | None = None,
+               section: str | None = None, config: dict | None = None, resumable: set[str] = frozenset()
                ) -> Iterator[tuple[int, int, Path]]:
     """Claim the run folder for one run; yields ``(rank, world_size, run_dir)``.
 
     A fresh run refuses a folder that holds another run unless ``force`` (which clears
-    it); ``resume`` needs one. If the run fails before its first checkpoint, the folder it
-    created is removed again, so a failed start leaves nothing behind.
+    it); ``resume`` needs one, and with ``section`` and ``config`` its stored configuration
+    must equal ``config`` but for the ``resumable`` keys. If the run fails before its first
+    checkpoint, the folder it created is removed again, so a failed start leaves nothing behind.
     """
     rank, world = init_from_env()
     if threads:
@@ -119,6 +121,8 @@ def run_folder(out: str | Path, resume: bool, force: bool = False, threads: int 
     existed = run_dir.exists()
     if resume and not (run_dir / "config.json").exists():
         raise InputError(f"{run_dir}: not a run folder (no config.json); nothing to resume")
+    if resume and section is not None:
+        check_resume_config(run_dir, section, config or {}, set(resumable))
     if not resume and existed and _holds_a_run(run_dir):
         if not force:
             raise InputError(f"{run_dir}: holds another run; --resume {run_dir} continues it, --force replaces it")
