@@ -102,12 +102,31 @@ def test_wrong_feature_width_is_rejected():
         m(torch.zeros(2, 5, 5), torch.tensor([5, 5]))
 
 
-@pytest.mark.parametrize("arch", ["gru", "lstm", "bigru"])
-def test_prefix_embeddings_equal_encoding_each_prefix(arch):
+@pytest.mark.parametrize("arch,pooling", [("gru", "mean"), ("lstm", "mean"), ("bigru", "mean"), ("gru", "mean_last")])
+def test_prefix_embeddings_equal_encoding_each_prefix(arch, pooling):
     torch.manual_seed(0)
-    enc = TrajectoryEncoder(EncoderConfig(arch=arch, hidden_size=16, head_hidden=16, embed_dim=8))
+    enc = TrajectoryEncoder(EncoderConfig(arch=arch, hidden_size=16, head_hidden=16, embed_dim=8, pooling=pooling))
     actions = np.random.default_rng(1).integers(0, 4, size=23)
     for output in ("z", "pooled"):
         got = enc.prefix_embeddings(actions, output)
         ref = np.stack([enc.embed_actions([actions[:t]], output=output)[0] for t in range(1, 24)])
         np.testing.assert_allclose(got, ref, atol=1e-5)
+
+
+def test_mean_last_pooling_is_the_mean_and_the_last_valid_output():
+    """Against nn.GRU run on each unpadded row alone: [mean over steps; output at the last step]."""
+    torch.manual_seed(0)
+    enc = TrajectoryEncoder(EncoderConfig(arch="gru", hidden_size=8, head_hidden=8, embed_dim=4, pooling="mean_last"))
+    trajs = [np.random.default_rng(i).integers(0, 4, size=n) for i, n in enumerate((5, 17, 1, 9))]
+    x, lengths = enc.featurize(trajs)
+    with torch.no_grad():
+        pooled = enc(x, lengths).pooled
+        for i, n in enumerate(lengths.tolist()):
+            h, _ = enc.backbone.rnn(x[i:i + 1, :n])
+            torch.testing.assert_close(pooled[i], torch.cat([h[0].mean(0), h[0, -1]]), atol=1e-6, rtol=0)
+    assert pooled.shape == (4, 16) and enc.config.output_dim("pooled") == 16
+
+
+def test_mean_last_pooling_is_refused_for_the_bidirectional_encoder():
+    with pytest.raises(InputError, match="causal encoders"):
+        EncoderConfig(arch="bigru", pooling="mean_last")

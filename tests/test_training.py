@@ -67,6 +67,22 @@ def test_resume_reaches_the_same_weights(groups, tmp_path):
     assert _max_diff(_weights(tmp_path / "a"), _weights(tmp_path / "b")) == 0.0
 
 
+def test_summary_readout_learns_resumes_and_is_not_shipped(groups, tmp_path):
+    """The auxiliary read-out (losses/summary.py): its error falls, resume is exact with it in
+    the checkpoint, and best/ holds the encoder alone."""
+    kw = dict(epochs=6, summary_weight=1.0, lr=3e-3)
+    full = train(_cfg(groups, tmp_path / "a", **kw))
+    rows = [json.loads(x) for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
+    mse = [r["summary_mse"] for r in rows if r["split"] == "train"]
+    assert len(mse) >= 2 and mse[-1] < 0.7 * mse[0]
+    train(_cfg(groups, tmp_path / "b", **kw), interrupt_after=7)
+    resumed = train(_cfg(groups, tmp_path / "b", **kw), resume=True)
+    assert resumed["global_step"] == full["global_step"]
+    assert _max_diff(_weights(tmp_path / "a"), _weights(tmp_path / "b")) == 0.0
+    assert not any(k.startswith(("readout", "encoder.")) for k in _weights(tmp_path / "a"))
+    TrajectoryEncoder.from_pretrained(tmp_path / "a")
+
+
 def test_two_processes_match_one_with_the_same_global_batch(groups, tmp_path):
     """torchrun with 2 gloo ranks x 4 groups == 1 process accumulating 2 x 4 groups."""
     common = ["--data", str(groups / "train.parquet"), "--epochs", "1", "--groups-per-batch", "4",

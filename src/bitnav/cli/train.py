@@ -6,7 +6,7 @@ from dataclasses import fields
 
 from ..errors import InputError
 from ..features.motion import FEATURE_SETS
-from ..models.config import ARCHS, EncoderConfig
+from ..models.config import ARCHS, POOLINGS, EncoderConfig
 from ..training.config import TrainConfig, load_yaml, pop_encoder_options
 from .common import (
     check_run_folder,
@@ -22,7 +22,7 @@ from .common import (
 # flag name -> TrainConfig field, for the options that have their own flag
 _FLAGS = ("epochs", "lr", "weight_decay", "optimizer", "schedule", "warmup_steps", "groups_per_batch",
           "accum_steps", "tau", "seed", "threads", "max_steps", "length_buckets", "checkpoint_every",
-          "val_max_groups", "hard_negative_ratio", "init_from")
+          "val_max_groups", "hard_negative_ratio", "summary_weight", "init_from")
 
 
 def register(sub) -> None:
@@ -39,6 +39,9 @@ def register(sub) -> None:
     p.add_argument("--out", help="run folder (default runs/bite)")
     p.add_argument("--features", choices=sorted(FEATURE_SETS), help="motion feature set (default 7d)")
     p.add_argument("--arch", choices=ARCHS, help="encoder architecture (default bigru)")
+    p.add_argument("--pooling", choices=POOLINGS,
+                   help="h-bar: mean (Eq. 10, the default) or mean_last (the mean and the last step's output; "
+                        "causal encoders)")
     p.add_argument("--config", metavar="YAML", help="options from a YAML file (TrainConfig fields)")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run from its latest checkpoint; "
                                                        "only --epochs, --max-steps and --threads may change")
@@ -60,6 +63,9 @@ def register(sub) -> None:
     p.add_argument("--val-max-groups", type=positive_int, help="validate on the first N groups only")
     p.add_argument("--hard-negative-ratio", type=probability, metavar="R",
                    help="share of batches built around the nearest end poses (default 0: all random)")
+    p.add_argument("--summary-weight", type=nonnegative_float, metavar="W",
+                   help="add W x the error of a linear read-out of z's path summary (end pose, action "
+                        "shares; 7d only; default 0: InfoNCE alone)")
     p.add_argument("--init-from", metavar="ENCODER", help="start from this encoder's weights (same architecture)")
     p.add_argument("--bf16", action="store_true", default=None, help="bfloat16 autocast in the forward pass")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -76,7 +82,8 @@ def config_from_args(args) -> tuple[TrainConfig, bool]:
         from ..training.loop import RESUMABLE
 
         d = stored_config(args.resume, "train", given, RESUMABLE,
-                          bool(args.data or args.val or args.features or args.arch or args.config or args.force))
+                          bool(args.data or args.val or args.features or args.arch or args.pooling or args.config
+                               or args.force))
         return TrainConfig.from_dict(d), True
     d: dict = {}
     if args.config:
@@ -86,6 +93,8 @@ def config_from_args(args) -> tuple[TrainConfig, bool]:
         enc["feature_set"] = args.features
     if args.arch:
         enc["arch"] = args.arch
+    if args.pooling:
+        enc["pooling"] = args.pooling
     for k in ("data", "val", "out"):
         if getattr(args, k):
             d[k] = getattr(args, k)

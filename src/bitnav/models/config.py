@@ -10,6 +10,7 @@ from ..features.actions import Kinematics
 from ..features.motion import FEATURE_SETS, feature_dim
 
 ARCHS = ("bigru", "gru", "lstm", "transformer")
+POOLINGS = ("mean", "mean_last")
 
 
 @dataclass(frozen=True)
@@ -32,6 +33,7 @@ class EncoderConfig:
     dim_feedforward: int = 512  # transformer only
     dropout: float = 0.0
     max_len: int = 4096  # transformer positional table
+    pooling: str = "mean"  # mean: Eq. (10); mean_last: [Eq. (10); output at the last step] (causal encoders)
     step_length: float = 0.25  # the kinematics the features were computed with
     turn_angle_deg: float = 15.0
 
@@ -40,6 +42,12 @@ class EncoderConfig:
         check_type("encoder", "feature_set", self.feature_set, str)
         if self.arch not in ARCHS:
             raise InputError(f"unknown architecture {self.arch!r} (choose from {', '.join(ARCHS)})")
+        check_type("encoder", "pooling", self.pooling, str)
+        if self.pooling not in POOLINGS:
+            raise InputError(f"unknown pooling {self.pooling!r} (choose from {', '.join(POOLINGS)})")
+        if self.pooling == "mean_last" and self.arch not in ("gru", "lstm"):
+            raise InputError(f"pooling mean_last is for the causal encoders (gru, lstm), not {self.arch!r}: "
+                             "there only the last step has seen the whole path")
         if self.feature_set not in FEATURE_SETS:
             raise InputError(f"unknown feature set {self.feature_set!r} (choose from {', '.join(FEATURE_SETS)})")
         self._check_numbers()
@@ -62,7 +70,12 @@ class EncoderConfig:
 
     @property
     def pooled_dim(self) -> int:
-        """Size of the masked mean-pool h-bar (Eq. 10)."""
+        """Size of the pooled vector h-bar (Eq. 10; twice the step output with ``mean_last``)."""
+        return self.step_dim * (2 if self.pooling == "mean_last" else 1)
+
+    @property
+    def step_dim(self) -> int:
+        """Size of the backbone's per-step output."""
         if self.arch == "transformer":
             return self.d_model
         return self.hidden_size * (2 if self.arch == "bigru" else 1)

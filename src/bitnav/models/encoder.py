@@ -103,8 +103,19 @@ class TrajectoryEncoder(nn.Module):
         if x.ndim != 3 or x.shape[-1] != self.config.input_dim:
             raise InputError(f"expected features of shape (B, T, {self.config.input_dim}) for feature set "
                              f"{self.config.feature_set!r}, got {tuple(x.shape)}")
-        h = self.backbone(x, lengths)  # (B, T, pooled_dim)
-        return self.head_outputs(masked_mean(h.float(), lengths))  # h-bar (B, pooled_dim), Eq. (10)
+        h = self.backbone(x, lengths)  # (B, T, step_dim)
+        return self.head_outputs(self.pool(h.float(), lengths))  # h-bar (B, pooled_dim), Eq. (10)
+
+    def pool(self, h: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
+        """h-bar from per-step outputs (B, T, step_dim): the masked mean of Eq. (10), and with
+        ``pooling="mean_last"`` the output at each row's last valid step beside it. A causal
+        encoder's mean weights the start as much as the end, but only its last output has seen
+        where the path ends."""
+        mean = masked_mean(h, lengths)
+        if self.config.pooling == "mean":
+            return mean
+        last = h[torch.arange(h.shape[0], device=h.device), lengths.to(h.device) - 1]
+        return torch.cat([mean, last], dim=-1)
 
     def head_outputs(self, pooled: torch.Tensor) -> EncoderOutput:
         """Eq. (11)-(12) on an already pooled h-bar (B, pooled_dim)."""
@@ -159,8 +170,10 @@ class TrajectoryEncoder(nn.Module):
         self.eval()
         if self.config.arch in ("gru", "lstm"):
             x, lengths = self.featurize([actions])
-            h = self.backbone(x, lengths)[0].float()  # (T, pooled_dim)
-            pooled = h.cumsum(0) / torch.arange(1, T + 1, dtype=h.dtype)[:, None]  # (T, pooled_dim)
+            h = self.backbone(x, lengths)[0].float()  # (T, step_dim)
+            pooled = h.cumsum(0) / torch.arange(1, T + 1, dtype=h.dtype)[:, None]  # (T, step_dim)
+            if self.config.pooling == "mean_last":
+                pooled = torch.cat([pooled, h], dim=1)  # each prefix's last output is its row
             out = getattr(self.head_outputs(pooled), output).numpy()
         else:
             out = self.embed_actions([actions[:t] for t in range(1, T + 1)], output=output)

@@ -34,6 +34,7 @@ class TrainConfig:
     bf16: bool = False  # bfloat16 autocast for the encoder's forward pass
     length_buckets: int = 1  # >1: batch groups of similar length (see GroupBatchSampler)
     hard_negative_ratio: float = 0.0  # share of batches built around the nearest end poses
+    summary_weight: float = 0.0  # >0: add this times the summary read-out MSE (losses/summary.py; 7d only)
     init_from: str | None = None  # start from this encoder's weights (fine-tuning); same architecture
     threads: int | None = None  # torch threads per process (default: torch's choice)
     checkpoint_every: int = 200  # optimiser steps between resumable checkpoints
@@ -56,6 +57,8 @@ class TrainConfig:
             raise InputError(f"unknown optimizer {self.optimizer!r} (choose adamw, adam or sgd)")
         if self.schedule not in ("cosine", "constant"):
             raise InputError(f"unknown schedule {self.schedule!r} (choose cosine or constant)")
+        if self.summary_weight and self.encoder.feature_set != "7d":
+            raise InputError("summary_weight needs the 7d feature set (its targets are read from the 7-D features)")
         if self.groups_per_batch < 2:
             raise InputError("groups_per_batch must be at least 2: negatives come from other groups")
 
@@ -80,7 +83,7 @@ class TrainConfig:
         check_int("training", "seed", self.seed, low=0)  # numpy refuses negative seeds
         for name in ("lr", "tau"):
             check_float("training", name, getattr(self, name), low=0, low_open=True)
-        for name in ("weight_decay", "grad_clip"):
+        for name in ("weight_decay", "grad_clip", "summary_weight"):
             check_float("training", name, getattr(self, name), low=0)
         for name in ("momentum", "min_lr_ratio", "hard_negative_ratio"):
             check_float("training", name, getattr(self, name), low=0, high=1)

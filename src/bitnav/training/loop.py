@@ -14,6 +14,7 @@ from ..evaluation.encoder_eval import evaluate_encoder
 from ..features.motion import end_pose
 from ..io import write_json
 from ..losses.infonce import multi_positive_infonce
+from ..losses.summary import SUMMARY_TARGETS, summary_regression_loss
 from ..models.encoder import TrajectoryEncoder, count_parameters
 from .config import TrainConfig
 from .distributed import average_gradients, barrier, mean_scalar
@@ -61,7 +62,10 @@ def _train(cfg: TrainConfig, resume: bool, interrupt_after, rank: int, world: in
             raise InputError(f"{cfg.init_from}: encoder config {start.config.to_dict()} differs from the "
                              f"run's {cfg.encoder.to_dict()}")
         model.load_state_dict(start.state_dict())
-    opt = build_optimizer(cfg, model.parameters())
+    # the summary read-out trains with the encoder and is checkpointed with it, never shipped
+    readout = torch.nn.Linear(cfg.encoder.embed_dim, len(SUMMARY_TARGETS)) if cfg.summary_weight else None
+    trained = model if readout is None else torch.nn.ModuleDict({"encoder": model, "readout": readout})
+    opt = build_optimizer(cfg, trained.parameters())
     kin = model.kinematics
     train_ft = FeatureTable.from_file(cfg.data, cfg.encoder.feature_set, kin)
     val_table = (FeatureTable.from_file(cfg.val, cfg.encoder.feature_set, kin, cfg.val_max_groups).table
@@ -93,7 +97,8 @@ def _train(cfg: TrainConfig, resume: bool, interrupt_after, rank: int, world: in
     def step(global_step: int) -> dict:
         epoch, s = divmod(global_step, spe)
         micro = batches_of(epoch)[s * cfg.accum_steps:(s + 1) * cfg.accum_steps]
-        return train_step(model, opt, [train_ft.batch(m) for m in micro], cfg.tau, cfg.grad_clip, cfg.bf16)
+        return train_step(model, opt, [train_ft.batch(m) for m in micro], cfg.tau, cfg.grad_clip, cfg.bf16,
+                          readout, cfg.summary_weight)
 
     def validate() -> dict:
         m = evaluate_encoder(model, val_table, cfg.tau, cfg.groups_per_batch)
@@ -106,7 +111,7 @@ def _train(cfg: TrainConfig, resume: bool, interrupt_after, rank: int, world: in
     settings = LoopSettings(total, cfg.log_every, cfg.checkpoint_every, cfg.keep_checkpoints, cfg.select_metric,
                             cfg.progress, f"train {cfg.encoder.arch}")
     epoch_end = lambda done: done % spe == 0  # noqa: E731
-    state = run_loop(run_dir, main_proc, model, opt, settings, cfg.to_dict(), step,
+    state = run_loop(run_dir, main_proc, trained, opt, settings, cfg.to_dict(), step,
                      lambda s: lr_at(s, total, cfg.lr, cfg.warmup_steps, cfg.schedule, cfg.min_lr_ratio),
                      validate if val_table is not None else None, save_best, resume,
                      validate_at=lambda done: epoch_end(done) and (done // spe) % cfg.val_every == 0,
@@ -125,22 +130,34 @@ def _train(cfg: TrainConfig, resume: bool, interrupt_after, rank: int, world: in
 
 
 def train_step(model: TrajectoryEncoder, opt: torch.optim.Optimizer, micro_batches, tau: float,
-               grad_clip: float = 1.0, bf16: bool = False) -> dict:
+               grad_clip: float = 1.0, bf16: bool = False, readout: torch.nn.Module | None = None,
+               summary_weight: float = 0.0) -> dict:
     """One optimiser step over one or more micro-batches ``(x, lengths, group_id)``.
 
-    Gradients are averaged over the micro-batches and, under torchrun, over ranks before
-    clipping. Returns the loss (averaged over ranks) and the gradient norm.
+    The loss is Eq. (15), plus ``summary_weight`` times the summary read-out's error when a
+    ``readout`` is given (losses/summary.py). Gradients are averaged over the micro-batches
+    and, under torchrun, over ranks before clipping. Returns the loss (averaged over ranks),
+    its summary part and the gradient norm.
     """
+    params = list(model.parameters()) + (list(readout.parameters()) if readout is not None else [])
     opt.zero_grad(set_to_none=True)
-    loss_sum = 0.0
+    loss_sum, summary_sum = 0.0, 0.0
     for x, lengths, y in micro_batches:
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
             z = model(x, lengths).z
-        loss = multi_positive_infonce(z.float(), y, tau)["loss"] / len(micro_batches)
+        loss = multi_positive_infonce(z.float(), y, tau)["loss"]
+        if readout is not None:
+            summary = summary_regression_loss(readout, z.float(), x, lengths)
+            loss = loss + summary_weight * summary
+            summary_sum += float(summary.detach()) / len(micro_batches)
+        loss = loss / len(micro_batches)
         loss.backward()
         loss_sum += float(loss.detach())
-    average_gradients(model.parameters())
-    grad_norm = float(torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)) if grad_clip > 0 else float("nan")
+    average_gradients(params)
+    grad_norm = float(torch.nn.utils.clip_grad_norm_(params, grad_clip)) if grad_clip > 0 else float("nan")
     if np.isfinite(loss_sum):
         opt.step()  # a non-finite loss stops the run before these weights are kept
-    return {"loss": mean_scalar(loss_sum), "grad_norm": grad_norm}
+    out = {"loss": mean_scalar(loss_sum), "grad_norm": grad_norm}
+    if readout is not None:
+        out["summary_mse"] = mean_scalar(summary_sum)
+    return out

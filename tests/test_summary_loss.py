@@ -1,0 +1,43 @@
+"""The summary read-out's targets against an explicit loop over actions, and its training term."""
+
+import math
+
+import numpy as np
+import torch
+
+from bitnav.data.procedural import random_trajectories
+from bitnav.losses.summary import POSITION_SCALE_M, summary_targets
+from bitnav.models.config import EncoderConfig
+from bitnav.models.encoder import TrajectoryEncoder
+
+STOP, FORWARD, LEFT, RIGHT = 0, 1, 2, 3
+
+
+def loop_summary(actions, step=0.25, turn_deg=15.0):
+    """Dead reckoning by hand: the reference for the targets."""
+    x = y = theta = 0.0
+    counts = {FORWARD: 0, LEFT: 0, RIGHT: 0}
+    for a in actions:
+        if a == FORWARD:
+            x += step * math.cos(theta)
+            y += step * math.sin(theta)
+        elif a == LEFT:
+            theta += math.radians(turn_deg)
+        elif a == RIGHT:
+            theta -= math.radians(turn_deg)
+        if a in counts:
+            counts[a] += 1
+    n = len(actions)
+    return [x / POSITION_SCALE_M, y / POSITION_SCALE_M, math.sin(theta), math.cos(theta),
+            counts[FORWARD] / n, counts[LEFT] / n, counts[RIGHT] / n]
+
+
+def test_targets_match_an_explicit_loop_with_padding_and_stops():
+    trajs = random_trajectories(12, seed=3, min_length=3, max_length=40)
+    trajs = [np.append(t, STOP) if i % 2 else t for i, t in enumerate(trajs)]  # some end with stop
+    trajs.append(np.array([LEFT] * 12))  # turned on the spot to face behind, never moved
+    model = TrajectoryEncoder(EncoderConfig(arch="gru", hidden_size=8, head_hidden=8, embed_dim=4))
+    x, lengths = model.featurize(trajs)  # padded to the longest
+    got = summary_targets(x, lengths).numpy()
+    want = np.array([loop_summary(list(t)) for t in trajs])
+    np.testing.assert_allclose(got, want, atol=1e-5)
