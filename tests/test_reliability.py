@@ -132,10 +132,32 @@ def _link(w: Path) -> Path:
     return w / "link"
 
 
+IMMUTABLE: list[Path] = []  # folders made immutable (as root), cleared after the corpus has run
+
+
 def _readonly(w: Path) -> tuple[Path, str | None]:
+    """A folder nobody can write into. Mode 0555 stops everyone but root; as root (CI) the
+    folder is made immutable with ``chattr +i`` instead, where the file system allows it."""
     ro = _dir(w / "ro")
     ro.chmod(0o555)
-    return ro, "running as root: a mode 0555 folder does not stop writes" if os.access(ro, os.W_OK) else None
+    if not os.access(ro, os.W_OK):
+        return ro, None
+    made = subprocess.run(["chattr", "+i", str(ro)], capture_output=True).returncode == 0 if _has("chattr") else False
+    if made:
+        IMMUTABLE.append(ro)
+        return ro, None
+    return ro, "running as root where chattr +i is not available: a mode 0555 folder does not stop writes"
+
+
+def _has(tool: str) -> bool:
+    import shutil
+
+    return shutil.which(tool) is not None
+
+
+def _release_immutable() -> None:
+    while IMMUTABLE:
+        subprocess.run(["chattr", "-i", str(IMMUTABLE.pop())], capture_output=True)
 
 
 def _ro_probe(w: Path, argv_of: Callable[[Path], list]) -> Probe:
@@ -319,8 +341,11 @@ def corpus(inputs, tmp_path_factory) -> dict:
         done = None if probe.skip else _run(probe.argv, w)
         return name, (probe, done, before, _snapshot(w))
 
-    with ThreadPoolExecutor(WORKERS) as pool:
-        results = dict(pool.map(one, prepared))
+    try:
+        with ThreadPoolExecutor(WORKERS) as pool:
+            results = dict(pool.map(one, prepared))
+    finally:
+        _release_immutable()
     for _, w, _ in prepared.values():
         for p in w.rglob("*"):  # let the tmp cleanup remove read-only folders
             if p.is_dir() and not p.is_symlink():
