@@ -10,11 +10,14 @@ from bitnav.memory import TrajectoryMemory
 from bitnav.models import EncoderConfig, TrajectoryEncoder
 
 
-@pytest.mark.parametrize("arch,mode", [("bigru", "exact"), ("gru", "incremental"), ("lstm", "incremental"),
-                                       ("gru", "exact"), ("transformer", "exact")])
-def test_streaming_equals_batch_encoding_of_every_prefix(arch, mode):
+@pytest.mark.parametrize("arch,mode,pooling", [("bigru", "exact", "mean"), ("gru", "incremental", "mean"),
+                                               ("lstm", "incremental", "mean"), ("gru", "exact", "mean"),
+                                               ("transformer", "exact", "mean"), ("gru", "incremental", "mean_last"),
+                                               ("lstm", "incremental", "mean_last"), ("gru", "exact", "mean_last")])
+def test_streaming_equals_batch_encoding_of_every_prefix(arch, mode, pooling):
     torch.manual_seed(0)
-    enc = TrajectoryEncoder(EncoderConfig(arch=arch, hidden_size=32, head_hidden=32, embed_dim=16, d_model=32)).eval()
+    enc = TrajectoryEncoder(EncoderConfig(arch=arch, hidden_size=32, head_hidden=32, embed_dim=16, d_model=32,
+                                          pooling=pooling)).eval()
     mem = TrajectoryMemory(enc, mode)
     acts = np.random.default_rng(1).integers(0, 4, size=60)
     for t, a in enumerate(acts, 1):

@@ -1,4 +1,10 @@
-"""Streaming memory latency per step at several t, against re-encoding the prefix."""
+"""Streaming memory latency per step at several t, against re-encoding the prefix.
+
+The memory's rows use its default GRU backend (numba kernels when installed); the
+``*_numpy_ms`` rows are the same memory with the NumPy kernels, in the same process. The
+incremental rows also run at ``incremental_ts`` (default up to t = 10,000), where only
+their flatness is in question.
+"""
 
 from __future__ import annotations
 
@@ -17,6 +23,8 @@ def _step_latency(mem: TrajectoryMemory, actions, at: int, repeats: int) -> floa
     mem.reset()
     for a in actions[: at - 1]:
         mem.step(int(a))
+    if mem.t:
+        mem.embedding()  # warm: the first read loads the compiled kernels
     times = []
     for a in actions[at - 1: at - 1 + repeats]:
         t0 = time.perf_counter()
@@ -46,31 +54,39 @@ def _nn_gru_step_latency(gru: TrajectoryEncoder, actions, at: int, repeats: int)
 
 
 def bench_streaming(ts=(10, 124, 1000), repeats: int = 5, seed: int = 0, bigru: TrajectoryEncoder | None = None,
-                    gru: TrajectoryEncoder | None = None, threads: int = 1) -> dict:
+                    gru: TrajectoryEncoder | None = None, threads: int = 1, incremental_ts=(10_000,)) -> dict:
     """Latency per decision step (milliseconds). Batch-1 recurrences gain nothing from more
     threads and lose to their synchronisation, so this runs on ``threads`` (default 1)."""
     before = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        out = _bench(ts, repeats, seed, bigru, gru)
+        out = _bench(ts, repeats, seed, bigru, gru, tuple(incremental_ts))
     finally:
         torch.set_num_threads(before)
     out["threads"] = threads
     return out
 
 
-def _bench(ts, repeats, seed, bigru, gru) -> dict:
+def _bench(ts, repeats, seed, bigru, gru, incremental_ts) -> dict:
     torch.manual_seed(seed)
     bigru = (bigru or TrajectoryEncoder(EncoderConfig())).eval()
     gru = (gru or TrajectoryEncoder(EncoderConfig(arch="gru"))).eval()
-    actions = random_trajectories(1, seed, max(ts) + repeats, max(ts) + repeats)[0]
+    longest = max(ts + incremental_ts) + repeats
+    actions = random_trajectories(1, seed, longest, longest)[0]
     stock = bigru.backbone.to_torch_gru().eval()
-    out = {"exact_bigru_ms": {}, "reencode_nn_gru_ms": {}, "incremental_gru_ms": {}, "incremental_nn_gru_ms": {}}
+    out = {"exact_bigru_ms": {}, "exact_bigru_numpy_ms": {}, "reencode_nn_gru_ms": {}, "incremental_gru_ms": {},
+           "incremental_gru_numpy_ms": {}, "incremental_nn_gru_ms": {}}
     exact, inc = TrajectoryMemory(bigru, "exact"), TrajectoryMemory(gru, "incremental")
+    out["backend"] = exact._cells[0]["fwd"].backend
+    exact_np = TrajectoryMemory(bigru, "exact", backend="numpy")
+    inc_np = TrajectoryMemory(gru, "incremental", backend="numpy")
+    for t in sorted(set(ts + incremental_ts)):
+        out["incremental_gru_ms"][t] = round(1000 * _step_latency(inc, actions, t, repeats), 3)
+        out["incremental_gru_numpy_ms"][t] = round(1000 * _step_latency(inc_np, actions, t, repeats), 3)
+        out["incremental_nn_gru_ms"][t] = round(1000 * _nn_gru_step_latency(gru, actions, t, repeats), 3)
     for t in ts:
         out["exact_bigru_ms"][t] = round(1000 * _step_latency(exact, actions, t, repeats), 3)
-        out["incremental_gru_ms"][t] = round(1000 * _step_latency(inc, actions, t, repeats), 3)
-        out["incremental_nn_gru_ms"][t] = round(1000 * _nn_gru_step_latency(gru, actions, t, repeats), 3)
+        out["exact_bigru_numpy_ms"][t] = round(1000 * _step_latency(exact_np, actions, t, repeats), 3)
         x = torch.from_numpy(bigru.featurize([actions[:t]])[0].numpy())
         with torch.no_grad():
             ts_ = []
@@ -80,7 +96,12 @@ def _bench(ts, repeats, seed, bigru, gru) -> dict:
                 ts_.append(time.perf_counter() - t0)
         out["reencode_nn_gru_ms"][t] = round(1000 * float(np.median(ts_)), 3)
     out["exact_speedup_vs_reencode"] = {t: round(out["reencode_nn_gru_ms"][t] / out["exact_bigru_ms"][t], 2) for t in ts}
+    out["exact_speedup_vs_numpy"] = {t: round(out["exact_bigru_numpy_ms"][t] / out["exact_bigru_ms"][t], 2) for t in ts}
+    inc_t = sorted(out["incremental_gru_ms"])
     out["incremental_speedup_vs_nn_gru"] = {
-        t: round(out["incremental_nn_gru_ms"][t] / out["incremental_gru_ms"][t], 2) for t in ts}
-    out["incremental_flatness"] = round(out["incremental_gru_ms"][max(ts)] / out["incremental_gru_ms"][min(ts)], 2)
+        t: round(out["incremental_nn_gru_ms"][t] / out["incremental_gru_ms"][t], 2) for t in inc_t}
+    out["incremental_speedup_vs_numpy"] = {
+        t: round(out["incremental_gru_numpy_ms"][t] / out["incremental_gru_ms"][t], 2) for t in inc_t}
+    # max over min t, as before, now over all incremental t (up to 10,000 by default)
+    out["incremental_flatness"] = round(out["incremental_gru_ms"][inc_t[-1]] / out["incremental_gru_ms"][inc_t[0]], 2)
     return out

@@ -6,6 +6,9 @@ motion features computed and padded inside the loop. Same groups, same model siz
 
 Ours: the training step of ``bitnav train``: the per-direction Bi-GRU, features computed
 once before the loop, length-bucketed group batches, in float32 and under bfloat16 autocast.
+Its recurrence is :class:`bitnav.models.backbones.GRUScan` (the default ``impl="scan"``);
+the ``ours_nn_gru_*`` rows run the same step with ``impl="nn"`` (one ``nn.GRU`` per
+direction, the implementation before GRUScan), in the same process.
 Throughput is in valid (non-padded) timesteps per second.
 """
 
@@ -87,6 +90,10 @@ def bench_training(table: GroupTable, steps: int = 20, groups_per_batch: int = 6
     rows["ours_fp32_unbucketed"], _ = _run(ours, plain, ft.batch, steps, False)
     rows["ours_fp32"], _ = _run(ours, bucketed, ft.batch, steps, False)
     rows["ours_bf16"], _ = _run(ours, bucketed, ft.batch, steps, True)
+    ours.backbone.impl = "nn"
+    rows["ours_nn_gru_fp32"], _ = _run(ours, bucketed, ft.batch, steps, False)
+    rows["ours_nn_gru_bf16"], _ = _run(ours, bucketed, ft.batch, steps, True)
+    ours.backbone.impl = "scan"
     pad = lambda bs: float(np.mean([ft.lengths[b].sum() / (len(b) * ft.lengths[b].max()) for b in bs[:steps]]))  # noqa: E731
     flops = 3 * forward_flops_per_step(cfg)  # forward + backward ~ 3x forward
     gemm32 = gemm_gflops(2048, torch.float32)
@@ -99,5 +106,7 @@ def bench_training(table: GroupTable, steps: int = 20, groups_per_batch: int = 6
         "useful_gflops": {k: round(v * flops / 1e9, 1) for k, v in rows.items()},
         "gemm_2048_gflops": {"fp32": round(gemm32, 1), "bf16": round(gemm16, 1)},
         "best_fraction_of_fp32_gemm": round(best * flops / 1e9 / gemm32, 3),
+        "scan_speedup_vs_nn_gru": {"fp32": round(rows["ours_fp32"] / rows["ours_nn_gru_fp32"], 2),
+                                   "bf16": round(rows["ours_bf16"] / rows["ours_nn_gru_bf16"], 2)},
         "steps": steps, "batch_trajectories": 10 * groups_per_batch,
     }

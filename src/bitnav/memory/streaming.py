@@ -12,13 +12,19 @@ Two modes:
   the cost of a step does not grow with t. The result is again exactly the batch
   encoding of the prefix.
 
-The batch-1 GRU recurrences of both modes run in NumPy (:mod:`bitnav.memory.kernels`),
-which at this size costs a fraction of ``nn.GRU``'s per-step dispatch. For the exact
-Bi-GRU the read-out re-runs three recurrences over t steps (layer 1 backward, layer 2
-both ways); their input projections that depend only on cached values are kept per step.
-The backward states of a trained Bi-GRU do not forget the newest steps (their change after
-one more step stays near 0.03 three hundred steps back), so no window can be cut off
-without losing exactness; the cost of the exact mode stays linear in t.
+The batch-1 GRU recurrences of both modes run in :mod:`bitnav.memory.kernels`: fused numba
+kernels when numba is installed, else NumPy (the reference; ``backend="numpy"`` forces it).
+Both cost a fraction of ``nn.GRU``'s per-step dispatch.
+
+Cost of the exact Bi-GRU mode: a read re-runs three recurrences over all t steps (layer 1
+backward, layer 2 both ways), so it is linear in t: about 3 t matrix-vector products of
+768 x 256 at the default size (docs/speed.md has the measured times). The input
+projections that depend only on cached values are kept per step. The backward states of a
+trained Bi-GRU do not forget the newest steps (their change after one more step stays near
+0.03 three hundred steps back), so no window can be cut off without losing exactness;
+``window=N`` bounds the cost anyway, by re-encoding only the last N steps (see
+:class:`TrajectoryMemory`). Past :data:`LONG_EXACT` steps without a window the memory logs
+its cost once.
 
 Steps are actions (ids or names) or measured poses ``(x, y, theta)`` from odometry; with a
 pose, an optional action sets the flags, otherwise they are inferred from the motion as in
@@ -27,10 +33,12 @@ pose, an optional action sets the flags, otherwise they are inferred from the mo
 
 from __future__ import annotations
 
+import logging
 import math
 
 import numpy as np
 import torch
+from tqdm.auto import tqdm
 
 from ..errors import InputError
 from ..features.actions import FORWARD, TURN_LEFT, TURN_RIGHT, parse_action
@@ -39,6 +47,8 @@ from ..models.encoder import EncoderOutput, TrajectoryEncoder
 from .kernels import GRUCell, Rows
 
 MODES = ("exact", "incremental")
+LONG_EXACT = 2000  # exact reads past this many steps are logged once, with their cost
+logger = logging.getLogger(__name__)
 
 
 def _pose_array(pose, what: str) -> np.ndarray:
@@ -56,14 +66,25 @@ def _pose_array(pose, what: str) -> np.ndarray:
 
 class TrajectoryMemory:
     def __init__(self, encoder: TrajectoryEncoder, mode: str | None = None,
-                 move_eps: float = 0.02, turn_eps_deg: float = 1.0):
+                 move_eps: float = 0.02, turn_eps_deg: float = 1.0, window: int | None = None,
+                 backend: str | None = None):
         """
         Args:
             encoder: a trained encoder (put in eval mode; its weights are not changed).
-                The NumPy recurrences copy its weights here, so build a new memory after
+                The recurrences copy its weights here, so build a new memory after
                 changing them.
             mode: ``exact`` or ``incremental``; default incremental for causal encoders
-                (gru, lstm) and exact otherwise.
+                (gru, lstm) and exact otherwise. A read in exact mode costs O(t) for a
+                Bi-GRU or Transformer (the whole prefix is re-encoded); incremental is O(1).
+            window: exact mode only: re-encode only the last ``window`` steps, so a read
+                costs O(window). The memory then equals the batch encoding of the last
+                ``window`` feature rows of the path (``encoder(x[:, t - window:t])`` with
+                ``x`` the motion features of steps 1..t: positions and headings are still
+                measured from the start, so this is not the encoding of the last
+                ``window`` actions replayed from the origin). Below ``window`` steps it is
+                the exact memory.
+            backend: ``numba`` or ``numpy`` for the GRU recurrences (default numba when
+                installed; see :mod:`bitnav.memory.kernels`).
         """
         arch = encoder.config.arch
         mode = mode or ("incremental" if arch in ("gru", "lstm") else "exact")
@@ -71,8 +92,14 @@ class TrajectoryMemory:
             raise InputError(f"unknown memory mode {mode!r} (choose exact or incremental)")
         if mode == "incremental" and arch not in ("gru", "lstm"):
             raise InputError(f"incremental mode needs a causal encoder (gru or lstm), not {arch!r}")
+        if window is not None and (mode != "exact" or isinstance(window, bool) or not isinstance(window, int)
+                                   or window < 1):
+            raise InputError(f"window must be a whole number >= 1, for the exact mode only (got {window!r} "
+                             f"in {mode} mode)")
         self.encoder = encoder.eval()
         self.mode = mode
+        self.window = window
+        self.backend = backend
         self.feature_set = encoder.config.feature_set
         self.columns = FEATURE_SETS[self.feature_set]
         self.kin = encoder.kinematics
@@ -97,10 +124,11 @@ class TrajectoryMemory:
     def _build_cells(self):
         """NumPy copies of the recurrences this mode steps (None: stay with torch)."""
         bb, arch = self.encoder.backbone, self.encoder.config.arch
+        be = self.backend
         if self.mode == "incremental" and arch == "gru":
-            return [GRUCell(bb.rnn, layer) for layer in range(bb.rnn.num_layers)]
+            return [GRUCell(bb.rnn, layer, be) for layer in range(bb.rnn.num_layers)]
         if self.mode == "exact" and arch == "bigru":
-            return [{"fwd": GRUCell(layer["fwd"]), "bwd": GRUCell(layer["bwd"])} for layer in bb.layers]
+            return [{"fwd": GRUCell(layer["fwd"], 0, be), "bwd": GRUCell(layer["bwd"], 0, be)} for layer in bb.layers]
         return None
 
     # ---------------------------------------------------------------- state
@@ -113,14 +141,17 @@ class TrajectoryMemory:
         self._pose0 = None if start_pose is None else _pose_array(start_pose, "start_pose")
         self._last_raw_theta = None if start_pose is None else float(self._pose0[2])
         self._rows = Rows(len(self.columns))
+        self._per_step = [self._rows]  # every per-step buffer, for the window to trim
         self._h = None  # incremental: recurrent state(s); exact bigru: layer-1 forward state
         self._sum = None  # incremental: running sum of top-layer outputs (float64)
         self._cache: EncoderOutput | None = None
         if self._cells is not None and self.mode == "exact":  # exact bigru caches, one row per step
             H = self._cells[0]["fwd"].H
             self._h1f = Rows(H)  # layer-1 forward outputs
+            self._gi1f = Rows(3 * H)  # layer-1 forward input gates (a window restarts that direction)
             self._gi1b = Rows(3 * H)  # layer-1 backward input gates
             self._a2 = {d: Rows(3 * H) for d in ("fwd", "bwd")} if len(self._cells) > 1 else None
+            self._per_step += [self._h1f, self._gi1f, self._gi1b, *(self._a2 or {}).values()]
 
     def _row(self, c, theta, d_theta, f_fwd, f_turn, delta_x) -> np.ndarray:
         return feature_row(self.feature_set, c, theta, d_theta, f_fwd, f_turn, delta_x)
@@ -142,6 +173,9 @@ class TrajectoryMemory:
             row = self._pose_row(pose, a)
         if self._keep_rows:
             self._rows.append(row)
+        if self.window is not None:  # a window reads only the last rows: memory stays O(window)
+            for rows in self._per_step:
+                rows.keep_last(self.window)
         self.t += 1
         self._cache = None
         if self.mode == "incremental":
@@ -149,12 +183,17 @@ class TrajectoryMemory:
         elif self._cells is not None:
             self._step_exact_bigru(row)
 
+    def extend(self, actions, progress: bool = False) -> None:
+        """:meth:`step` through many actions, with a progress bar if ``progress``."""
+        for a in tqdm(actions, desc="memory", unit="step", disable=not progress):
+            self.step(a)
+
     def _step_incremental(self, row: np.ndarray) -> None:
-        if self._cells is not None:  # GRU in NumPy: one step of every layer
+        if self._cells is not None:  # GRU kernels: one step of every layer
             hs = self._h or [np.zeros(c.H, np.float32) for c in self._cells]
             x = row
             for i, cell in enumerate(self._cells):
-                x = hs[i] = cell.step(cell.input_gates(x[None])[0], hs[i])
+                x = hs[i] = cell.layer_step(x, hs[i])
             self._h = hs
             out = x.astype(np.float64)
         else:  # LSTM through torch
@@ -162,6 +201,7 @@ class TrajectoryMemory:
                 y, self._h = self.encoder.backbone.rnn(torch.from_numpy(row)[None, None], self._h)
             out = y[0, 0].double().numpy()
         self._sum = out if self._sum is None else self._sum + out
+        self._last = out
 
     def _step_exact_bigru(self, row: np.ndarray) -> None:
         """Everything of the prefix that one more step cannot change, updated in O(1)."""
@@ -169,6 +209,8 @@ class TrajectoryMemory:
         gi = first["fwd"].input_gates(row[None])[0]
         self._h = first["fwd"].step(gi, np.zeros(first["fwd"].H, np.float32) if self._h is None else self._h)
         self._h1f.append(self._h)
+        if self.window is not None:
+            self._gi1f.append(gi)
         self._gi1b.append(first["bwd"].input_gates(row[None])[0])
         if self._a2 is not None:  # layer 2 reads [h1f; h1b]: the h1f half of its input gates is fixed
             H = first["fwd"].H
@@ -204,23 +246,32 @@ class TrajectoryMemory:
         if self._cache is not None:
             return self._cache
         enc = self.encoder
+        if self.mode == "exact" and self.window is None and self.t == LONG_EXACT + 1:
+            logger.warning("exact %s memory at t = %d: every read re-encodes all t steps, so its cost grows "
+                           "linearly with t; pass window=N to bound it", enc.config.arch, self.t)
+        n = self.t if self.window is None else min(self.t, self.window)  # steps re-encoded
         if self.mode == "incremental":
-            out = self._head_outputs((self._sum / self.t).astype(np.float32))
+            pooled = self._sum / self.t
+            if enc.config.pooling == "mean_last":
+                pooled = np.concatenate([pooled, self._last])
+            out = self._head_outputs(pooled.astype(np.float32))
         elif self._cells is not None:
-            out = self._bigru_exact()
+            out = self._bigru_exact(n)
         else:
-            x = torch.from_numpy(self._rows.view.copy())[None]  # (1, t, F)
-            out = enc(x, torch.tensor([self.t]))
+            x = torch.from_numpy(self._rows.view[-n:].copy())[None]  # (1, n, F)
+            out = enc(x, torch.tensor([n]))
         self._cache = out
         return out
 
-    def _bigru_exact(self) -> EncoderOutput:
+    def _bigru_exact(self, n: int) -> EncoderOutput:
+        """The Bi-GRU over the last ``n`` steps (all t of them unless a window cuts it)."""
         cells = self._cells
         H = cells[0]["fwd"].H
-        h_bwd = cells[0]["bwd"].run(self._gi1b.view, reverse=True)  # (t, H): starts at the newest step
-        h_fwd = self._h1f.view
+        h_bwd = cells[0]["bwd"].run(self._gi1b.view[-n:], reverse=True)  # (n, H): starts at the newest step
+        cut = n < self.t  # a window: layer 1 forward restarts at its first step
+        h_fwd = cells[0]["fwd"].run(self._gi1f.view[-n:]) if cut else self._h1f.view  # (n, H)
         for i, layer in enumerate(cells[1:], start=1):
-            if i == 1:  # cached h1f half + the h1b half of the input gates
+            if i == 1 and not cut:  # cached h1f half + the h1b half of the input gates
                 g = {d: self._a2[d].view + c.input_gates(h_bwd, slice(H, None), with_bias=False)
                      for d, c in layer.items()}
             else:
