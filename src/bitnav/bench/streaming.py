@@ -48,7 +48,10 @@ def _nn_gru_step_latency(gru: TrajectoryEncoder, actions, at: int, repeats: int)
         t0 = time.perf_counter()
         y, h = rnn(x[:, s:s + 1], h)
         total = y[0, 0] if total is None else total + y[0, 0]
-        gru.head_outputs((total / (s + 1))[None])
+        pooled = total / (s + 1)
+        if gru.config.pooling == "mean_last":
+            pooled = torch.cat([pooled, y[0, 0]])
+        gru.head_outputs(pooled[None])
         times.append(time.perf_counter() - t0)
     return float(np.median(times))
 

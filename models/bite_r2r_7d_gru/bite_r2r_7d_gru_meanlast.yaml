@@ -1,14 +1,16 @@
-# The causal (incremental-memory) encoder, the default memory encoder: 7-D one-way GRU on the
-# R2R train groups with real follower executions (docs/encoder.md, "Real executions"),
-# validated on val_unseen. Build the data first:
+# The causal (incremental-memory) encoder with mean+last pooling: h-bar is the masked mean of
+# Eq. (10) and the output at the last step beside it (EncoderConfig.pooling). A causal GRU's
+# mean weights the start as much as the end, and only its last output has seen the whole
+# path. Same data and recipe as bite_r2r_7d_gru.yaml otherwise. Build the data first:
 #   bitnav data build --split train --executions --out data/r2r_train_groups_exec.parquet
 #   bitnav data build --split val_unseen --out data/r2r_val_unseen_groups.parquet
 data: data/r2r_train_groups_exec.parquet
 val: data/r2r_val_unseen_groups.parquet
-out: runs/bite_r2r_7d_gru
+out: runs/bite_r2r_7d_gru_meanlast
 encoder:
   arch: gru
   feature_set: 7d
+  pooling: mean_last
 epochs: 16
 groups_per_batch: 6
 lr: 0.001

@@ -1,0 +1,59 @@
+"""Assemble a shipped encoder folder under models/ from a finished training run.
+
+    python tools/ship_encoder.py RUN_DIR models/NAME --config configs/NAME.yaml \
+        --train-command "bitnav train --config configs/NAME.yaml"
+
+Copies the best checkpoint (weights, config), the run's metrics and results, then measures
+everything the card and tests/test_shipped_models.py read, with the same library calls the
+CLI makes: within-group retrieval on the val_unseen groups, the cross-source benchmark, the
+linear probes, the training curve and the fixed-input regression record. The card
+(README.md) is generated from those JSON files. Nothing is typed by hand.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+from bitnav.io import write_json
+from bitnav.models import TrajectoryEncoder
+from bitnav.models.card import encoder_card, fixed_input_record
+
+
+def bitnav(*args: str) -> None:
+    subprocess.run([sys.executable, "-m", "bitnav", *args], check=True)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("run", type=Path, help="finished training run folder (holds best/ and results.json)")
+    p.add_argument("dest", type=Path, help="the model folder to write, e.g. models/bite_r2r_7d_gru")
+    p.add_argument("--config", type=Path, required=True, help="the YAML the run was trained from (copied beside it)")
+    p.add_argument("--train-command", required=True, help="the command(s) that trained it, for the card")
+    p.add_argument("--val", default="data/r2r_val_unseen_groups.parquet", help="val_unseen group file")
+    a = p.parse_args()
+    best = a.run / "best"
+    if not (best / "model.safetensors").exists() or not (a.run / "results.json").exists():
+        sys.exit(f"ship_encoder: {a.run} is not a finished run (no best/model.safetensors or results.json)")
+    if a.dest.exists():
+        shutil.rmtree(a.dest)
+    a.dest.mkdir(parents=True)
+    for name in ("model.safetensors", "config.json"):
+        shutil.copy2(best / name, a.dest / name)
+    shutil.copy2(a.run / "metrics.jsonl", a.dest / "metrics.jsonl")
+    shutil.copy2(a.run / "results.json", a.dest / "train_results.json")
+    shutil.copy2(a.config, a.dest / a.config.name)
+    d = str(a.dest)
+    bitnav("eval", "retrieval", "--checkpoint", d, "--data", a.val, "--json", f"{d}/val_unseen_retrieval.json")
+    bitnav("eval", "cross-source", "--checkpoint", d, "--json", f"{d}/cross_source.json")
+    bitnav("eval", "probe", "--checkpoint", d, "--json", f"{d}/probes.json")
+    bitnav("eval", "curve", str(a.run), "--out", f"{d}/training_curve.png")
+    write_json(a.dest / "fixed_input.json", fixed_input_record(TrajectoryEncoder.from_pretrained(a.dest)))
+    print(encoder_card(a.dest, a.train_command))
+
+
+if __name__ == "__main__":
+    main()
