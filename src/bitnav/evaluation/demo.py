@@ -294,6 +294,10 @@ def _memory_latency(mem: TrajectoryMemory, actions, steps, repeats: int, label: 
     """One pass over ``actions``; the read-out only at the timed steps (t .. t+repeats-1)."""
     timed = {t + r: t for t in steps for r in range(repeats)}  # step number -> sweep point
     times: dict[int, list[float]] = {t: [] for t in steps}
+    mem.reset()  # warm-up: the first steps and reads compile the kernels (numba), not timed
+    for a in actions[:repeats + 2]:
+        mem.step(int(a))
+        mem.embedding()
     mem.reset()
     for i in tqdm(range(len(actions)), desc=f"streaming: {label}", unit="step", disable=not progress, leave=False):
         t0 = time.perf_counter()
