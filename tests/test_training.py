@@ -9,6 +9,7 @@ from conftest import free_port
 from safetensors.torch import load_file
 
 from bitnav.cli.main import main
+from bitnav.errors import InputError
 from bitnav.models import TrajectoryEncoder
 from bitnav.training.config import TrainConfig
 from bitnav.training.loop import train
@@ -81,6 +82,19 @@ def test_summary_readout_learns_resumes_and_is_not_shipped(groups, tmp_path):
     assert _max_diff(_weights(tmp_path / "a"), _weights(tmp_path / "b")) == 0.0
     assert not any(k.startswith(("readout", "encoder.")) for k in _weights(tmp_path / "a"))
     TrajectoryEncoder.from_pretrained(tmp_path / "a")
+
+
+def test_resume_a_run_from_before_an_option_existed(groups, tmp_path):
+    """A run stored before an option was added resumes when the option is at its default
+    (how the run behaved), and is refused when it is not."""
+    train(_cfg(groups, tmp_path / "a"), interrupt_after=4)
+    cfg_file = tmp_path / "a" / "config.json"
+    stored = json.loads(cfg_file.read_text())
+    del stored["train"]["summary_weight"], stored["train"]["encoder"]["pooling"]  # options added later
+    cfg_file.write_text(json.dumps(stored))
+    with pytest.raises(InputError, match="differs in summary_weight"):
+        train(_cfg(groups, tmp_path / "a", summary_weight=0.5), resume=True)
+    assert train(_cfg(groups, tmp_path / "a"), resume=True)["global_step"] == 2 * 12
 
 
 def test_two_processes_match_one_with_the_same_global_batch(groups, tmp_path):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import numbers
+import dataclasses
 from dataclasses import fields
 
 from .errors import InputError
@@ -22,6 +23,21 @@ def from_known_keys(cls, d: dict, what: str):
     if unknown:
         raise InputError(f"unknown {what} option(s): {', '.join(sorted(map(str, unknown)))}")
     return cls(**d)
+
+
+def field_defaults(cls) -> dict:
+    """The default of every field of a config dataclass, nested dataclasses as dicts: what a
+    run stored before a field existed is taken to have had its default."""
+    out = {}
+    for f in fields(cls):
+        if f.default is not dataclasses.MISSING:
+            v = f.default
+        elif f.default_factory is not dataclasses.MISSING:
+            v = f.default_factory()
+        else:
+            continue
+        out[f.name] = dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v
+    return out
 
 
 def _range_text(low, high, low_open: bool, high_open: bool) -> str:

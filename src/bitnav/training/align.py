@@ -19,7 +19,7 @@ import torch
 
 from ..bridge.alignment import TrajectoryLM, load_trajectory_lm
 from ..bridge.prompts import user_text
-from ..configs import from_known_keys
+from ..configs import field_defaults, from_known_keys
 from ..data.groups import read_groups
 from ..data.procedural import random_trajectories
 from ..errors import InputError
@@ -145,7 +145,8 @@ class BalancedQuerySampler:
 
 def align(cfg: AlignConfig, resume: bool = False, force: bool = False) -> dict:
     """Train the projector; returns the summary written to ``out/results.json``."""
-    with run_folder(cfg.out, resume, force, cfg.threads, "align", cfg.to_dict(), RESUMABLE) as (rank, world, run_dir):
+    with run_folder(cfg.out, resume, force, cfg.threads, "align", cfg.to_dict(), RESUMABLE,
+                    field_defaults(AlignConfig)) as (rank, world, run_dir):
         return _align(cfg, resume, rank, world, run_dir)
 
 

@@ -7,6 +7,7 @@ import logging
 import numpy as np
 import torch
 
+from ..configs import field_defaults
 from ..data.feature_table import FeatureTable
 from ..data.sampler import GroupBatchSampler
 from ..errors import InputError
@@ -48,7 +49,8 @@ def train(cfg: TrainConfig, resume: bool = False, force: bool = False, interrupt
     optimiser steps as if the process had been killed right after a checkpoint (for tests
     of resumption; the schedule does not change).
     """
-    with run_folder(cfg.out, resume, force, cfg.threads, "train", cfg.to_dict(), RESUMABLE) as (rank, world, run_dir):
+    with run_folder(cfg.out, resume, force, cfg.threads, "train", cfg.to_dict(), RESUMABLE,
+                    field_defaults(TrainConfig)) as (rank, world, run_dir):
         return _train(cfg, resume, interrupt_after, rank, world, run_dir)
 
 

@@ -27,7 +27,7 @@ from ..bridge.alignment import TrajectoryLM, load_trajectory_lm
 from ..bridge.lora import add_lora, save_lora
 from ..bridge.projector import TrajectoryProjector
 from ..bridge.prompts import NAV_SETUPS
-from ..configs import from_known_keys
+from ..configs import field_defaults, from_known_keys
 from ..data.navigation import NAV_ACTIONS, action_word, decision_steps, navigation_episodes, step_weights
 from ..errors import InputError
 from ..evaluation.navigation import DecisionMemory, nav_prompts, open_loop
@@ -112,7 +112,8 @@ def build_navigator(cfg: NavConfig) -> TrajectoryLM:
 
 def train_nav(cfg: NavConfig, resume: bool = False, force: bool = False) -> dict:
     """Train the navigator of one setup; returns the summary written to ``out/results.json``."""
-    with run_folder(cfg.out, resume, force, cfg.threads, "nav", cfg.to_dict(), RESUMABLE) as (rank, world, run_dir):
+    with run_folder(cfg.out, resume, force, cfg.threads, "nav", cfg.to_dict(), RESUMABLE,
+                    field_defaults(NavConfig)) as (rank, world, run_dir):
         return _train_nav(cfg, resume, rank, world, run_dir)
 
 

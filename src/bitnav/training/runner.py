@@ -102,13 +102,14 @@ def _holds_a_run(run_dir: Path) -> bool:
 
 @contextlib.contextmanager
 def run_folder(out: str | Path, resume: bool, force: bool = False, threads: int | None = None,
-               section: str | None = None, config: dict | None = None, resumable: set[str] = frozenset()
-               ) -> Iterator[tuple[int, int, Path]]:
+               section: str | None = None, config: dict | None = None, resumable: set[str] = frozenset(),
+               defaults: dict | None = None) -> Iterator[tuple[int, int, Path]]:
     """Claim the run folder for one run; yields ``(rank, world_size, run_dir)``.
 
     A fresh run refuses a folder that holds another run unless ``force`` (which clears
     it); ``resume`` needs one, and with ``section`` and ``config`` its stored configuration
-    must equal ``config`` but for the ``resumable`` keys. If the run fails before its first
+    must equal ``config`` but for the ``resumable`` keys (keys it lacks count as their
+    ``defaults``). If the run fails before its first
     checkpoint, the folder it created is removed again, so a failed start leaves nothing behind.
     """
     rank, world = init_from_env()
@@ -122,7 +123,7 @@ def run_folder(out: str | Path, resume: bool, force: bool = False, threads: int 
     if resume and not (run_dir / "config.json").exists():
         raise InputError(f"{run_dir}: not a run folder (no config.json); nothing to resume")
     if resume and section is not None:
-        check_resume_config(run_dir, section, config or {}, set(resumable))
+        check_resume_config(run_dir, section, config or {}, set(resumable), defaults)
     if not resume and existed and _holds_a_run(run_dir):
         if not force:
             raise InputError(f"{run_dir}: holds another run; --resume {run_dir} continues it, --force replaces it")
@@ -151,16 +152,33 @@ def latest_checkpoint_or_none(run_dir: Path) -> Path | None:
         return None
 
 
-def check_resume_config(run_dir: Path, section: str, config: dict, may_change: set[str]) -> None:
-    """A resumed run must have the stored configuration, but for ``may_change`` keys."""
+def check_resume_config(run_dir: Path, section: str, config: dict, may_change: set[str],
+                        defaults: dict | None = None) -> None:
+    """A resumed run must have the stored configuration, but for ``may_change`` keys.
+
+    A key the stored configuration lacks (an option added to the project after the run
+    started) counts as its value in ``defaults``: the run can go on if the new option is at
+    its default, which is how the run behaved.
+    """
     stored = json.loads((run_dir / "config.json").read_text()).get(section)
     if stored is None:
         raise InputError(f"{run_dir}/config.json: no {section!r} configuration; not a run of this kind")
+    stored = _with_defaults(stored, defaults or {})
     a = {k: v for k, v in stored.items() if k not in may_change}
     b = {k: v for k, v in config.items() if k not in may_change}
     if json.loads(json.dumps(a)) != json.loads(json.dumps(b)):
         diff = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
         raise InputError(f"{run_dir}: --resume with another configuration (differs in {', '.join(diff)})")
+
+
+def _with_defaults(stored: dict, defaults: dict) -> dict:
+    out = dict(stored)
+    for k, v in defaults.items():
+        if k not in out:
+            out[k] = v
+        elif isinstance(v, dict) and isinstance(out[k], dict):
+            out[k] = _with_defaults(out[k], v)
+    return out
 
 
 # ---------------------------------------------------------------------------- the loop
