@@ -1,5 +1,6 @@
-# The causal (incremental-memory) encoder, the default memory encoder: 7-D one-way GRU on the
-# R2R train groups with real follower executions (docs/encoder.md, "Real executions"),
+# The causal (incremental-memory) encoder of session 3, mean pooling: 7-D one-way GRU on the
+# R2R train groups with real follower executions. Replaced as the default by
+# bite_r2r_7d_gru_meanlast.yaml + bite_r2r_7d_gru_meanlast_ft.yaml (docs/encoder.md, "Real executions"),
 # validated on val_unseen. Build the data first:
 #   bitnav data build --split train --executions --out data/r2r_train_groups_exec.parquet
 #   bitnav data build --split val_unseen --out data/r2r_val_unseen_groups.parquet
