@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 from ..data.follower import CROSS_SOURCE_POLICIES
@@ -10,6 +12,8 @@ from ..data.trajectories import read_trajectories
 from ..io import atomic_path, write_json
 from ..models.encoder import TrajectoryEncoder, resolve_checkpoint
 from .common import add_vlnce_arg, check_writable, positive_int
+
+LONG_TRAJECTORY = 10_000  # steps; a longer trajectory gets a line saying what is coming
 
 
 def register(sub) -> None:
@@ -95,6 +99,7 @@ def register(sub) -> None:
     e.add_argument("--checkpoint", required=True)
     e.add_argument("--trajectories", required=True, help=".parquet group file or .jsonl")
     e.add_argument("--out", required=True, help="output .npy")
+    e.add_argument("--no-progress", action="store_true", help="no progress bar")
     e.add_argument("--output", choices=("z", "hidden", "pooled"), default="z",
                    help="z: the embedding (default); hidden: the head's 256-D layer; pooled: h-bar")
     e.set_defaults(func=cmd_embed)
@@ -219,7 +224,11 @@ def cmd_embed(args) -> dict:
     check_writable(args.out, "--out")
     model = TrajectoryEncoder.from_pretrained(args.checkpoint)
     trajs = read_trajectories(args.trajectories)
-    emb = model.embed_actions(trajs, output=args.output)
+    steps, longest = sum(len(t) for t in trajs), max((len(t) for t in trajs), default=0)
+    if longest > LONG_TRAJECTORY:  # say what is coming: one pass over the longest, no finer progress
+        print(f"embedding {len(trajs)} trajector{'y' if len(trajs) == 1 else 'ies'}, {steps:,} steps in all, the longest {longest:,}: the "
+              "progress bar moves a batch (up to 512 trajectories) at a time", file=sys.stderr)
+    emb = model.embed_actions(trajs, output=args.output, progress=not args.no_progress)
     with atomic_path(args.out) as tmp:
         with open(tmp, "wb") as f:
             np.save(f, emb)

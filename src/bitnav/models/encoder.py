@@ -10,6 +10,7 @@ from typing import Sequence
 
 import numpy as np
 import torch
+from tqdm.auto import tqdm
 import torch.nn.functional as F
 from safetensors.torch import load_file, save_file
 from torch import nn
@@ -134,11 +135,13 @@ class TrajectoryEncoder(nn.Module):
 
     @torch.no_grad()
     def embed_actions(self, actions_list: Sequence[Sequence[int]], batch_size: int = 512,
-                      output: str = "z") -> np.ndarray:
+                      output: str = "z", progress: bool = False) -> np.ndarray:
         """Embed trajectories given as action lists, in input order.
 
         Args:
             output: ``z`` (L2-normalised, Eq. 12), ``hidden`` or ``pooled``.
+            progress: a progress bar over batches, counted in steps (a batch is read in
+                one pass over its longest trajectory).
         Returns:
             float32 array (N, D).
         """
@@ -148,10 +151,14 @@ class TrajectoryEncoder(nn.Module):
         self.eval()
         order = np.argsort([len(a) for a in actions_list], kind="stable")  # similar lengths pad less
         out = np.empty((len(actions_list), self.config.output_dim(output)), dtype=np.float32)
+        bar = tqdm(total=int(sum(len(a) for a in actions_list)), desc=f"embed ({self.config.arch})", unit="step",
+                   unit_scale=True, disable=not progress)
         for s in range(0, len(order), batch_size):
             idx = order[s:s + batch_size]
             x, lengths = self.featurize([actions_list[i] for i in idx])
             out[idx] = getattr(self(x, lengths), output).numpy()
+            bar.update(int(lengths.sum()))
+        bar.close()
         self.train(was_training)
         return out
 
