@@ -3,7 +3,6 @@
 import math
 
 import numpy as np
-import torch
 
 from bitnav.data.procedural import random_trajectories
 from bitnav.losses.summary import POSITION_SCALE_M, summary_targets

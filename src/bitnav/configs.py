@@ -7,9 +7,9 @@ with one line before it can reach a loop, an optimiser or a tensor shape.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import numbers
-import dataclasses
 from dataclasses import fields
 
 from .errors import InputError
