@@ -177,3 +177,23 @@ def test_qa_bad_trajectory_line_is_reported(parts, tmp_path):
                         "--projector", str(tmp_path / "none"), "--json", str(tmp_path / "o.json"),
                         "--trajectories", str(bad)], capture_output=True, text=True)
     assert r.returncode == 2 and "bad.jsonl:2" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_qa_with_a_projector_for_another_encoder_is_refused_before_the_lm_loads(parts, tmp_path, monkeypatch):
+    """The cheap digest check comes first: the language model is never loaded for a wrong pair."""
+    import bitnav.evaluation.qa_run as qa_run
+    from bitnav.errors import InputError
+
+    proj = _projector(parts, tmp_path)
+    torch.manual_seed(1)  # another encoder of the same shape: its weights, so its digest, differ
+    TrajectoryEncoder(EncoderConfig(hidden_size=16, head_hidden=16, embed_dim=8)).save_pretrained(tmp_path / "other")
+
+    def no_lm(*a, **k):
+        raise AssertionError("the language model was loaded before the pair was checked")
+
+    monkeypatch.setattr(qa_run, "load_language_model", no_lm)
+    cfg = qa_run.QAConfig(checkpoint=str(tmp_path / "other"), projector=str(proj), lm="hf:" + str(parts / "lm"),
+                          setups=("bite",), queries=("q1",), json=str(tmp_path / "qa" / "qa.json"), progress=False)
+    with pytest.raises(InputError, match="trained on a different encoder checkpoint"):
+        qa_run.run_qa(cfg)
+    assert not (tmp_path / "qa").exists()

@@ -67,7 +67,8 @@ def _train(groups, tmp_path, out, *extra, kill: str | None = None) -> subprocess
     cfg.write_text(yaml.safe_dump({"encoder": TINY, "groups_per_batch": 4, "warmup_steps": 2, "epochs": 3,
                                    "checkpoint_every": 4, "log_every": 2, "threads": 1}))
     args = ["train", "--no-progress", *extra] if extra and extra[0] == "--resume" else \
-        ["train", "--data", str(groups / "train.parquet"), "--config", str(cfg), "--out", str(out), "--no-progress"]
+        ["train", "--data", str(groups / "train.parquet"), "--config", str(cfg), "--out", str(out), "--no-progress",
+         *extra]
     cmd = [sys.executable, "-c", WRAPPER, kill, *args] if kill else [sys.executable, "-m", "bitnav", *args]
     return subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "OMP_NUM_THREADS": "1"})
 
@@ -96,3 +97,15 @@ def test_three_kills_one_mid_checkpoint_then_resume_is_bit_identical(groups, tmp
     assert done["global_step"] == json.loads((tmp_path / "full" / "results.json").read_text())["global_step"] == 36
     rows = [json.loads(x) for x in (run / "metrics.jsonl").read_text().splitlines()]
     assert [r["step"] for r in rows if r["split"] == "train"][-1] == 36
+
+
+def test_a_fresh_run_killed_before_its_first_checkpoint_cannot_be_resumed_as_the_old_one(groups, tmp_path):
+    """--force clears an old run; the new run, killed before its first checkpoint, leaves
+    nothing that --resume could mistake for either run."""
+    run = tmp_path / "run"
+    assert _train(groups, tmp_path, run).returncode == 0  # the old run, finished
+    r = _train(groups, tmp_path, run, "--force", kill="step:2")
+    assert r.returncode == -signal.SIGKILL, r.stderr[-2000:]
+    assert not (run / "results.json").exists() and not (run / "best").exists()  # the old run is gone
+    r = _train(groups, tmp_path, run, "--resume", str(run))
+    assert r.returncode == 2 and "nothing to resume" in r.stderr and "Traceback" not in r.stderr, r.stderr[-2000:]
