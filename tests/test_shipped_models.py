@@ -35,6 +35,22 @@ def test_shipped_encoder_reproduces_its_cross_source_figure(name, vlnce_root):
     assert got["policies"]["greedy"]["end_pose"]["top1"] == stored["policies"]["greedy"]["end_pose"]["top1"]
 
 
+PROJECTORS = sorted(p.name for p in MODELS.iterdir() if (p / "projector.safetensors").exists()) if MODELS.exists() else []
+
+
+def _encoder_of(projector_dir: Path) -> Path:
+    """The shipped encoder folder whose weights the projector was aligned to (by digest)."""
+    from bitnav.bridge.alignment import file_sha256
+
+    cfg = json.loads((projector_dir / "projector_config.json").read_text())["projector"]
+    sha = cfg.get("encoder_sha256")
+    if cfg["input"] == "summary" or not sha:  # the summary vector needs only the encoder's kinematics
+        return MODELS / ENCODERS[0]
+    found = [MODELS / n for n in ENCODERS if file_sha256(MODELS / n / "model.safetensors") == sha]
+    assert found, f"{projector_dir.name}: no shipped encoder has the weights it was aligned to"
+    return found[0]
+
+
 def test_shipped_projector_matches_its_encoder():
     from bitnav.bridge.alignment import check_projector_encoder
     from bitnav.bridge.projector import TrajectoryProjector
@@ -46,16 +62,15 @@ def test_shipped_projector_matches_its_encoder():
     check_projector_encoder(shipped_model("projector_encoder"), TrajectoryProjector.from_pretrained(proj))
 
 
-def test_shipped_projector_on_its_fixed_input():
+@pytest.mark.parametrize("name", [p for p in PROJECTORS if (MODELS / p / "fixed_input.json").exists()])
+def test_shipped_projector_on_its_fixed_input(name):
+    """Every projector folder on the fixed input, through the encoder it was aligned to."""
     from bitnav.bridge.projector import TrajectoryProjector
-    from bitnav.models.api import shipped_model
     from bitnav.models.card import projector_fixed_input_record
 
-    proj = shipped_model("projector")
-    if not (proj / "fixed_input.json").exists():
-        pytest.skip("no shipped projector")
+    proj = MODELS / name
     stored = json.loads((proj / "fixed_input.json").read_text())
-    got = projector_fixed_input_record(TrajectoryEncoder.from_pretrained(shipped_model("projector_encoder")),
+    got = projector_fixed_input_record(TrajectoryEncoder.from_pretrained(_encoder_of(proj)),
                                        TrajectoryProjector.from_pretrained(proj))
     np.testing.assert_allclose(got["norm"], stored["norm"], rtol=1e-3)
     np.testing.assert_allclose(got["first"], stored["first"], atol=2e-4)
