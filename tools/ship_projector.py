@@ -43,7 +43,7 @@ def main() -> None:
     shutil.copy2(a.run / "metrics.jsonl", a.dest / "metrics.jsonl")
     shutil.copy2(a.run / "results.json", a.dest / "align_results.json")
     subprocess.run([sys.executable, "-m", "bitnav", "eval", "curve", str(a.run), "--out",
-                    str(a.dest / "alignment_curve.png")], check=True)
+                    str(a.dest / "alignment_curve.png"), "--metric", "q1,q2,mean,balanced_mean"], check=True)
     record = projector_fixed_input_record(TrajectoryEncoder.from_pretrained(a.encoder),
                                           TrajectoryProjector.from_pretrained(a.dest))
     write_json(a.dest / "fixed_input.json", record)
