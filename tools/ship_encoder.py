@@ -18,6 +18,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from shipping import start_model_folder
+
 from bitnav.io import write_json
 from bitnav.models import TrajectoryEncoder
 from bitnav.models.card import encoder_card, fixed_input_record
@@ -38,13 +40,7 @@ def main() -> None:
     best = a.run / "best"
     if not (best / "model.safetensors").exists() or not (a.run / "results.json").exists():
         sys.exit(f"ship_encoder: {a.run} is not a finished run (no best/model.safetensors or results.json)")
-    if a.dest.exists():
-        shutil.rmtree(a.dest)
-    a.dest.mkdir(parents=True)
-    for name in ("model.safetensors", "config.json"):
-        shutil.copy2(best / name, a.dest / name)
-    shutil.copy2(a.run / "metrics.jsonl", a.dest / "metrics.jsonl")
-    shutil.copy2(a.run / "results.json", a.dest / "train_results.json")
+    start_model_folder(a.run, a.dest, ("model.safetensors", "config.json"), "train_results.json")
     shutil.copy2(a.config, a.dest / a.config.name)
     d = str(a.dest)
     bitnav("eval", "retrieval", "--checkpoint", d, "--data", a.val, "--json", f"{d}/val_unseen_retrieval.json")

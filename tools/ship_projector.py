@@ -11,10 +11,11 @@ checks, and generates the card from those files. Nothing is typed by hand.
 from __future__ import annotations
 
 import argparse
-import shutil
 import subprocess
 import sys
 from pathlib import Path
+
+from shipping import start_model_folder
 
 from bitnav.bridge.alignment import check_projector_encoder
 from bitnav.bridge.projector import TrajectoryProjector
@@ -35,13 +36,7 @@ def main() -> None:
     if not (best / "projector.safetensors").exists() or not (a.run / "results.json").exists():
         sys.exit(f"ship_projector: {a.run} is not a finished alignment run (no best/projector.safetensors or results.json)")
     check_projector_encoder(a.encoder, TrajectoryProjector.from_pretrained(best))  # the pair, before anything is written
-    if a.dest.exists():
-        shutil.rmtree(a.dest)
-    a.dest.mkdir(parents=True)
-    for name in ("projector.safetensors", "projector_config.json"):
-        shutil.copy2(best / name, a.dest / name)
-    shutil.copy2(a.run / "metrics.jsonl", a.dest / "metrics.jsonl")
-    shutil.copy2(a.run / "results.json", a.dest / "align_results.json")
+    start_model_folder(a.run, a.dest, ("projector.safetensors", "projector_config.json"), "align_results.json")
     subprocess.run([sys.executable, "-m", "bitnav", "eval", "curve", str(a.run), "--out",
                     str(a.dest / "alignment_curve.png"), "--metric", "q1,q2,mean,balanced_mean"], check=True)
     record = projector_fixed_input_record(TrajectoryEncoder.from_pretrained(a.encoder),
