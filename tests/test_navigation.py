@@ -1,6 +1,7 @@
 """The navigator: prompts, answer scoring, decision memories, training and both evaluation loops (tiny models)."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -104,10 +105,55 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
     assert (tmp_path / "text" / "best" / "lora" / "adapter_config.json").exists() and s2["global_step"] == 4
     resumed = main(["train-nav", "--resume", str(tmp_path / "bite"), "--steps", "6", "--no-progress"])
     assert resumed["global_step"] == 6
-    r = main(["eval", "nav", "--run", str(tmp_path / "bite"), "--episodes", "2", "--closed-loop", "2",
-              "--json", str(tmp_path / "nav.json"), "--vlnce", str(vlnce_root), "--no-progress"])
+    r = main(["eval", "nav", "--run", str(tmp_path / "bite"), str(tmp_path / "text"), "--episodes", "3",
+              "--closed-loop", "2", "--json", str(tmp_path / "nav.json"), "--vlnce", str(vlnce_root),
+              "--no-progress"])
     saved = json.loads((tmp_path / "nav.json").read_text())
-    assert saved["open_loop"]["decisions"] == r["open_loop"]["decisions"] > 0
-    cl = saved["closed_loop"]
+    assert set(saved["setups"]) == {"bite", "text_history"} and saved["skipped_validation"] == 2
+    assert not set(saved["episode_ids"]) & {e.episode_id for e in navigation_episodes(vlnce_root, "val_unseen",
+                                                                                     "gt", progress=False)[:2]}
+    bite = saved["setups"]["bite"]
+    assert bite["open_loop"]["decisions"] == r["setups"]["bite"]["open_loop"]["decisions"] > 0
+    assert bite["tokens_per_decision"]["memory"]["124"] == 1
+    text = saved["setups"]["text_history"]["tokens_per_decision"]
+    assert text["memory"]["124"] > text["memory"]["62"] > 0  # the written-out history grows
+    cl = bite["closed_loop"]
     assert cl["episodes"] == 2 and cl["free_space"] and 0 <= cl["success"] <= 1
     assert all(row["steps"] >= 1 for row in cl["per_episode"])
+    assert "| bite |" in (tmp_path / "nav.md").read_text()
+    assert {"by_step", "confusion", "closed_loop"} <= set(saved["figures"])
+    assert all(Path(f).stat().st_size > 1000 for f in saved["figures"].values())
+
+
+def test_eval_nav_refuses_a_navigator_for_another_encoder(vlnce_root, tmp_path, monkeypatch):
+    from bitnav.bridge import backends
+    from bitnav.evaluation import navigation_run
+
+    enc, other = tmp_path / "enc", tmp_path / "other"
+    for seed, folder in ((0, enc), (1, other)):
+        torch.manual_seed(seed)
+        TrajectoryEncoder(TINY).save_pretrained(folder)
+    lm = tiny_llama(hidden=32)
+    lm.model.save_pretrained(tmp_path / "lm")
+    lm.tokenizer.save_pretrained(tmp_path / "lm")
+    main(["train-nav", "--setup", "bite", "--out", str(tmp_path / "nav"), "--checkpoint", str(enc), "--lm",
+          "hf:" + str(tmp_path / "lm"), "--vlnce", str(vlnce_root), "--max-train-episodes", "4", "--steps", "1",
+          "--batch-size", "2", "--val-episodes", "0", "--no-progress", "--threads", "1", "--fp32"])
+    cfg_file = tmp_path / "nav" / "best" / "nav_config.json"
+    meta = json.loads(cfg_file.read_text())
+    meta["nav"]["checkpoint"] = str(other)
+    cfg_file.write_text(json.dumps(meta))
+    monkeypatch.setattr(navigation_run, "load_language_model", lambda *a: pytest.fail("language model loaded"))
+    with pytest.raises(InputError, match="different encoder"):
+        navigation_run.load_navigator(tmp_path / "nav")
+
+
+def test_batched_closed_loop_takes_the_actions_of_one_episode_at_a_time(vlnce_root):
+    from bitnav.evaluation.navigation import closed_loop
+
+    tlm = _tlm(seed=3)
+    eps = navigation_episodes(vlnce_root, "val_unseen", "gt", progress=False)[:4]
+    one = closed_loop(tlm, "bite", eps, max_ratio=0.5, progress=False, batch_size=1, keep_actions=True)
+    many = closed_loop(tlm, "bite", eps, max_ratio=0.5, progress=False, batch_size=3, keep_actions=True)
+    assert [r["actions"] for r in one["per_episode"]] == [r["actions"] for r in many["per_episode"]]
+    assert one["success"] == many["success"] and one["spl"] == many["spl"]

@@ -53,14 +53,20 @@ def register(sub) -> None:
 
 def register_eval(esub) -> None:
     e = esub.add_parser(
-        "nav", help="the navigator on val_unseen: next-action figures and the free-space closed loop",
-        description="Open loop (teacher forced): accuracy, balanced accuracy, per class, confusion, stop "
-                    "precision/recall/F1, by step bin. Closed loop: the model's own actions executed on the lattice "
-                    "in free space (no walls) until stop or 2x the official length: distance to goal, success "
-                    "within 3 m, SPL-style efficiency, share that stop.")
-    e.add_argument("--run", required=True, help="a train-nav run folder (its best/) or saved navigator folder")
+        "nav", help="navigators on val_unseen side by side: next-action figures and the free-space closed loop",
+        description="Every navigator on the same held-out val_unseen episodes (official actions; the episodes "
+                    "the training validated on are left out). Open loop (teacher forced): accuracy, balanced "
+                    "accuracy, per class, confusion, stop precision/recall/F1, by step bin, tokens per decision. "
+                    "Closed loop: the model's own actions executed on the lattice in free space (no walls) until "
+                    "stop or 2x the official length: distance to goal, success within 3 m, SPL-style efficiency, "
+                    "share that stop. Writes OUT.json, OUT.md (the table) and OUT_figures/ (by step, confusion, "
+                    "closed loop, instruction localisation). Without --run: the shipped navigators of models/.")
+    e.add_argument("--run", nargs="+", help="train-nav run folders (their best/) or saved navigator folders "
+                                             "(default: the shipped navigators)")
     e.add_argument("--episodes", type=positive_int, default=200, help="val_unseen episodes (default 200)")
     e.add_argument("--closed-loop", type=nonnegative_int, default=50, help="episodes for the closed loop (default 50)")
+    e.add_argument("--localise", type=nonnegative_int, default=3,
+                   help="episodes in the instruction-localisation figure (default 3)")
     e.add_argument("--json", required=True, metavar="OUT.json")
     add_vlnce_arg(e)
     e.add_argument("--no-progress", action="store_true")
@@ -92,4 +98,5 @@ def cmd_train_nav(args) -> dict:
 def cmd_eval_nav(args) -> dict:
     from ..evaluation.navigation_run import run_eval_nav
 
-    return run_eval_nav(args.run, args.json, args.episodes, args.closed_loop, args.vlnce, not args.no_progress)
+    return run_eval_nav(args.run, args.json, args.episodes, args.closed_loop, args.vlnce, not args.no_progress,
+                        args.localise)

@@ -84,10 +84,13 @@ def classification_report(y_true: np.ndarray, y_pred: np.ndarray, t: np.ndarray,
            "confusion": {"labels": list(NAV_ACTIONS), "matrix": conf},
            "stop": {"precision": prec, "recall": rec, "f1": 2 * prec * rec / (prec + rec) if prec + rec else 0.0},
            "by_step": {}}
+    out["by_step_balanced"] = {}
     for lo, hi in bins:
         sel = (t >= lo) & (t < hi)
         if sel.any():
             out["by_step"][f"{lo}-{hi}"] = float(right[sel].mean())
+            out["by_step_balanced"][f"{lo}-{hi}"] = float(np.mean(
+                [right[sel & (y_true == a)].mean() for a in NAV_IDS if (sel & (y_true == a)).any()]))
     return out
 
 
@@ -116,44 +119,72 @@ def goal_in_start_frame(ep: NavEpisode) -> np.ndarray:
 
 @torch.no_grad()
 def closed_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], max_ratio: float = 2.0,
-                progress: bool = True, bf16: bool = False) -> dict:
-    """Execute the model's own actions in free space (no walls), one memory step per decision."""
+                progress: bool = True, bf16: bool = False, batch_size: int = 16,
+                keep_actions: bool = False) -> dict:
+    """Execute the model's own actions in free space (no walls), one memory step per decision.
+
+    Up to ``batch_size`` episodes run side by side, each with its own
+    :class:`~bitnav.memory.TrajectoryMemory` (one robot each); a decision is scored for all
+    episodes still running in one batch. The actions are those of running each episode
+    alone (tested at ``batch_size=1`` against larger batches).
+    """
     from ..memory import TrajectoryMemory
 
     token = setup in ("bite", "summary", "bite_only")
     source = tlm.projector.config.input
     empty = DecisionMemory(tlm, [])._vectors(tlm.encoder, np.array([STOP], dtype=np.int8))[0] if token else None
+
+    def memory_input(mem, taken: list[int]) -> torch.Tensor:
+        if not taken:
+            return torch.from_numpy(np.asarray(empty, dtype=np.float32))
+        if mem is None:
+            return torch.from_numpy(summary_vectors([np.asarray(taken, dtype=np.int8)], tlm.encoder.kinematics))[0]
+        return mem.embedding(source)  # the robot's loop: one memory step per decision
+
     rows = []
-    for ep in tqdm(episodes, desc=f"closed loop {setup}", unit="ep", disable=not progress):
-        memory = TrajectoryMemory(tlm.encoder) if token and source != "summary" else None
-        taken: list[int] = []
-        limit = int(max_ratio * len(ep.actions))
-        while len(taken) < limit:
-            prompt = tlm.format_prompt(nav_user_text(setup, ep.instruction, np.asarray(taken, dtype=np.int8)))
-            if not token:
-                inputs = None
-            elif not taken:
-                inputs = torch.from_numpy(np.asarray(empty, dtype=np.float32))[None]
-            elif memory is None:
-                inputs = torch.from_numpy(summary_vectors([np.asarray(taken, dtype=np.int8)], tlm.encoder.kinematics))
-            else:
-                inputs = memory.embedding(source)[None]  # the robot's loop: one memory step per decision
-            a = int(np.asarray(NAV_IDS)[action_scores(tlm, setup, [prompt], inputs, bf16).argmax(1)[0]])
-            taken.append(a)
-            if a == STOP:
-                break
-            if memory is not None:
-                memory.step(a)
-        end = integrate_actions(np.asarray(taken, dtype=np.int8)).c[-1]
-        dist = float(np.linalg.norm(end - goal_in_start_frame(ep)))
-        gt_len = float((ep.actions == 1).sum()) * 0.25
-        own_len = float((np.asarray(taken) == 1).sum()) * 0.25
-        success = dist < SUCCESS_M and taken[-1] == STOP
-        rows.append({"episode": ep.episode_id, "steps": len(taken), "stopped": taken[-1] == STOP,
-                     "distance_m": dist, "success": bool(success),
-                     "spl": float(success) * gt_len / max(gt_len, own_len, 1e-9)})
-    return {"episodes": len(rows), "free_space": True,
+    bar = tqdm(total=len(episodes), desc=f"closed loop {setup}", unit="ep", disable=not progress)
+    for s in range(0, len(episodes), batch_size):
+        chunk = list(episodes[s:s + batch_size])
+        mems = [TrajectoryMemory(tlm.encoder) if token and source != "summary" else None for _ in chunk]
+        taken: list[list[int]] = [[] for _ in chunk]
+        running = [i for i in range(len(chunk))]
+        while running:
+            prompts = [tlm.format_prompt(nav_user_text(setup, chunk[i].instruction, np.asarray(taken[i], np.int8)))
+                       for i in running]
+            inputs = torch.stack([memory_input(mems[i], taken[i]) for i in running]) if token else None
+            choice = np.asarray(NAV_IDS)[action_scores(tlm, setup, prompts, inputs, bf16).argmax(1)]
+            still = []
+            for i, a in zip(running, choice.tolist()):
+                taken[i].append(int(a))
+                if a == STOP or len(taken[i]) >= int(max_ratio * len(chunk[i].actions)):
+                    bar.update(1)
+                    continue
+                if mems[i] is not None:
+                    mems[i].step(int(a))
+                still.append(i)
+            running = still
+        for ep, acts in zip(chunk, taken):
+            rows.append(_closed_loop_row(ep, acts, keep_actions))
+    bar.close()
+    return {"episodes": len(rows), "free_space": True, "max_ratio": max_ratio,
             "success": float(np.mean([r["success"] for r in rows])),
             "spl": float(np.mean([r["spl"] for r in rows])),
             "stopped": float(np.mean([r["stopped"] for r in rows])),
-            "distance_m_median": float(np.median([r["distance_m"] for r in rows])), "per_episode": rows}
+            "distance_m_median": float(np.median([r["distance_m"] for r in rows])),
+            "gt_distance_m_median": float(np.median([r["gt_distance_m"] for r in rows])),
+            "per_episode": rows}
+
+
+def _closed_loop_row(ep: NavEpisode, taken: list[int], keep_actions: bool) -> dict:
+    end = integrate_actions(np.asarray(taken, dtype=np.int8)).c[-1]
+    goal = goal_in_start_frame(ep)
+    dist = float(np.linalg.norm(end - goal))
+    gt_len = float((ep.actions == 1).sum()) * 0.25
+    own_len = float((np.asarray(taken) == 1).sum()) * 0.25
+    success = dist < SUCCESS_M and taken[-1] == STOP
+    row = {"episode": ep.episode_id, "steps": len(taken), "gt_steps": int(len(ep.actions)),
+           "stopped": taken[-1] == STOP, "distance_m": dist, "gt_distance_m": float(np.linalg.norm(goal)),
+           "success": bool(success), "spl": float(success) * gt_len / max(gt_len, own_len, 1e-9)}
+    if keep_actions:
+        row["actions"] = [int(a) for a in taken]
+    return row

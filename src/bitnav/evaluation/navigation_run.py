@@ -1,78 +1,147 @@
-"""``bitnav eval nav`` as one call: a trained navigator on val_unseen, open and closed loop."""
+"""``bitnav eval nav`` as one call: trained navigators on val_unseen, open and closed loop.
+
+Every navigator is measured on the same held-out episodes: a fixed permutation of the
+val_unseen episodes that leaves out those the training runs validated on (the first
+``val_episodes`` of the split), so that choosing the best checkpoint never sees the test.
+"""
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
-from ..bridge.alignment import TrajectoryLM, load_trajectory_lm
+from ..bridge.alignment import TrajectoryLM, check_projector_encoder, load_trajectory_lm
 from ..bridge.backends import load_language_model
 from ..bridge.lora import load_lora
 from ..bridge.projector import TrajectoryProjector
 from ..bridge.prompts import nav_user_text
-from ..data.navigation import navigation_episodes
+from ..data.navigation import NavEpisode, navigation_episodes
 from ..errors import InputError
 from ..io import check_output_path, write_json, write_text
+from ..models.api import shipped_model
+from .nav_report import localisation_traces, nav_table, write_nav_figures
 from .navigation import closed_loop, open_loop
+
+NAV_MODELS = ("nav_smollm2_bite", "nav_smollm2_summary", "nav_smollm2_no_history", "nav_smollm2_text_history",
+              "nav_smollm2_bite_only")  # the shipped navigators, under models/
+
+
+def shipped_navigators() -> list[Path]:
+    """The shipped navigator folders that exist in this checkout, in table order."""
+    return [shipped_model(n) for n in NAV_MODELS if (shipped_model(n) / "nav_config.json").exists()]
+
+
+def navigator_folder(run: str | Path) -> Path:
+    run = Path(run)
+    folder = run / "best" if (run / "best" / "nav_config.json").exists() else run
+    if not (folder / "nav_config.json").exists():
+        raise InputError(f"{run}: no nav_config.json here or in {run / 'best'} (not a navigator)")
+    return folder
+
+
+def _encoder_of(cfg: dict) -> str:
+    """The navigator's frozen encoder: its recorded path, or a shipped model folder by name."""
+    enc = Path(cfg["checkpoint"])
+    if not enc.exists() and shipped_model(enc.name).exists():
+        return str(shipped_model(enc.name))
+    return str(enc)
 
 
 def load_navigator(run: str | Path) -> tuple[TrajectoryLM, dict]:
-    """A saved navigator (``best/`` of a train-nav run, or that folder itself) and its config."""
-    run = Path(run)
-    folder = run / "best" if (run / "best" / "nav_config.json").exists() else run
-    meta_file = folder / "nav_config.json"
-    if not meta_file.exists():
-        raise InputError(f"{run}: no nav_config.json here or in {run / 'best'} (not a navigator)")
-    cfg = json.loads(meta_file.read_text())["nav"]
+    """A saved navigator (``best/`` of a train-nav run, or that folder itself) and its config.
+
+    The projector is checked against the encoder (weights digest) before the language model
+    loads, so a navigator for another encoder costs no model load.
+    """
+    folder = navigator_folder(run)
+    cfg = json.loads((folder / "nav_config.json").read_text())["nav"]
     projector = TrajectoryProjector.from_pretrained(folder)
+    encoder = _encoder_of(cfg)
+    check_projector_encoder(encoder, projector)  # before the language model loads
     lm = load_language_model(cfg["lm"])
     if (folder / "lora").exists():
         load_lora(lm, folder / "lora")
-    return load_trajectory_lm(cfg["checkpoint"], lm, projector), cfg
+    return load_trajectory_lm(encoder, lm, projector), cfg
 
 
-def prompt_tokens(tlm: TrajectoryLM, setup: str, instruction: str, steps=(1, 62, 124)) -> dict[int, int]:
-    """Prompt tokens of one decision after ``t`` actions (a random path), for each t."""
+def prompt_tokens(tlm: TrajectoryLM, setup: str, instruction: str, steps=(1, 62, 124)) -> dict[str, dict[int, int]]:
+    """Tokens of one decision's prompt after ``t`` actions of a random path, for each t:
+    ``prompt`` (the whole prompt) and ``memory`` (what the history takes: one token for the
+    token setups, the written-out actions for text history, none without history)."""
     from ..data.procedural import random_trajectories
 
     acts = random_trajectories(1, 0, max(steps), max(steps))[0]
-    return {t: len(tlm.lm.tokenizer(tlm.format_prompt(nav_user_text(setup, instruction, acts[:t])),
-                                    add_special_tokens=False)["input_ids"]) for t in steps}
+
+    def count(s: str, t: int) -> int:
+        text = tlm.format_prompt(nav_user_text(s, instruction, acts[:t]))
+        return len(tlm.lm.tokenizer(text, add_special_tokens=False)["input_ids"])
+
+    prompt = {t: count(setup, t) for t in steps}
+    if setup == "text_history":
+        memory = {t: prompt[t] - count("no_history", t) for t in steps}
+    else:
+        memory = {t: int(setup in ("bite", "summary", "bite_only")) for t in steps}
+    return {"prompt": prompt, "memory": memory}
 
 
-def run_eval_nav(run, out_json, episodes: int = 200, closed: int = 50, vlnce=None, progress: bool = True) -> dict:
+def held_out_episodes(val: Sequence[NavEpisode], skip: int, n: int) -> list[NavEpisode]:
+    """``n`` episodes of a fixed permutation of ``val[skip:]`` (the same for every setup)."""
+    rest = list(val[skip:])
+    order = np.random.default_rng(0).permutation(len(rest))
+    return [rest[i] for i in order[:n]]
+
+
+def _label(cfg: dict, taken: set) -> str:
+    label = cfg["setup"]
+    return label if label not in taken else f"{label} [{Path(cfg['out']).name}]"
+
+
+def trained_parts(cfg: dict) -> str:
+    token = cfg["setup"] in ("bite", "summary", "bite_only")
+    lora = f"LoRA r{cfg['lora_rank']}" if cfg.get("lora_rank") else ""
+    return " + ".join(p for p in ("projector" if token else "", lora) if p)
+
+
+def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 200, closed: int = 50, vlnce=None,
+                 progress: bool = True, localise: int = 3) -> dict:
+    """Evaluate navigators side by side; writes ``out_json``, a Markdown table beside it and
+    figures in ``<out_json stem>_figures/``. ``runs`` None: the shipped navigators."""
     out_json = check_output_path(out_json, "--json")
-    tlm, cfg = load_navigator(run)
-    val = navigation_episodes(vlnce or cfg.get("vlnce"), cfg.get("val_split", "val_unseen"), "gt", progress=False)
-    rng = np.random.default_rng(0)  # the same episodes for every setup
-    order = rng.permutation(len(val))
-    chosen = [val[i] for i in order[:episodes]]
-    res = {"run": str(run), "setup": cfg["setup"], "config": cfg, "episodes": len(chosen),
-           "open_loop": open_loop(tlm, cfg["setup"], chosen, progress=progress, bf16=cfg.get("bf16", True)),
-           "tokens_per_decision": prompt_tokens(tlm, cfg["setup"], chosen[0].instruction)}
-    if closed:
-        res["closed_loop"] = closed_loop(tlm, cfg["setup"], [val[i] for i in order[:closed]], progress=progress,
-                                         bf16=cfg.get("bf16", True))
-    write_json(out_json, res)
-    write_text(Path(out_json).with_suffix(".md"), nav_table({cfg["setup"]: res}))
-    print(nav_table({cfg["setup"]: res}))
-    return res
-
-
-def nav_table(results: dict[str, dict]) -> str:
-    """One row per setup: open-loop accuracy, balanced, per class, stop F1, tokens; closed loop."""
-    head = ["setup", "accuracy", "balanced", "forward", "turn left", "turn right", "stop", "stop F1",
-            "tokens @124", "success (free space)", "SPL", "stopped"]
-    rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for setup, r in results.items():
-        o = r["open_loop"]
-        pc = [o["per_class"].get(c, {}).get("accuracy", float("nan")) for c in ("forward", "turn left", "turn right",
-                                                                                 "stop")]
-        c = r.get("closed_loop") or {}
-        cells = [setup, o["accuracy"], o["balanced"], *pc, o["stop"]["f1"],
-                 r["tokens_per_decision"].get(124, r["tokens_per_decision"].get("124")),
-                 c.get("success", float("nan")), c.get("spl", float("nan")), c.get("stopped", float("nan"))]
-        rows.append("| " + " | ".join(f"{v:.3f}" if isinstance(v, float) else str(v) for v in cells) + " |")
-    return "\n".join(rows) + "\n"
+    runs = list(runs) if runs else shipped_navigators()
+    if not runs:
+        raise InputError("no navigator given (--run) and none shipped under models/")
+    cfgs = [json.loads((navigator_folder(r) / "nav_config.json").read_text())["nav"] for r in runs]
+    splits = {c.get("val_split", "val_unseen") for c in cfgs}
+    if len(splits) > 1:
+        raise InputError(f"navigators validated on different splits ({', '.join(sorted(splits))}); give one kind")
+    val = navigation_episodes(vlnce or cfgs[0].get("vlnce"), splits.pop(), "gt", progress=False)
+    skip = max(int(c.get("val_episodes", 0)) for c in cfgs)
+    if skip + 1 > len(val):
+        raise InputError(f"val_unseen has {len(val)} episodes, all used for validation in training")
+    chosen = held_out_episodes(val, skip, episodes)
+    loop_eps = held_out_episodes(val, skip, closed)
+    result = {"episodes": len(chosen), "episode_ids": [e.episode_id for e in chosen], "skipped_validation": skip,
+              "closed_loop_episodes": len(loop_eps), "free_space": True, "setups": {}}
+    for run in runs:
+        tlm, cfg = load_navigator(run)
+        label = _label(cfg, set(result["setups"]))
+        bf16 = cfg.get("bf16", True)
+        ol = open_loop(tlm, cfg["setup"], chosen, progress=progress, bf16=bf16, keep_scores=True)
+        scores, ep_idx, t = ol.pop("scores"), ol.pop("episode"), ol.pop("t")
+        res = {"run": str(run), "setup": cfg["setup"], "trains": trained_parts(cfg), "config": cfg, "open_loop": ol,
+               "tokens_per_decision": prompt_tokens(tlm, cfg["setup"], chosen[0].instruction),
+               "localisation": localisation_traces(chosen, scores, ep_idx, t, localise)}
+        if loop_eps:
+            res["closed_loop"] = closed_loop(tlm, cfg["setup"], loop_eps, progress=progress, bf16=bf16)
+        result["setups"][label] = res
+        del tlm
+    write_json(out_json, result)
+    table = nav_table(result["setups"])
+    write_text(Path(out_json).with_suffix(".md"), table)
+    result["figures"] = write_nav_figures(result, Path(out_json).with_name(Path(out_json).stem + "_figures"))
+    write_json(out_json, result)
+    print(table)
+    return result

@@ -1,0 +1,162 @@
+"""The navigator's tables and figures from a ``bitnav eval nav`` result.
+
+- the table: a row per setup, open loop (accuracy, balanced, per class, stop P/R/F1), tokens
+  per decision at step 124, and the free-space closed loop;
+- ``by_step.png``: accuracy and balanced accuracy by step bin (Fig. 7's layout);
+- ``confusion.png``: a row-normalised confusion matrix per setup;
+- ``closed_loop.png``: success, SPL and the share that stop, per setup (free space: no walls);
+- ``localisation.png``: the probability of each action along three episodes, against where
+  the official path turns and stops (the paper's Fig. 8 idea).
+"""
+
+from __future__ import annotations
+
+import textwrap
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ..data.navigation import NAV_ACTIONS, NAV_IDS, NavEpisode
+from ..features.actions import STOP, TURN_LEFT, TURN_RIGHT
+from ..plotting import pyplot, save_figure
+
+COLOURS = {"forward": "tab:green", "turn left": "tab:blue", "turn right": "tab:orange", "stop": "tab:red"}
+
+
+def turn_runs(actions: np.ndarray) -> int:
+    turns = np.isin(actions, (TURN_LEFT, TURN_RIGHT))
+    return int((turns & ~np.r_[False, turns[:-1]]).sum())
+
+
+def localisation_episodes(episodes: Sequence[NavEpisode], n: int = 3) -> list[int]:
+    """Indices of ``n`` episodes for the localisation figure, chosen without looking at any
+    model: the first (in the held-out order) of 30-90 steps with at least three turn runs."""
+    pick = [i for i, e in enumerate(episodes) if 30 <= len(e.actions) <= 90 and turn_runs(e.actions) >= 3]
+    return pick[:n]
+
+
+def localisation_traces(episodes: Sequence[NavEpisode], scores: np.ndarray, ep_idx: np.ndarray, t: np.ndarray,
+                        n: int = 3) -> list[dict]:
+    """Per chosen episode: instruction, official actions and p(action) at every decision.
+
+    The probabilities are the softmax of the four answers' log-likelihoods (the model's
+    distribution over the closed answer set)."""
+    out = []
+    for i in localisation_episodes(episodes, n):
+        sel = np.flatnonzero(ep_idx == i)
+        sel = sel[np.argsort(t[sel])]
+        s = scores[sel].astype(np.float64)
+        p = np.exp(s - s.max(1, keepdims=True))
+        p /= p.sum(1, keepdims=True)
+        ep = episodes[i]
+        out.append({"episode": ep.episode_id, "instruction": ep.instruction,
+                    "actions": [int(a) for a in ep.actions], "answers": list(NAV_ACTIONS),
+                    "probabilities": np.round(p, 4).tolist()})
+    return out
+
+
+def nav_table(results: dict[str, dict]) -> str:
+    """One row per setup: open loop, tokens per decision at step 124, free-space closed loop."""
+    head = ["setup", "trains", "accuracy", "balanced", "forward", "turn left", "turn right", "stop", "stop P", "stop R",
+            "stop F1", "prompt tokens @124", "memory tokens @124", "success (free space)", "SPL", "stopped",
+            "median dist m"]
+    rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for setup, r in results.items():
+        o = r["open_loop"]
+        pc = [o["per_class"].get(c, {}).get("accuracy", float("nan")) for c in NAV_ACTIONS]
+        c = r.get("closed_loop") or {}
+        tok = r["tokens_per_decision"]
+        cells = [setup, r.get("trains", ""), o["accuracy"], o["balanced"], *pc, o["stop"]["precision"], o["stop"]["recall"],
+                 o["stop"]["f1"], _at(tok["prompt"], 124), _at(tok["memory"], 124),
+                 c.get("success", float("nan")), c.get("spl", float("nan")), c.get("stopped", float("nan")),
+                 c.get("distance_m_median", float("nan"))]
+        rows.append("| " + " | ".join(f"{v:.3f}" if isinstance(v, float) else str(v) for v in cells) + " |")
+    return "\n".join(rows) + "\n"
+
+
+def _at(d: dict, t: int):
+    return d.get(t, d.get(str(t)))
+
+
+def write_nav_figures(result: dict, folder: Path) -> dict[str, str]:
+    """The four figures of a result into ``folder``; returns {name: path}."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    setups = result["setups"]
+    out = {}
+    plt = pyplot()
+    # by step
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharey=True)
+    for name, r in setups.items():
+        for ax, key in zip(axes, ("by_step", "by_step_balanced")):
+            d = r["open_loop"].get(key) or {}
+            if d:
+                ax.plot(range(len(d)), list(d.values()), marker="o", label=name)
+                ax.set_xticks(range(len(d)), list(d.keys()))
+    for ax, title in zip(axes, ("accuracy", "balanced accuracy (mean over the four actions)")):
+        ax.set_title(f"next action by step, val_unseen: {title}", fontsize=9)
+        ax.set_xlabel("step t")
+        ax.axhline(0.25, color="grey", lw=0.8, ls=":")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylim(0, 1)
+    axes[0].legend(fontsize=7)
+    save_figure(fig, folder / "by_step.png")
+    out["by_step"] = str(folder / "by_step.png")
+    # confusion
+    fig, axes = plt.subplots(1, len(setups), figsize=(3.2 * len(setups), 3.3), squeeze=False)
+    for ax, (name, r) in zip(axes[0], setups.items()):
+        m = np.asarray(r["open_loop"]["confusion"]["matrix"], dtype=float)
+        m = m / np.maximum(m.sum(1, keepdims=True), 1)
+        ax.imshow(m, vmin=0, vmax=1, cmap="Blues")
+        for i in range(4):
+            for j in range(4):
+                ax.text(j, i, f"{m[i, j]:.2f}", ha="center", va="center", fontsize=7,
+                        color="white" if m[i, j] > 0.6 else "black")
+        ax.set_xticks(range(4), [a.replace("turn ", "") for a in NAV_ACTIONS], fontsize=7)
+        ax.set_yticks(range(4), [a.replace("turn ", "") for a in NAV_ACTIONS], fontsize=7)
+        ax.set_title(name, fontsize=8)
+        ax.set_xlabel("predicted", fontsize=7)
+    axes[0][0].set_ylabel("official", fontsize=7)
+    save_figure(fig, folder / "confusion.png")
+    out["confusion"] = str(folder / "confusion.png")
+    # closed loop
+    loops = {n: r["closed_loop"] for n, r in setups.items() if r.get("closed_loop")}
+    if loops:
+        fig, ax = plt.subplots(figsize=(7.5, 3.4))
+        keys = ("success", "spl", "stopped")
+        w = 0.8 / len(loops)
+        for k, (name, c) in enumerate(loops.items()):
+            ax.bar(np.arange(len(keys)) + k * w, [c[x] for x in keys], w, label=name)
+        ax.set_xticks(np.arange(len(keys)) + 0.4 - w / 2, ["success (< 3 m, stopped)", "SPL", "stopped"])
+        ax.set_ylim(0, 1)
+        ax.set_title(f"closed loop in free space (no walls), {result.get('closed_loop_episodes')} val_unseen "
+                     "episodes", fontsize=9)
+        ax.legend(fontsize=7)
+        save_figure(fig, folder / "closed_loop.png")
+        out["closed_loop"] = str(folder / "closed_loop.png")
+    # localisation: the first setup with traces, preferring bite
+    name = next((n for n in setups if n == "bite"), next(iter(setups)))
+    traces = setups[name].get("localisation") or []
+    if traces:
+        fig, axes = plt.subplots(len(traces), 1, figsize=(10, 2.9 * len(traces)), squeeze=False)
+        for ax, tr in zip(axes[:, 0], traces):
+            p = np.asarray(tr["probabilities"])
+            acts = np.asarray(tr["actions"])
+            for j, a in enumerate(NAV_ACTIONS):
+                ax.plot(np.arange(1, len(p) + 1), p[:, j], color=COLOURS[a], label=a, lw=1.2)
+            for k, a in enumerate(acts, 1):  # the official action at each step, as a strip
+                if a in (TURN_LEFT, TURN_RIGHT, STOP):
+                    ax.axvspan(k - 0.5, k + 0.5, ymin=0, ymax=0.06,
+                               color=COLOURS[NAV_ACTIONS[NAV_IDS.index(int(a))]], lw=0)
+            ax.axvline(len(acts), color=COLOURS["stop"], ls="--", lw=0.8)
+            ax.set_ylim(0, 1.02)
+            ax.set_xlim(0.5, len(acts) + 0.5)
+            ax.set_ylabel("p(action)")
+            ax.set_title("\n".join(textwrap.wrap(f"{tr['episode']}: {tr['instruction']}", 140)[:3]), fontsize=7)
+        axes[-1, 0].set_xlabel("step t (strip at the bottom: the official turns and stop)")
+        axes[0, 0].legend(fontsize=7, ncol=4, loc="upper right")
+        fig.suptitle(f"instruction localisation, {name}, teacher forced on the official actions", fontsize=9)
+        save_figure(fig, folder / "localisation.png")
+        out["localisation"] = str(folder / "localisation.png")
+    return out
