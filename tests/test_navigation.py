@@ -36,13 +36,13 @@ def test_nav_prompts():
         nav_user_text("bite", "  ", [1])
 
 
-@pytest.mark.parametrize("cached", [False, True])
-def test_candidate_scores_equal_a_manual_forward(cached):
+@pytest.mark.parametrize("cached,shared", [(False, False), (True, False), (False, True), (True, True)])
+def test_candidate_scores_equal_a_manual_forward(cached, shared):
     tlm = _tlm()
     prompts = [tlm.format_prompt(nav_user_text("bite", "Walk to the door.", [1, 1, 2])),
                tlm.format_prompt(nav_user_text("bite", "Turn around and stop.", [3]))]
     e = torch.randn(2, tlm.lm.hidden_size)
-    got = tlm.candidate_log_probs(prompts, e, NAV_ACTIONS, prefix_cache=cached)
+    got = tlm.candidate_log_probs(prompts, e, NAV_ACTIONS, prefix_cache=cached, share_prompt=shared)
     tok = tlm.lm.tokenizer
     for i, p in enumerate(prompts):
         for j, c in enumerate(NAV_ACTIONS):

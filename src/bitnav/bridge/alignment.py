@@ -209,18 +209,22 @@ class TrajectoryLM:
 
     @torch.no_grad()
     def candidate_log_probs(self, prompts: Sequence[str], e_traj: torch.Tensor | None, candidates: Sequence[str],
-                            autocast_bf16: bool = False, prefix_cache: bool = True) -> torch.Tensor:
+                            autocast_bf16: bool = False, prefix_cache: bool = True,
+                            share_prompt: bool = True) -> torch.Tensor:
         """log p(candidate + EOS | prompt) for every prompt and candidate answer, (N, C).
 
         Teacher-forced scoring of a closed answer set (the navigator's four actions): the
         model's distribution over the answers without sampling; its argmax is the model's
-        choice. Every (prompt, candidate) pair is one row, left-padded so that all answers end
-        the rows: only the last few positions' logits are computed (a vocabulary-sized row per
-        token would not fit for long prompts). Positions are passed explicitly, so padding
-        never shifts them.
+        choice. With ``share_prompt`` (causal models) each prompt runs once and its keys and
+        values are repeated for the C answers, which then run a few tokens each. Otherwise
+        every (prompt, candidate) pair is one row, left-padded so that all answers end the
+        rows, and only the last few positions' logits are computed. Positions are passed
+        explicitly, so padding never shifts them; both ways give the same scores (tested).
         """
         tok = self.lm.tokenizer
         cand_ids = [tok(c, add_special_tokens=False)["input_ids"] + [self.eos_id] for c in candidates]
+        if share_prompt and self.lm.kind == "causal":
+            return self._shared_prompt_log_probs(prompts, e_traj, cand_ids, autocast_bf16, prefix_cache)
         K = max(len(c) for c in cand_ids)
         rows_p = [p for p in prompts for _ in candidates]
         e = None if e_traj is None else e_traj.repeat_interleave(len(candidates), dim=0)
@@ -243,6 +247,44 @@ class TrajectoryLM:
         picked = logp.gather(-1, tail[..., None])[..., 0]  # (R, K)
         keep = torch.stack([torch.arange(K) >= K - len(cand_ids[i % len(candidates)]) for i in range(len(rows))])
         return (picked * keep.to(picked.device)).sum(1).view(len(prompts), len(candidates)).cpu()
+
+    def _shared_prompt_log_probs(self, prompts, e_traj, cand_ids: list[list[int]], bf16: bool,
+                                 prefix_cache: bool) -> torch.Tensor:
+        """:meth:`candidate_log_probs` with each prompt computed once (causal models, no images)."""
+        C, N = len(cand_ids), len(prompts)
+        prompt_ids, _ = self._encode(prompts)
+        n_pre = self.shared_prefix_length(prompt_ids) if prefix_cache else 0
+        ids, att = self._pad([p[n_pre:] for p in prompt_ids], left=True)  # (N, L): every prompt ends its row
+        pos = n_pre + att.cumsum(1) - 1
+        kw = {}
+        with self._autocast(bf16):
+            if n_pre:
+                kw["cache"] = self._prefix_cache(tuple(prompt_ids[0][:n_pre]), bf16, N)
+                att = torch.cat([att.new_ones(N, n_pre), att], dim=1)
+            with self.injector.inject(e_traj) if e_traj is not None else contextlib.nullcontext():
+                out = self.lm.model(input_ids=ids, attention_mask=att, position_ids=pos.clamp(min=0), use_cache=True,
+                                    logits_to_keep=1, **kw)
+            first = torch.log_softmax(out.logits.float()[:, -1], dim=-1)  # (N, V): each answer's first token
+            K = max(len(c) for c in cand_ids) - 1  # answer tokens after the first, as inputs
+            score = torch.stack([first[:, c[0]] for c in cand_ids], dim=1)  # (N, C)
+            if K:
+                cache = out.cache
+                cache.batch_repeat_interleave(C)
+                rest = torch.full((N * C, K), self.pad_id, dtype=torch.long, device=self.device)
+                rest_att = torch.zeros((N * C, K), dtype=torch.long, device=self.device)
+                for r in range(N * C):  # right-padded: a row's padding follows its answer
+                    c = cand_ids[r % C][:-1]
+                    rest[r, :len(c)] = torch.tensor(c)
+                    rest_att[r, :len(c)] = 1
+                last = pos[:, -1].repeat_interleave(C)[:, None]
+                logits = self.lm.model(input_ids=rest, attention_mask=torch.cat(
+                    [att.repeat_interleave(C, dim=0), rest_att], dim=1), position_ids=last + 1 + torch.arange(K),
+                    cache=cache).logits
+                logp = torch.log_softmax(logits.float(), dim=-1)  # (N*C, K, V): position k predicts answer k + 1
+                for j, c in enumerate(cand_ids):
+                    for k, a in enumerate(c[1:]):
+                        score[:, j] += logp[j::C, k, a]
+        return score.cpu()
 
     def trainable_parameters(self) -> list[torch.nn.Parameter]:
         """The projector's parameters and, after :func:`bitnav.bridge.lora.add_lora`, the
