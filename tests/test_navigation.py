@@ -157,3 +157,17 @@ def test_batched_closed_loop_takes_the_actions_of_one_episode_at_a_time(vlnce_ro
     many = closed_loop(tlm, "bite", eps, max_ratio=0.5, progress=False, batch_size=3, keep_actions=True)
     assert [r["actions"] for r in one["per_episode"]] == [r["actions"] for r in many["per_episode"]]
     assert one["success"] == many["success"] and one["spl"] == many["spl"]
+
+
+def test_balanced_rule_divides_out_the_training_prior():
+    from bitnav.evaluation.navigation import prior_corrected, trained_class_prior
+
+    freq = {"forward": 0.64, "turn left": 0.17, "turn right": 0.17, "stop": 0.02}
+    np.testing.assert_allclose(trained_class_prior(freq, 1.0), 0.25)  # fully balanced draws: uniform prior
+    np.testing.assert_allclose(trained_class_prior(freq, 0.0), [0.64, 0.17, 0.17, 0.02])
+    pi = trained_class_prior(freq, 0.5)
+    np.testing.assert_allclose(pi, np.sqrt([0.64, 0.17, 0.17, 0.02]) / np.sqrt([0.64, 0.17, 0.17, 0.02]).sum())
+    # p(stop | x) = 0.2 is well above its prior share; the plain argmax says forward, the balanced rule stop
+    scores = np.log(np.array([[0.5, 0.15, 0.15, 0.2], [0.97, 0.01, 0.01, 0.01]]))
+    assert list(prior_corrected(scores, pi)) == [0, 1]  # VLN-CE ids: 0 stop, 1 forward
+    assert list(prior_corrected(scores, np.full(4, 0.25))) == [1, 1]

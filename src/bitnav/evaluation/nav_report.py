@@ -57,18 +57,22 @@ def localisation_traces(episodes: Sequence[NavEpisode], scores: np.ndarray, ep_i
 
 
 def nav_table(results: dict[str, dict]) -> str:
-    """One row per setup: open loop, tokens per decision at step 124, free-space closed loop."""
+    """One row per setup: open loop (argmax, and the balanced rule of
+    :func:`bitnav.evaluation.navigation.prior_corrected`), tokens per decision at step 124,
+    free-space closed loop (argmax)."""
     head = ["setup", "trains", "accuracy", "balanced", "forward", "turn left", "turn right", "stop", "stop P", "stop R",
-            "stop F1", "prompt tokens @124", "memory tokens @124", "success (free space)", "SPL", "stopped",
+            "stop F1", "balanced (balanced rule)", "stop F1 (balanced rule)", "prompt tokens @124", "memory tokens @124", "success (free space)", "SPL", "stopped",
             "median dist m"]
     rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for setup, r in results.items():
         o = r["open_loop"]
         pc = [o["per_class"].get(c, {}).get("accuracy", float("nan")) for c in NAV_ACTIONS]
         c = r.get("closed_loop") or {}
+        pcr = o.get("prior_corrected") or {}
         tok = r["tokens_per_decision"]
         cells = [setup, r.get("trains", ""), o["accuracy"], o["balanced"], *pc, o["stop"]["precision"], o["stop"]["recall"],
-                 o["stop"]["f1"], _at(tok["prompt"], 124), _at(tok["memory"], 124),
+                 o["stop"]["f1"], pcr.get("balanced", float("nan")), pcr.get("stop", {}).get("f1", float("nan")),
+                 _at(tok["prompt"], 124), _at(tok["memory"], 124),
                  c.get("success", float("nan")), c.get("spl", float("nan")), c.get("stopped", float("nan")),
                  c.get("distance_m_median", float("nan"))]
         rows.append("| " + " | ".join(f"{v:.3f}" if isinstance(v, float) else str(v) for v in cells) + " |")

@@ -95,9 +95,30 @@ def classification_report(y_true: np.ndarray, y_pred: np.ndarray, t: np.ndarray,
 
 
 @torch.no_grad()
+def prior_corrected(scores: np.ndarray, trained_prior: np.ndarray) -> np.ndarray:
+    """The balanced decision rule: argmax of log p(a | x) - log pi(a), in NAV_IDS order.
+
+    A model trained on decisions drawn with class prior ``pi`` (here frequency ** (1 - B)
+    under class balance B) maximises plain accuracy under ``pi``; dividing out the prior
+    gives the choice that maximises the mean recall over the actions (balanced accuracy).
+    Only the training data's prior is used, never the test labels."""
+    return np.asarray(NAV_IDS)[(scores - np.log(trained_prior)[None]).argmax(1)]
+
+
+def trained_class_prior(class_frequency: dict[str, float], balance: float) -> np.ndarray:
+    """pi(a) of decisions drawn with weight frequency ** -balance, in NAV_ACTIONS order."""
+    f = np.array([max(float(class_frequency[a]), 1e-12) for a in NAV_ACTIONS])
+    pi = f ** (1.0 - balance)
+    return pi / pi.sum()
+
+
 def open_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], batch_size: int = 16,
-              progress: bool = True, bf16: bool = False, keep_scores: bool = False) -> dict:
-    """Teacher-forced next-action figures over every decision of ``episodes``."""
+              progress: bool = True, bf16: bool = False, keep_scores: bool = False,
+              trained_prior: np.ndarray | None = None) -> dict:
+    """Teacher-forced next-action figures over every decision of ``episodes``.
+
+    With ``trained_prior`` (see :func:`trained_class_prior`) the result also holds
+    ``prior_corrected``: the same figures under the balanced decision rule."""
     ep_idx, t, y = decision_steps(list(episodes))
     memory = DecisionMemory(tlm, episodes) if setup in ("bite", "summary", "bite_only") else None
     scores = np.empty((len(y), 4), dtype=np.float32)
@@ -108,6 +129,8 @@ def open_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], bat
         scores[sl] = action_scores(tlm, setup, prompts, inputs, bf16)
     pred = np.asarray(NAV_IDS)[scores.argmax(1)]
     out = classification_report(y, pred, t)
+    if trained_prior is not None:
+        out["prior_corrected"] = classification_report(y, prior_corrected(scores, trained_prior), t)
     if keep_scores:
         out["scores"], out["episode"], out["t"] = scores, ep_idx, t
     return out

@@ -18,12 +18,12 @@ from ..bridge.backends import load_language_model
 from ..bridge.lora import load_lora
 from ..bridge.projector import TrajectoryProjector
 from ..bridge.prompts import nav_user_text
-from ..data.navigation import NavEpisode, navigation_episodes
+from ..data.navigation import NAV_ACTIONS, NAV_IDS, NavEpisode, decision_steps, navigation_episodes
 from ..errors import InputError
 from ..io import check_output_path, write_json, write_text
 from ..models.api import shipped_model
 from .nav_report import localisation_traces, nav_table, write_nav_figures
-from .navigation import closed_loop, open_loop
+from .navigation import closed_loop, open_loop, trained_class_prior
 
 NAV_MODELS = ("nav_smollm2_bite", "nav_smollm2_summary", "nav_smollm2_no_history", "nav_smollm2_text_history",
               "nav_smollm2_bite_only")  # the shipped navigators, under models/
@@ -87,6 +87,13 @@ def prompt_tokens(tlm: TrajectoryLM, setup: str, instruction: str, steps=(1, 62,
     return {"prompt": prompt, "memory": memory}
 
 
+def train_class_frequency(vlnce, split: str = "train", limit: int | None = None, progress: bool = True) -> dict:
+    """The share of each action among the training decisions (the follower's actions)."""
+    _, _, y = decision_steps(navigation_episodes(vlnce, split, "follower", progress=progress, limit=limit))
+    counts = np.bincount(y, minlength=4)
+    return {a: float(counts[i] / counts.sum()) for a, i in zip(NAV_ACTIONS, NAV_IDS)}
+
+
 def held_out_episodes(val: Sequence[NavEpisode], skip: int, n: int) -> list[NavEpisode]:
     """``n`` episodes of a fixed permutation of ``val[skip:]`` (the same for every setup)."""
     rest = list(val[skip:])
@@ -123,13 +130,17 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 20
         raise InputError(f"val_unseen has {len(val)} episodes, all used for validation in training")
     chosen = held_out_episodes(val, skip, episodes)
     loop_eps = held_out_episodes(val, skip, closed)
-    result = {"episodes": len(chosen), "episode_ids": [e.episode_id for e in chosen], "skipped_validation": skip,
+    train_freq = train_class_frequency(vlnce or cfgs[0].get("vlnce"), cfgs[0].get("train_split", "train"),
+                                       cfgs[0].get("max_train_episodes"), progress)
+    result = {"episodes": len(chosen), "train_class_frequency": train_freq, "episode_ids": [e.episode_id for e in chosen], "skipped_validation": skip,
               "closed_loop_episodes": len(loop_eps), "free_space": True, "setups": {}}
     for run in runs:
         tlm, cfg = load_navigator(run)
         label = _label(cfg, set(result["setups"]))
         bf16 = cfg.get("bf16", True)
-        ol = open_loop(tlm, cfg["setup"], chosen, progress=progress, bf16=bf16, keep_scores=True)
+        prior = trained_class_prior(train_freq, float(cfg.get("class_balance", 0.5)))
+        ol = open_loop(tlm, cfg["setup"], chosen, progress=progress, bf16=bf16, keep_scores=True,
+                       trained_prior=prior)
         scores, ep_idx, t = ol.pop("scores"), ol.pop("episode"), ol.pop("t")
         res = {"run": str(run), "setup": cfg["setup"], "trains": trained_parts(cfg), "config": cfg, "open_loop": ol,
                "tokens_per_decision": prompt_tokens(tlm, cfg["setup"], chosen[0].instruction),
