@@ -103,6 +103,18 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
         main(["train-nav", "--setup", "no_history", "--out", str(tmp_path / "x"), *common])
     s2 = main(["train-nav", "--setup", "text_history", "--lora-rank", "2", "--out", str(tmp_path / "text"), *common])
     assert (tmp_path / "text" / "best" / "lora" / "adapter_config.json").exists() and s2["global_step"] == 4
+    from safetensors.torch import load_file
+
+    from bitnav.training.navigate import NavConfig, build_navigator
+    warm = build_navigator(NavConfig(checkpoint=str(enc), lm="hf:" + str(tmp_path / "lm"), setup="text_history",
+                                     lora_rank=2, init_from=str(tmp_path / "text" / "best")))
+    saved_lora = load_file(str(tmp_path / "text" / "best" / "lora" / "adapter_model.safetensors"))
+    got = {n.replace(".default", ""): p for n, p in warm.lm.model.named_parameters() if "lora_" in n}
+    assert set(got) == set(saved_lora) and all(torch.equal(got[k], saved_lora[k]) for k in saved_lora)
+    assert all(p.requires_grad for p in got.values())  # the warm start trains on
+    with pytest.raises(InputError, match="LoRA"):
+        build_navigator(NavConfig(checkpoint=str(enc), lm="hf:" + str(tmp_path / "lm"), setup="bite",
+                                  init_from=str(tmp_path / "text" / "best")))
     resumed = main(["train-nav", "--resume", str(tmp_path / "bite"), "--steps", "6", "--no-progress"])
     assert resumed["global_step"] == 6
     r = main(["eval", "nav", "--run", str(tmp_path / "bite"), str(tmp_path / "text"), "--episodes", "3",

@@ -43,3 +43,18 @@ def load_lora(lm: LanguageModel, folder: str | Path) -> LanguageModel:
     lm.freeze()
     lm.model = PeftModel.from_pretrained(lm.model, str(folder), is_trainable=False)
     return lm
+
+
+def load_lora_weights(lm: LanguageModel, folder: str | Path) -> LanguageModel:
+    """Copy saved adapter weights into adapters added by :func:`add_lora` (they stay trainable):
+    the warm start of a continued run."""
+    from peft import set_peft_model_state_dict
+    from safetensors.torch import load_file
+
+    weights = Path(folder) / "adapter_model.safetensors"
+    if not weights.exists():
+        raise InputError(f"{folder}: no adapter_model.safetensors (not a LoRA adapter folder)")
+    result = set_peft_model_state_dict(lm.model, load_file(str(weights)))
+    if getattr(result, "unexpected_keys", None):
+        raise InputError(f"{folder}: adapter weights for other layers ({result.unexpected_keys[0]}, ...)")
+    return lm

@@ -14,7 +14,7 @@ from .common import (
     stored_config,
 )
 
-_FLAGS = ("setup", "lm", "checkpoint", "init_projector", "lora_rank", "steps", "batch_size", "lr", "seed", "threads",
+_FLAGS = ("setup", "lm", "checkpoint", "init_projector", "init_from", "lora_rank", "steps", "batch_size", "lr", "seed", "threads",
           "class_balance", "val_episodes", "val_every", "checkpoint_every", "max_train_episodes", "vlnce")
 
 
@@ -32,6 +32,8 @@ def register(sub) -> None:
     p.add_argument("--lm", help="language model spec (default smollm2)")
     p.add_argument("--out", help="run folder (default runs/nav)")
     p.add_argument("--init-projector", help="start from an aligned projector (e.g. models/projector_smollm2)")
+    p.add_argument("--init-from", help="warm start from a saved navigator (its projector and LoRA adapters), "
+                                       "e.g. models/nav_smollm2_bite to train it longer")
     p.add_argument("--lora-rank", type=nonnegative_int, help="LoRA rank on q/v projections (default 0: none)")
     add_vlnce_arg(p)
     p.add_argument("--resume", metavar="RUN_DIR", help="continue a run (--steps, --val-every, --threads may change)")

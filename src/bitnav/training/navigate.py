@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from ..bridge.alignment import TrajectoryLM, load_trajectory_lm
-from ..bridge.lora import add_lora, save_lora
+from ..bridge.lora import add_lora, load_lora_weights, save_lora
 from ..bridge.projector import TrajectoryProjector
 from ..bridge.prompts import NAV_SETUPS
 from ..configs import field_defaults, from_known_keys
@@ -48,6 +48,7 @@ class NavConfig:
     out: str = "runs/nav"
     projector_input: str = "pooled"  # of the bite setups; summary uses the summary vector
     init_projector: str | None = None  # start the projector from an aligned one (QA alignment)
+    init_from: str | None = None  # warm start from a saved navigator (projector + LoRA), e.g. to train longer
     lora_rank: int = 0  # > 0: LoRA adapters on the language model's q/v projections
     lora_alpha: int = 16
     vlnce: str | None = None
@@ -98,15 +99,25 @@ class NavConfig:
 # ---------------------------------------------------------------------------- training
 
 def build_navigator(cfg: NavConfig) -> TrajectoryLM:
-    """Encoder + language model + projector (fresh or from ``init_projector``) [+ LoRA]."""
+    """Encoder + language model + projector (fresh, from ``init_projector``, or from the
+    navigator ``init_from``) [+ LoRA, warm-started from ``init_from`` where it has adapters]."""
     proj_input = "summary" if cfg.setup == "summary" else cfg.projector_input
-    init = TrajectoryProjector.from_pretrained(cfg.init_projector) if cfg.init_projector else None
+    if cfg.init_projector and cfg.init_from:
+        raise InputError("give init_projector or init_from, not both")
+    source = cfg.init_from or cfg.init_projector
+    init = TrajectoryProjector.from_pretrained(source) if source else None
     if init is not None and init.config.input != proj_input:
-        raise InputError(f"{cfg.init_projector}: its input is {init.config.input!r}, the setup needs {proj_input!r}")
+        raise InputError(f"{source}: its input is {init.config.input!r}, the setup needs {proj_input!r}")
+    lora_dir = Path(cfg.init_from) / "lora" if cfg.init_from else None
+    if lora_dir is not None and lora_dir.exists() != bool(cfg.lora_rank):
+        raise InputError(f"{cfg.init_from}: {'has' if lora_dir.exists() else 'has no'} LoRA adapters but "
+                         f"lora_rank is {cfg.lora_rank}")
     tlm = load_trajectory_lm(cfg.checkpoint, cfg.lm, init, projector_input=proj_input, seed=cfg.seed)
     if cfg.lora_rank:
         torch.manual_seed(cfg.seed)
         add_lora(tlm.lm, cfg.lora_rank, cfg.lora_alpha)
+        if lora_dir is not None:
+            load_lora_weights(tlm.lm, lora_dir)
     return tlm
 
 
@@ -131,7 +142,7 @@ def _train_nav(cfg: NavConfig, resume: bool, rank: int, world: int, run_dir: Pat
     write_config(run_dir, main_proc, {"nav": cfg.to_dict(), "world_size": world,
                                       "trainable_parameters": sum(p.numel() for p in params)})
     memory = DecisionMemory(tlm, train_eps) if cfg.token_setup else None
-    if memory is not None and not resume and not cfg.init_projector:
+    if memory is not None and not resume and not (cfg.init_projector or cfg.init_from):
         all_vecs = np.vstack(list(memory.by_path.values()))
         tlm.projector.set_input_statistics(torch.from_numpy(all_vecs))
     ep_idx, steps_t, targets = decision_steps(train_eps)
