@@ -132,7 +132,11 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
     cl = bite["closed_loop"]
     assert cl["episodes"] == 2 and cl["free_space"] and 0 <= cl["success"] <= 1
     assert all(row["steps"] >= 1 for row in cl["per_episode"])
-    assert "| bite |" in (tmp_path / "nav.md").read_text()
+    md = (tmp_path / "nav.md").read_text()
+    assert "| bite |" in md and "| linear floor: instruction + memory |" in md
+    floor = saved["linear_floor"]["results"]
+    assert set(floor) == {"instruction", "instruction + step", "instruction + memory", "memory"}
+    assert all(f["decisions"] == bite["open_loop"]["decisions"] for f in floor.values())  # the same decisions
     assert {"by_step", "confusion", "closed_loop"} <= set(saved["figures"])
     assert all(Path(f).stat().st_size > 1000 for f in saved["figures"].values())
 

@@ -69,6 +69,9 @@ def register_eval(esub) -> None:
     e.add_argument("--closed-loop", type=nonnegative_int, default=50, help="episodes for the closed loop (default 50)")
     e.add_argument("--localise", type=nonnegative_int, default=3,
                    help="episodes in the instruction-localisation figure (default 3)")
+    e.add_argument("--no-floor", action="store_true",
+                   help="skip the linear floor (class-balanced logistic regression on TF-IDF of the instruction, the "
+                        "step and the memory, trained on R2R train decisions) on the same episodes")
     e.add_argument("--json", required=True, metavar="OUT.json")
     add_vlnce_arg(e)
     e.add_argument("--no-progress", action="store_true")
@@ -101,4 +104,4 @@ def cmd_eval_nav(args) -> dict:
     from ..evaluation.navigation_run import run_eval_nav
 
     return run_eval_nav(args.run, args.json, args.episodes, args.closed_loop, args.vlnce, not args.no_progress,
-                        args.localise)
+                        args.localise, not args.no_floor)

@@ -56,7 +56,7 @@ def localisation_traces(episodes: Sequence[NavEpisode], scores: np.ndarray, ep_i
     return out
 
 
-def nav_table(results: dict[str, dict]) -> str:
+def nav_table(results: dict[str, dict], floor: dict[str, dict] | None = None) -> str:
     """One row per setup: open loop (argmax, and the balanced rule of
     :func:`bitnav.evaluation.navigation.prior_corrected`), tokens per decision at step 124,
     free-space closed loop (argmax)."""
@@ -75,6 +75,11 @@ def nav_table(results: dict[str, dict]) -> str:
                  _at(tok["prompt"], 124), _at(tok["memory"], 124),
                  c.get("success", float("nan")), c.get("spl", float("nan")), c.get("stopped", float("nan")),
                  c.get("distance_m_median", float("nan"))]
+        rows.append("| " + " | ".join(f"{v:.3f}" if isinstance(v, float) else str(v) for v in cells) + " |")
+    for kind, o in (floor or {}).items():  # the linear floor: already balanced by its class weights
+        pc = [o["per_class"].get(c, {}).get("accuracy", float("nan")) for c in NAV_ACTIONS]
+        cells = [f"linear floor: {kind}", "logistic regression", o["accuracy"], o["balanced"], *pc,
+                 o["stop"]["precision"], o["stop"]["recall"], o["stop"]["f1"], "-", "-", "-", "-", "-", "-", "-", "-"]
         rows.append("| " + " | ".join(f"{v:.3f}" if isinstance(v, float) else str(v) for v in cells) + " |")
     return "\n".join(rows) + "\n"
 

@@ -35,12 +35,15 @@ SUCCESS_M = 3.0
 
 class DecisionMemory:
     """The projector input at every decision of a set of episodes: the memory of the actions
-    before step t (an empty history reads as one STOP, a step that moves nothing)."""
+    before step t (an empty history reads as one STOP, a step that moves nothing).
 
-    def __init__(self, tlm: TrajectoryLM, episodes: Sequence[NavEpisode]):
-        self.input = tlm.projector.config.input
+    ``model`` is a :class:`TrajectoryLM` (its encoder and its projector's input) or a bare
+    encoder with ``source`` given (``z``, ``hidden``, ``pooled`` or ``summary``)."""
+
+    def __init__(self, model, episodes: Sequence[NavEpisode], source: str | None = None):
+        enc = getattr(model, "encoder", model)
+        self.input = source or model.projector.config.input
         self.by_path: dict[str, np.ndarray] = {}
-        enc = tlm.encoder
         empty = self._vectors(enc, np.array([STOP], dtype=np.int8))[0]
         for ep in episodes:
             if ep.trajectory_id not in self.by_path:  # the episodes of a path share its actions

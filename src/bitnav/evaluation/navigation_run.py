@@ -87,9 +87,9 @@ def prompt_tokens(tlm: TrajectoryLM, setup: str, instruction: str, steps=(1, 62,
     return {"prompt": prompt, "memory": memory}
 
 
-def train_class_frequency(vlnce, split: str = "train", limit: int | None = None, progress: bool = True) -> dict:
-    """The share of each action among the training decisions (the follower's actions)."""
-    _, _, y = decision_steps(navigation_episodes(vlnce, split, "follower", progress=progress, limit=limit))
+def class_frequency(episodes: Sequence[NavEpisode]) -> dict[str, float]:
+    """The share of each action among the decisions of ``episodes``."""
+    _, _, y = decision_steps(list(episodes))
     counts = np.bincount(y, minlength=4)
     return {a: float(counts[i] / counts.sum()) for a, i in zip(NAV_ACTIONS, NAV_IDS)}
 
@@ -113,9 +113,10 @@ def trained_parts(cfg: dict) -> str:
 
 
 def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 200, closed: int = 50, vlnce=None,
-                 progress: bool = True, localise: int = 3) -> dict:
+                 progress: bool = True, localise: int = 3, floor: bool = True) -> dict:
     """Evaluate navigators side by side; writes ``out_json``, a Markdown table beside it and
-    figures in ``<out_json stem>_figures/``. ``runs`` None: the shipped navigators."""
+    figures in ``<out_json stem>_figures/``. ``runs`` None: the shipped navigators. ``floor``:
+    the linear floor (:mod:`bitnav.evaluation.nav_floor`) on the same episodes, in the table."""
     out_json = check_output_path(out_json, "--json")
     runs = list(runs) if runs else shipped_navigators()
     if not runs:
@@ -130,8 +131,9 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 20
         raise InputError(f"val_unseen has {len(val)} episodes, all used for validation in training")
     chosen = held_out_episodes(val, skip, episodes)
     loop_eps = held_out_episodes(val, skip, closed)
-    train_freq = train_class_frequency(vlnce or cfgs[0].get("vlnce"), cfgs[0].get("train_split", "train"),
-                                       cfgs[0].get("max_train_episodes"), progress)
+    train_eps = navigation_episodes(vlnce or cfgs[0].get("vlnce"), cfgs[0].get("train_split", "train"), "follower",
+                                    progress=progress, limit=cfgs[0].get("max_train_episodes"))
+    train_freq = class_frequency(train_eps)
     result = {"episodes": len(chosen), "train_class_frequency": train_freq, "episode_ids": [e.episode_id for e in chosen], "skipped_validation": skip,
               "closed_loop_episodes": len(loop_eps), "free_space": True, "setups": {}}
     for run in runs:
@@ -149,8 +151,16 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 20
             res["closed_loop"] = closed_loop(tlm, cfg["setup"], loop_eps, progress=progress, bf16=bf16)
         result["setups"][label] = res
         del tlm
+    if floor:
+        from ..models import TrajectoryEncoder
+        from .nav_floor import linear_floor
+
+        enc_cfg = next((c for c in cfgs if c["setup"] in ("bite", "bite_only")), cfgs[0])
+        result["linear_floor"] = {"encoder": enc_cfg["checkpoint"], "source": "pooled", "per_episode": 10,
+                                  "results": linear_floor(TrajectoryEncoder.from_pretrained(_encoder_of(enc_cfg)),
+                                                          train_eps, chosen)}
     write_json(out_json, result)
-    table = nav_table(result["setups"])
+    table = nav_table(result["setups"], (result.get("linear_floor") or {}).get("results"))
     write_text(Path(out_json).with_suffix(".md"), table)
     result["figures"] = write_nav_figures(result, Path(out_json).with_name(Path(out_json).stem + "_figures"))
     write_json(out_json, result)

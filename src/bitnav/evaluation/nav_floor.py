@@ -1,0 +1,86 @@
+"""The linear floor of the navigator: class-balanced logistic regression on the same decisions.
+
+What a navigator must beat before its language model earns its cost. Four inputs, each a
+multinomial logistic regression (scikit-learn, ``class_weight="balanced"``) trained on R2R
+train decisions (the follower's actions, up to ``per_episode`` drawn from each episode) and
+scored on the held-out val_unseen episodes that ``bitnav eval nav`` uses:
+
+- ``instruction``: TF-IDF of the instruction (words and word pairs);
+- ``instruction + step``: the same and the step index t (as t / 100);
+- ``instruction + memory``: the same and the frozen encoder's memory of actions 1..t-1;
+- ``memory``: the memory alone (what ``bite_only`` sees).
+
+The figures come from :func:`bitnav.evaluation.navigation.classification_report`, so they
+read exactly as the navigators' rows.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from ..data.navigation import NavEpisode, decision_steps
+from ..errors import InputError
+from .navigation import DecisionMemory, classification_report
+
+FLOOR_INPUTS = ("instruction", "instruction + step", "instruction + memory", "memory")
+
+
+def _sample(episodes: Sequence[NavEpisode], per_episode: int | None, seed: int):
+    ep_idx, t, y = decision_steps(list(episodes))
+    if per_episode is None:
+        return ep_idx, t, y
+    rng = np.random.default_rng(seed)
+    keep = np.concatenate([rng.permutation(np.flatnonzero(ep_idx == i))[:per_episode] for i in range(len(episodes))])
+    keep.sort()
+    return ep_idx[keep], t[keep], y[keep]
+
+
+def _features(kind: str, tfidf, memory: DecisionMemory, scale, episodes, ep_idx, t):
+    from scipy import sparse
+
+    parts = []
+    if kind.startswith("instruction"):
+        parts.append(tfidf.transform([episodes[e].instruction for e in ep_idx]))
+    if kind.endswith("step"):
+        parts.append(sparse.csr_matrix((t / 100.0)[:, None]))
+    if kind.endswith("memory"):
+        parts.append(sparse.csr_matrix((memory.get(episodes, ep_idx, t).numpy() - scale[0]) / scale[1]))
+    return sparse.hstack(parts).tocsr()
+
+
+def linear_floor(encoder, train: Sequence[NavEpisode], test: Sequence[NavEpisode], source: str = "pooled",
+                 per_episode: int | None = 10, kinds: Sequence[str] = FLOOR_INPUTS, seed: int = 0,
+                 max_iter: int = 300) -> dict[str, dict]:
+    """Fit and score the linear floor; returns ``{input: classification_report}``."""
+    try:
+        from sklearn.feature_extraction.text import TfidfVectorizer
+        from sklearn.linear_model import LogisticRegression
+    except ImportError:
+        raise InputError("the linear floor needs scikit-learn (pip install 'bitnav[eval]')") from None
+    unknown = set(kinds) - set(FLOOR_INPUTS)
+    if unknown:
+        raise InputError(f"unknown floor input(s) {', '.join(sorted(unknown))} (choose from {', '.join(FLOOR_INPUTS)})")
+    if not train or not test:
+        raise InputError("the linear floor needs train and test episodes")
+    tr = _sample(train, per_episode, seed)
+    te = decision_steps(list(test))
+    tfidf = TfidfVectorizer(ngram_range=(1, 2), min_df=2, sublinear_tf=True, max_features=20000)
+    tfidf.fit([e.instruction for e in train])
+    needs_memory = any(k.endswith("memory") for k in kinds)
+    mem_tr = DecisionMemory(encoder, train, source) if needs_memory else None
+    mem_te = DecisionMemory(encoder, test, source) if needs_memory else None
+    scale = None
+    if needs_memory:  # standardised with the training decisions' mean and spread
+        v = mem_tr.get(train, tr[0], tr[1]).numpy()
+        scale = (v.mean(0), v.std(0) + 1e-6)
+    out = {}
+    for kind in kinds:
+        x_tr = _features(kind, tfidf, mem_tr, scale, train, tr[0], tr[1])
+        x_te = _features(kind, tfidf, mem_te, scale, test, te[0], te[1])
+        clf = LogisticRegression(class_weight="balanced", max_iter=max_iter, C=1.0)
+        clf.fit(x_tr, tr[2])
+        out[kind] = classification_report(te[2], clf.predict(x_te), te[1])
+        out[kind]["train_decisions"] = int(len(tr[2]))
+    return out
