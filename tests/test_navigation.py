@@ -142,7 +142,6 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
 
 
 def test_eval_nav_refuses_a_navigator_for_another_encoder(vlnce_root, tmp_path, monkeypatch):
-    from bitnav.bridge import backends
     from bitnav.evaluation import navigation_run
 
     enc, other = tmp_path / "enc", tmp_path / "other"
