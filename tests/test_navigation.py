@@ -186,3 +186,29 @@ def test_balanced_rule_divides_out_the_training_prior():
     scores = np.log(np.array([[0.5, 0.15, 0.15, 0.2], [0.97, 0.01, 0.01, 0.01]]))
     assert list(prior_corrected(scores, pi)) == [0, 1]  # VLN-CE ids: 0 stop, 1 forward
     assert list(prior_corrected(scores, np.full(4, 0.25))) == [1, 1]
+
+
+def test_qwen3_vl_navigator_decision_takes_the_current_view():
+    from lm_helpers import random_image, tiny_qwen3vl
+
+    from bitnav.evaluation.navigation import action_scores
+
+    torch.manual_seed(0)
+    enc = TrajectoryEncoder(TINY)
+    lm = tiny_qwen3vl()
+    tlm = TrajectoryLM(enc, projector_for(enc.config, "pooled", lm.hidden_size, lm.name), lm)
+    prompt = tlm.format_prompt(nav_user_text("bite", "Walk past the sofa and stop.", [1, 1, 2]), n_images=1)
+    x = torch.from_numpy(enc.embed_actions([[1, 1, 2]], output="pooled"))
+    with torch.no_grad():
+        a = action_scores(tlm, "bite", [prompt], x, images=[[random_image(0)]])
+        b = action_scores(tlm, "bite", [prompt], x, images=[[random_image(1)]])
+        assert a.shape == (1, 4) and np.isfinite(a).all() and not np.allclose(a, b)  # the view reaches the model
+        # one answer by hand: the spliced prompt, then the answer and EOS, one forward pass
+        ids, extra = tlm._encode([prompt], [[random_image(0)]])
+        ans = tlm.lm.tokenizer(NAV_ACTIONS[2], add_special_tokens=False)["input_ids"] + [tlm.eos_id]
+        row = torch.tensor([ids[0] + ans])
+        with tlm.injector.inject(tlm.projector(x)):
+            logits = lm.model(input_ids=row, **extra, **tlm._mm_types(row)).logits[0]
+        logp = torch.log_softmax(logits.float(), -1)
+        ref = sum(float(logp[len(ids[0]) - 1 + k, tok]) for k, tok in enumerate(ans))
+    assert abs(float(a[0, 2]) - ref) < 1e-4

@@ -210,7 +210,7 @@ class TrajectoryLM:
     @torch.no_grad()
     def candidate_log_probs(self, prompts: Sequence[str], e_traj: torch.Tensor | None, candidates: Sequence[str],
                             autocast_bf16: bool = False, prefix_cache: bool = True,
-                            share_prompt: bool = True) -> torch.Tensor:
+                            share_prompt: bool = True, images=None) -> torch.Tensor:
         """log p(candidate + EOS | prompt) for every prompt and candidate answer, (N, C).
 
         Teacher-forced scoring of a closed answer set (the navigator's four actions): the
@@ -220,16 +220,18 @@ class TrajectoryLM:
         every (prompt, candidate) pair is one row, left-padded so that all answers end the
         rows, and only the last few positions' logits are computed. Positions are passed
         explicitly, so padding never shifts them; both ways give the same scores (tested).
+        ``images`` (Qwen3-VL: a list of images per prompt, e.g. the current view) take the
+        per-pair rows.
         """
         tok = self.lm.tokenizer
         cand_ids = [tok(c, add_special_tokens=False)["input_ids"] + [self.eos_id] for c in candidates]
-        if share_prompt and self.lm.kind == "causal":
+        if share_prompt and self.lm.kind == "causal" and not images:
             return self._shared_prompt_log_probs(prompts, e_traj, cand_ids, autocast_bf16, prefix_cache)
         K = max(len(c) for c in cand_ids)
         rows_p = [p for p in prompts for _ in candidates]
         e = None if e_traj is None else e_traj.repeat_interleave(len(candidates), dim=0)
-        prompt_ids, extra = self._encode(rows_p)
-        n_pre = self.shared_prefix_length(prompt_ids) if prefix_cache and self.lm.kind == "causal" else 0
+        prompt_ids, extra = self._encode(rows_p, [ims for ims in images for _ in candidates] if images else None)
+        n_pre = self.shared_prefix_length(prompt_ids) if prefix_cache and not images and self.lm.kind == "causal" else 0
         rows = [p[n_pre:] + cand_ids[i % len(candidates)] for i, p in enumerate(prompt_ids)]
         ids, att = self._pad(rows, left=True)  # (R, L): every answer ends its row
         pos = (n_pre + att.cumsum(1) - 1).clamp(min=0)

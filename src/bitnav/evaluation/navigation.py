@@ -59,17 +59,22 @@ class DecisionMemory:
         return torch.from_numpy(np.stack([self.by_path[episodes[e].trajectory_id][s] for e, s in zip(ep_idx, t)]))
 
 
-def nav_prompts(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], ep_idx, t) -> list[str]:
-    return [tlm.format_prompt(nav_user_text(setup, episodes[e].instruction, episodes[e].actions[:s]))
+def nav_prompts(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], ep_idx, t,
+                n_images: int = 0) -> list[str]:
+    """The chat-formatted prompt of each decision (``n_images`` views per decision: Qwen3-VL)."""
+    return [tlm.format_prompt(nav_user_text(setup, episodes[e].instruction, episodes[e].actions[:s]), n_images)
             for e, s in zip(ep_idx, t)]
 
 
 def action_scores(tlm: TrajectoryLM, setup: str, prompts: list[str], inputs: torch.Tensor | None,
-                  bf16: bool = False) -> np.ndarray:
-    """log p of each answer in ``NAV_ACTIONS`` order, (N, 4)."""
+                  bf16: bool = False, images=None) -> np.ndarray:
+    """log p of each answer in ``NAV_ACTIONS`` order, (N, 4).
+
+    ``images``: the current view(s) of each decision for a vision-language model (prompts
+    made with ``n_images``); the CPU navigator of this project is blind and passes none."""
     e = tlm.projector(inputs.to(tlm.device)) if inputs is not None and setup in ("bite", "summary", "bite_only") \
         else None
-    return tlm.candidate_log_probs(prompts, e, NAV_ACTIONS, autocast_bf16=bf16).numpy()
+    return tlm.candidate_log_probs(prompts, e, NAV_ACTIONS, autocast_bf16=bf16, images=images).numpy()
 
 
 def classification_report(y_true: np.ndarray, y_pred: np.ndarray, t: np.ndarray, bins=STEP_BINS) -> dict:
