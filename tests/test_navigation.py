@@ -212,3 +212,42 @@ def test_qwen3_vl_navigator_decision_takes_the_current_view():
         logp = torch.log_softmax(logits.float(), -1)
         ref = sum(float(logp[len(ids[0]) - 1 + k, tok]) for k, tok in enumerate(ans))
     assert abs(float(a[0, 2]) - ref) < 1e-4
+
+
+@pytest.mark.parametrize("shared", [False, True])
+def test_with_lora_the_shared_header_is_read_by_the_base_model(shared):
+    """The chat header before <traj> is cached once from the frozen base model; adapters act
+    from <traj> on, so training (adapters changing) and evaluation read the same header."""
+    from transformers import DynamicCache
+
+    from bitnav.bridge.lora import add_lora
+
+    tlm = _tlm(seed=1)
+    add_lora(tlm.lm, rank=2, alpha=4)
+    torch.manual_seed(5)
+    with torch.no_grad():
+        for n, p in tlm.lm.model.named_parameters():
+            if "lora_B" in n:
+                p.normal_(0, 0.5)  # adapters that change the model
+    prompts = [tlm.format_prompt(nav_user_text("bite", "Walk to the door.", [1, 1, 2]))]
+    e = torch.randn(1, tlm.lm.hidden_size)
+    got = tlm.candidate_log_probs(prompts, e, NAV_ACTIONS, share_prompt=shared)
+    tok = tlm.lm.tokenizer
+    ids = tok(prompts[0], add_special_tokens=False)["input_ids"]
+    n = ids.index(tlm.injector.token_id)
+    with torch.no_grad():
+        with tlm.lm.model.disable_adapter():
+            base = tlm.lm.model(input_ids=torch.tensor([ids[:n]]), use_cache=True).cache
+        kv = [(layer.keys, layer.values) for layer in base.layers]
+        for j, c in enumerate(NAV_ACTIONS):
+            ans = tok(c, add_special_tokens=False)["input_ids"] + [tlm.eos_id]
+            rest = torch.tensor([ids[n:] + ans])
+            cache = DynamicCache([(k.clone(), v.clone()) for k, v in kv], config=tlm.lm.model.config)
+            with tlm.injector.inject(e):
+                logits = tlm.lm.model(input_ids=rest, cache=cache,
+                                      position_ids=torch.arange(n, len(ids) + len(ans))[None]).logits[0]
+            logp = torch.log_softmax(logits.float(), -1)
+            ref = sum(float(logp[len(ids) - n - 1 + k, a]) for k, a in enumerate(ans))
+            assert abs(float(got[0, j]) - ref) < 1e-4
+        full = tlm.lm.model(input_ids=torch.tensor([ids[:n]]), use_cache=True).cache  # adapters on: differs
+    assert not torch.allclose(full.layers[0].values, kv[0][1])

@@ -163,13 +163,19 @@ class TrajectoryLM:
 
     @torch.no_grad()
     def _prefix_cache(self, prefix: tuple[int, ...], bf16: bool, batch: int):
-        """A fresh key/value cache of ``prefix`` for ``batch`` rows (the prefix runs once per run)."""
+        """A fresh key/value cache of ``prefix`` for ``batch`` rows (the prefix runs once per run).
+
+        The shared header is always encoded by the frozen base model: LoRA adapters, where the
+        navigator adds them, act from ``<traj>`` on. So the cache stays valid while adapters
+        train, and training, validation and evaluation read the same header."""
         from transformers import DynamicCache
 
         key = (prefix, bf16)
         if key not in self._prefix_store:
             self._prefix_store.clear()
-            out = self.lm.model(input_ids=torch.tensor([prefix], device=self.device), use_cache=True)
+            base = getattr(self.lm.model, "disable_adapter", None)  # a peft model: its adapters off
+            with base() if base is not None else contextlib.nullcontext():
+                out = self.lm.model(input_ids=torch.tensor([prefix], device=self.device), use_cache=True)
             self._prefix_store[key] = [(layer.keys, layer.values) for layer in out.cache.layers]
         kv = self._prefix_store[key]
         return DynamicCache([(k.expand(batch, *k.shape[1:]), v.expand(batch, *v.shape[1:])) for k, v in kv],
