@@ -251,3 +251,50 @@ def test_with_lora_the_shared_header_is_read_by_the_base_model(shared):
             assert abs(float(got[0, j]) - ref) < 1e-4
         full = tlm.lm.model(input_ids=torch.tensor([ids[:n]]), use_cache=True).cache  # adapters on: differs
     assert not torch.allclose(full.layers[0].values, kv[0][1])
+
+
+def _vlnce_copy(src: Path, dst: Path, edit) -> Path:
+    """val_unseen cut to 8 episodes and changed by ``edit(episodes, gt)``; train is the real one."""
+    import gzip
+
+    dst.mkdir()
+    (dst / "train").symlink_to(src / "train")
+    (dst / "val_unseen").mkdir()
+    data = json.loads(gzip.open(src / "val_unseen" / "val_unseen.json.gz").read())
+    gt = json.loads(gzip.open(src / "val_unseen" / "val_unseen_gt.json.gz").read())
+    data["episodes"] = data["episodes"][:8]
+    gt = {str(e["episode_id"]): gt[str(e["episode_id"])] for e in data["episodes"]}
+    edit(data["episodes"], gt)
+    for name, obj in (("val_unseen.json.gz", data), ("val_unseen_gt.json.gz", gt)):
+        with gzip.open(dst / "val_unseen" / name, "wt") as f:
+            json.dump(obj, f)
+    return dst
+
+
+def _blank_instruction(eps, gt):
+    eps[5]["instruction"]["instruction_text"] = "   "
+
+
+def _no_actions(eps, gt):
+    gt[str(eps[6]["episode_id"])]["actions"] = []
+
+
+@pytest.mark.parametrize("edit,expect", [(_blank_instruction, "empty instruction"), (_no_actions, "empty trajectory")])
+def test_eval_nav_bad_episodes_get_one_line_and_exit_2(vlnce_root, tmp_path, capsys, edit, expect):
+    enc = tmp_path / "enc"
+    torch.manual_seed(0)
+    TrajectoryEncoder(TINY).save_pretrained(enc)
+    lm = tiny_llama(hidden=32)
+    lm.model.save_pretrained(tmp_path / "lm")
+    lm.tokenizer.save_pretrained(tmp_path / "lm")
+    main(["train-nav", "--setup", "bite", "--out", str(tmp_path / "nav"), "--checkpoint", str(enc), "--lm",
+          "hf:" + str(tmp_path / "lm"), "--vlnce", str(vlnce_root), "--max-train-episodes", "4", "--steps", "1",
+          "--batch-size", "2", "--val-episodes", "0", "--no-progress", "--threads", "1", "--fp32"])
+    bad = _vlnce_copy(vlnce_root, tmp_path / "bad", edit)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:
+        main(["eval", "nav", "--run", str(tmp_path / "nav"), "--vlnce", str(bad), "--episodes", "2",
+              "--json", str(tmp_path / "out.json"), "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exc.value.code == 2 and len(err) == 1 and expect in err[0] and "val_unseen" in err[0]
+    assert not (tmp_path / "out.json").exists()
