@@ -65,8 +65,9 @@ def register_eval(esub) -> None:
                     "closed loop, instruction localisation). Without --run: the shipped navigators of models/.")
     e.add_argument("--run", nargs="+", help="train-nav run folders (their best/) or saved navigator folders "
                                              "(default: the shipped navigators)")
-    e.add_argument("--episodes", type=positive_int, default=200, help="val_unseen episodes (default 200)")
-    e.add_argument("--closed-loop", type=nonnegative_int, default=50, help="episodes for the closed loop (default 50)")
+    e.add_argument("--episodes", type=positive_int, default=60,
+                   help="held-out val_unseen episodes, every decision of each (default 60, the README table)")
+    e.add_argument("--closed-loop", type=nonnegative_int, default=30, help="episodes for the closed loop (default 30)")
     e.add_argument("--localise", type=nonnegative_int, default=3,
                    help="episodes in the instruction-localisation figure (default 3)")
     e.add_argument("--no-floor", action="store_true",

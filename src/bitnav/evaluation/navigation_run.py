@@ -112,7 +112,7 @@ def trained_parts(cfg: dict) -> str:
     return " + ".join(p for p in ("projector" if token else "", lora) if p)
 
 
-def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 200, closed: int = 50, vlnce=None,
+def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60, closed: int = 30, vlnce=None,
                  progress: bool = True, localise: int = 3, floor: bool = True) -> dict:
     """Evaluate navigators side by side; writes ``out_json``, a Markdown table beside it and
     figures in ``<out_json stem>_figures/``. ``runs`` None: the shipped navigators. ``floor``:
