@@ -187,16 +187,19 @@ def test_frozen_means_frozen_smollm2():
     _frozen_check(lm, n_steps=2)
 
 
-def test_prefix_cache_leaves_the_loss_and_its_gradient_unchanged():
+def test_prefix_cache_and_answer_logits_leave_the_loss_and_its_gradient_unchanged():
     lm = tiny_llama(seed=2)
     tlm = _setup(lm, seed=2)
     acts = [[1, 1, 2, 1], [3] * 9 + [1] * 5, [2, 1, 3]]
     prompts = [tlm.format_prompt(user_text("bite", q, actions=a)) for q, a in zip(["Where?", "How far?", "Left?"], acts)]
     assert tlm.shared_prefix_length(tlm._encode(prompts)[0]) == 3  # "<|im_start|>user\n"
     grads = []
-    for cached in (False, True, True):  # the second cached call reuses the stored prefix
+    # right-padded rows with every logit (the reference), then answer logits only, the second
+    # cached call reusing the stored prefix
+    for cached, lean in ((False, False), (True, False), (False, True), (True, True), (True, True)):
         tlm.projector.zero_grad()
-        out = tlm.loss(prompts, ["left", "1-3 m", "no"], tlm.trajectory_vectors(acts), prefix_cache=cached)
+        out = tlm.loss(prompts, ["left", "1-3 m", "no"], tlm.trajectory_vectors(acts), prefix_cache=cached,
+                       answer_logits_only=lean)
         out["loss"].backward()
         grads.append((float(out["loss"]), out["answer_tokens"],
                       torch.cat([p.grad.flatten() for p in tlm.projector.parameters()])))
@@ -204,3 +207,20 @@ def test_prefix_cache_leaves_the_loss_and_its_gradient_unchanged():
         assert abs(loss - grads[0][0]) < 1e-5 and n == grads[0][1]
         assert torch.allclose(g, grads[0][2], atol=1e-6)
     assert tlm.shared_prefix_length([[1, 2, 3], [1, 2, 3]]) == 0  # no placeholder: nothing shared is cached
+
+
+def test_micro_batches_give_the_same_step():
+    lm = tiny_llama(seed=3)
+    tlm = _setup(lm, seed=3)
+    acts = [[1, 1, 2, 1], [3] * 9 + [1] * 5, [2, 1, 3], [1] * 20, [2, 2]]
+    prompts = [tlm.format_prompt(user_text("bite", "Where?", actions=a)) for a in acts]
+    answers = ["left", "1-3 m", "no", "behind", "same"]
+    grads, losses = [], []
+    for micro in (None, 40, 1):  # one batch; a few micro-batches; one prompt each
+        opt = torch.optim.SGD(tlm.projector.parameters(), lr=0.0)
+        losses.append(tlm.train_step(opt, prompts, answers, actions_list=acts, micro_tokens=micro, grad_clip=0))
+        grads.append(torch.cat([p.grad.flatten() for p in tlm.projector.parameters()]))
+    assert len(tlm._micro_batches(prompts, 40)) > 1 and len(tlm._micro_batches(prompts, 1)) == len(prompts)
+    for loss, g in zip(losses[1:], grads[1:]):
+        assert abs(loss - losses[0]) < 1e-5
+        assert torch.allclose(g, grads[0], atol=1e-6)

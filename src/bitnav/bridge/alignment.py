@@ -11,6 +11,7 @@ import contextlib
 import hashlib
 from typing import Callable, Sequence
 
+import numpy as np
 import torch
 
 from ..errors import InputError
@@ -120,7 +121,8 @@ class TrajectoryLM:
 
     # ---------------------------------------------------------------- training
     def loss(self, prompts: Sequence[str], answers: Sequence[str], e_traj: torch.Tensor | None,
-             images=None, autocast_bf16: bool = False, prefix_cache: bool = True) -> dict:
+             images=None, autocast_bf16: bool = False, prefix_cache: bool = True,
+             answer_logits_only: bool = True) -> dict:
         """Cross-entropy on the answer tokens only (prompt and padding masked with -100).
 
         Args:
@@ -129,10 +131,16 @@ class TrajectoryLM:
             e_traj: (N, H) vectors for the prompts' placeholders, or None (no memory).
             prefix_cache: reuse the keys and values of the chat header that all prompts share
                 before ``<traj>`` (causal models without images); the loss is unchanged.
+            answer_logits_only: (causal models without images) rows left-padded so that the
+                answers end them, and vocabulary logits computed at the answer positions only,
+                not at every prompt position; the loss is unchanged (tested), the memory of a
+                long prompt (text history) is not spent on logits nobody reads.
         """
         prompt_ids, extra = self._encode(prompts, images)
         tok = self.lm.tokenizer
         n_pre = self.shared_prefix_length(prompt_ids) if prefix_cache and not images and self.lm.kind == "causal" else 0
+        if self.lm.kind == "causal" and not images and answer_logits_only:
+            return self._answer_only_loss(prompt_ids, answers, e_traj, n_pre, autocast_bf16)
         rows, labels = [], []
         for p, a in zip(prompt_ids, answers):
             ans = tok(a, add_special_tokens=False)["input_ids"] + [self.eos_id]
@@ -147,6 +155,25 @@ class TrajectoryLM:
             with self.injector.inject(e_traj) if e_traj is not None else contextlib.nullcontext():
                 out = self.lm.model(input_ids=ids, attention_mask=att, labels=lab, **kw)
         return {"loss": out.loss.float(), "answer_tokens": int((lab != -100).sum())}
+
+    def _answer_only_loss(self, prompt_ids, answers, e_traj, n_pre: int, bf16: bool) -> dict:
+        tok = self.lm.tokenizer
+        ans = [tok(a, add_special_tokens=False)["input_ids"] + [self.eos_id] for a in answers]
+        K = max(len(a) for a in ans)
+        ids, att = self._pad([p[n_pre:] + a for p, a in zip(prompt_ids, ans)], left=True)  # answers end the rows
+        target = torch.full((len(ans), K), -100, dtype=torch.long, device=self.device)
+        for i, a in enumerate(ans):
+            target[i, K - len(a):] = torch.tensor(a)
+        kw = {"position_ids": (n_pre + att.cumsum(1) - 1).clamp(min=0)}
+        with self._autocast(bf16):
+            if n_pre:
+                kw["cache"] = self._prefix_cache(tuple(prompt_ids[0][:n_pre]), bf16, len(ans))
+                att = torch.cat([att.new_ones(len(ans), n_pre), att], dim=1)
+            with self.injector.inject(e_traj) if e_traj is not None else contextlib.nullcontext():
+                logits = self.lm.model(input_ids=ids, attention_mask=att, logits_to_keep=K + 1, **kw).logits
+        loss = torch.nn.functional.cross_entropy(logits.float()[:, :-1].reshape(-1, logits.shape[-1]),
+                                                 target.reshape(-1), ignore_index=-100)
+        return {"loss": loss, "answer_tokens": int((target != -100).sum())}
 
     def shared_prefix_length(self, prompt_ids: list[list[int]]) -> int:
         """Tokens before the first trajectory placeholder that every row shares (0: none).
@@ -184,13 +211,16 @@ class TrajectoryLM:
     def train_step(self, optimizer: torch.optim.Optimizer, prompts, answers, actions_list=None,
                    encoder_inputs=None, images=None, autocast_bf16: bool = False, grad_clip: float = 1.0,
                    before_step: Callable | None = None, loss_scale: Callable[[int], float] | None = None,
-                   prefix_cache: bool = True) -> float:
+                   prefix_cache: bool = True, micro_tokens: int | None = None) -> float:
         """One optimiser step. The optimiser must hold projector parameters only.
 
         ``before_step(parameters)`` runs between backward and the update: the hook where
         data-parallel training averages gradients over ranks. ``loss_scale(answer_tokens)``
         multiplies the loss that is back-propagated (data parallelism weighs every answer
-        token of the global batch equally with it). Returns the unscaled loss.
+        token of the global batch equally with it). ``micro_tokens``: forward and backward
+        the batch in micro-batches of about that many prompt tokens each, gradients summed,
+        so that long prompts fit in memory; the step is the same (the loss is the mean over
+        every answer token of the batch either way). Returns the unscaled loss.
         """
         trainable = self.trainable_parameters()
         own = {id(p) for p in trainable}
@@ -202,9 +232,26 @@ class TrajectoryLM:
         # no memory given: a prompt without a <traj> token (the navigator's text setups, LoRA only)
         e = (None if actions_list is None and encoder_inputs is None
              else self.trajectory_vectors(actions_list, encoder_inputs))
-        out = self.loss(prompts, answers, e, images, autocast_bf16, prefix_cache=prefix_cache)
-        loss = out["loss"]
-        (loss * (loss_scale(out["answer_tokens"]) if loss_scale else 1.0)).backward()
+        chunks = self._micro_batches(prompts, micro_tokens) if micro_tokens and not images else [range(len(prompts))]
+        tok = self.lm.tokenizer
+        n_all = sum(len(tok(a, add_special_tokens=False)["input_ids"]) + 1 for a in answers)
+        scale = loss_scale(n_all) if loss_scale else 1.0
+        # with several micro-batches the vectors are a leaf that gathers their gradient, then the
+        # projector's graph runs backward once
+        e_in = e.detach().requires_grad_() if e is not None and len(chunks) > 1 else e
+        rows = None if e is None else np.repeat(np.arange(len(prompts)), [self._placeholders(q) for q in prompts])
+        total = 0.0
+        for idx in chunks:
+            sub_e = None if e is None else e_in[torch.from_numpy(np.flatnonzero(np.isin(rows, idx)))]
+            out = self.loss([prompts[i] for i in idx], [answers[i] for i in idx], sub_e, images, autocast_bf16,
+                            prefix_cache=prefix_cache)
+            part = out["loss"] * (out["answer_tokens"] / n_all)  # this chunk's share of the batch mean
+            (part * scale).backward()
+            total += float(part.detach())
+            del out, part
+        if e_in is not e:
+            e.backward(e_in.grad)
+        loss = torch.tensor(total)
         if before_step is not None:
             before_step(trainable)
         if grad_clip:
@@ -293,6 +340,21 @@ class TrajectoryLM:
                     for k, a in enumerate(c[1:]):
                         score[:, j] += logp[j::C, k, a]
         return score.cpu()
+
+    def _placeholders(self, prompt: str) -> int:
+        return prompt.count(self.injector.token)
+
+    def _micro_batches(self, prompts: Sequence[str], budget: int) -> list[list[int]]:
+        """Consecutive groups of prompts, each about ``budget`` tokens (padded to its longest)."""
+        lengths = [len(ids) for ids in self._encode(prompts)[0]]
+        chunks, cur, longest = [], [], 0
+        for i, n in enumerate(lengths):
+            if cur and max(longest, n) * (len(cur) + 1) > budget:
+                chunks.append(cur)
+                cur, longest = [], 0
+            cur.append(i)
+            longest = max(longest, n)
+        return chunks + [cur] if cur else chunks
 
     def trainable_parameters(self) -> list[torch.nn.Parameter]:
         """The projector's parameters and, after :func:`bitnav.bridge.lora.add_lora`, the

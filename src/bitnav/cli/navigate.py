@@ -15,7 +15,7 @@ from .common import (
 )
 
 _FLAGS = ("setup", "lm", "checkpoint", "init_projector", "init_from", "lora_rank", "steps", "batch_size", "lr", "seed", "threads",
-          "class_balance", "val_episodes", "val_every", "checkpoint_every", "max_train_episodes", "vlnce")
+          "class_balance", "micro_tokens", "val_episodes", "val_every", "checkpoint_every", "max_train_episodes", "vlnce")
 
 
 def register(sub) -> None:
@@ -44,6 +44,9 @@ def register(sub) -> None:
     p.add_argument("--seed", type=nonnegative_int)
     p.add_argument("--threads", type=positive_int)
     p.add_argument("--class-balance", type=probability, help="class weight frequency**-B (default 0.5)")
+    p.add_argument("--micro-tokens", type=positive_int,
+                   help="forward and backward in micro-batches of about this many prompt tokens (default 4096; "
+                        "the step is the same, the memory of long text-history prompts bounded)")
     p.add_argument("--val-episodes", type=nonnegative_int, help="val_unseen episodes to validate on (default 60)")
     p.add_argument("--val-every", type=positive_int)
     p.add_argument("--checkpoint-every", type=positive_int)

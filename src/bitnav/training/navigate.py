@@ -37,7 +37,7 @@ from .distributed import average_gradients, barrier, mean_scalar, sum_scalar
 from .runner import LoopSettings, lr_at, run_folder, run_loop, write_config
 
 log = logging.getLogger(__name__)
-RESUMABLE = {"steps", "threads", "progress", "val_every"}
+RESUMABLE = {"steps", "threads", "progress", "val_every", "micro_tokens"}
 
 
 @dataclass
@@ -62,6 +62,7 @@ class NavConfig:
     warmup_steps: int = 50
     min_lr_ratio: float = 0.1
     grad_clip: float = 1.0
+    micro_tokens: int = 4096  # forward/backward in micro-batches of about this many prompt tokens (same step)
     bf16: bool = True
     seed: int = 0
     val_episodes: int = 60  # val_unseen episodes for validation (teacher forced, every decision)
@@ -80,7 +81,7 @@ class NavConfig:
                              "(give --lora-rank, e.g. 8)")
         if not 0.0 <= self.class_balance <= 1.0:
             raise InputError(f"class_balance must lie in [0, 1], got {self.class_balance}")
-        for name in ("steps", "batch_size", "val_every", "checkpoint_every", "log_every"):
+        for name in ("steps", "batch_size", "val_every", "checkpoint_every", "log_every", "micro_tokens"):
             if getattr(self, name) < 1:
                 raise InputError(f"navigator option {name} must be at least 1, got {getattr(self, name)}")
 
@@ -159,7 +160,8 @@ def _train_nav(cfg: NavConfig, resume: bool, rank: int, world: int, run_dir: Pat
         inputs = memory.get(train_eps, ep_idx[pick], steps_t[pick]) if memory is not None else None
         scale = lambda k: k * world / sum_scalar(k)  # noqa: E731  every answer token of the global batch alike
         loss = tlm.train_step(opt, prompts, answers, encoder_inputs=inputs, autocast_bf16=cfg.bf16,
-                              grad_clip=cfg.grad_clip, before_step=average_gradients, loss_scale=scale)
+                              grad_clip=cfg.grad_clip, before_step=average_gradients, loss_scale=scale,
+                              micro_tokens=cfg.micro_tokens)
         return {"loss": mean_scalar(loss)}
 
     def validate() -> dict:
