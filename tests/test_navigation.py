@@ -139,6 +139,22 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
     assert all(f["decisions"] == bite["open_loop"]["decisions"] for f in floor.values())  # the same decisions
     assert {"by_step", "confusion", "closed_loop"} <= set(saved["figures"])
     assert all(Path(f).stat().st_size > 1000 for f in saved["figures"].values())
+    # the same episodes in two calls merge into the table of one call
+    for name, run in (("a", "bite"), ("b", "text")):
+        main(["eval", "nav", "--run", str(tmp_path / run), "--episodes", "3", "--closed-loop", "2", "--skip-first",
+              "2", "--no-floor", "--json", str(tmp_path / f"{name}.json"), "--vlnce", str(vlnce_root), "--no-progress"])
+    merged = main(["eval", "nav-report", str(tmp_path / "a.json"), str(tmp_path / "b.json"),
+                   "--json", str(tmp_path / "m.json")])
+    assert list(merged["setups"]) == ["bite", "text_history"]
+    for name in ("bite", "text_history"):
+        assert merged["setups"][name]["open_loop"] == saved["setups"][name]["open_loop"]
+    with pytest.raises(SystemExit):  # before the runs' own validation episodes
+        main(["eval", "nav", "--run", str(tmp_path / "bite"), "--skip-first", "1", "--json", str(tmp_path / "x.json"),
+              "--vlnce", str(vlnce_root), "--no-progress"])
+    main(["eval", "nav", "--run", str(tmp_path / "bite"), "--episodes", "2", "--closed-loop", "0", "--skip-first", "3",
+          "--no-floor", "--json", str(tmp_path / "c.json"), "--vlnce", str(vlnce_root), "--no-progress"])
+    with pytest.raises(SystemExit):  # other episodes: refused
+        main(["eval", "nav-report", str(tmp_path / "b.json"), str(tmp_path / "c.json"), "--json", str(tmp_path / "y.json")])
 
 
 def test_eval_nav_refuses_a_navigator_for_another_encoder(vlnce_root, tmp_path, monkeypatch):

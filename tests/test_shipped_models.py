@@ -74,3 +74,36 @@ def test_shipped_projector_on_its_fixed_input(name):
                                        TrajectoryProjector.from_pretrained(proj))
     np.testing.assert_allclose(got["norm"], stored["norm"], rtol=1e-3)
     np.testing.assert_allclose(got["first"], stored["first"], atol=2e-4)
+
+
+NAVIGATORS = sorted(p.name for p in MODELS.iterdir() if (p / "nav_config.json").exists()) if MODELS.exists() else []
+
+
+def test_the_trained_navigators_are_shipped():
+    assert {"nav_smollm2_bite", "nav_smollm2_summary", "nav_smollm2_no_history", "nav_smollm2_bite_only"} \
+        <= set(NAVIGATORS)
+
+
+@pytest.mark.parametrize("name", NAVIGATORS)
+def test_shipped_navigator_matches_its_encoder(name):
+    """Its encoder resolves from any checkout, and the projector was trained on its weights."""
+    from bitnav.bridge.alignment import check_projector_encoder
+    from bitnav.bridge.projector import TrajectoryProjector
+    from bitnav.evaluation.navigation_run import _encoder_of
+
+    cfg = json.loads((MODELS / name / "nav_config.json").read_text())["nav"]
+    assert "/" not in cfg["checkpoint"]  # a shipped folder name, not a path of the machine that trained it
+    check_projector_encoder(_encoder_of(cfg), TrajectoryProjector.from_pretrained(MODELS / name))
+    assert (MODELS / name / "lora" / "adapter_model.safetensors").exists() == bool(cfg["lora_rank"])
+
+
+def test_the_robot_loop_example_runs_the_shipped_navigator():
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, str(root / "examples" / "navigate.py"), "--max-steps", "3"],
+                          capture_output=True, text=True, timeout=600, cwd=root)
+    assert done.returncode == 0, done.stderr[-2000:]
+    lines = [ln for ln in done.stdout.splitlines() if ln.startswith("step ")]
+    assert 1 <= len(lines) <= 3 and all("forward" in ln and "stop" in ln for ln in lines)

@@ -91,6 +91,7 @@ def register(sub) -> None:
     from . import navigate
 
     navigate.register_eval(esub)
+    navigate.register_report(esub)
 
     e = sub.add_parser("embed", help="embed trajectories with a trained encoder",
                        description="Writes one L2-normalised embedding per trajectory, in input order, as "

@@ -73,6 +73,9 @@ def register_eval(esub) -> None:
     e.add_argument("--closed-loop", type=nonnegative_int, default=30, help="episodes for the closed loop (default 30)")
     e.add_argument("--localise", type=nonnegative_int, default=3,
                    help="episodes in the instruction-localisation figure (default 3)")
+    e.add_argument("--skip-first", type=nonnegative_int, metavar="N",
+                   help="leave out the first N val_unseen episodes (default: the most any run validated on); give "
+                        "the same N to evaluations you will merge with `bitnav eval nav-report`")
     e.add_argument("--no-floor", action="store_true",
                    help="skip the linear floor (class-balanced logistic regression on TF-IDF of the instruction, the "
                         "step and the memory, trained on R2R train decisions) on the same episodes")
@@ -80,6 +83,22 @@ def register_eval(esub) -> None:
     add_vlnce_arg(e)
     e.add_argument("--no-progress", action="store_true")
     e.set_defaults(func=cmd_eval_nav)
+
+
+def register_report(esub) -> None:
+    r = esub.add_parser("nav-report", help="merge `bitnav eval nav` results on the same episodes into one table",
+                        description="Setups of several `bitnav eval nav` results (evaluated on the same held-out "
+                                    "episodes) side by side: one JSON, its Markdown table and its figures.")
+    r.add_argument("results", nargs="+", metavar="RESULT.json")
+    r.add_argument("--json", required=True, metavar="OUT.json")
+    r.set_defaults(func=cmd_nav_report)
+
+
+def cmd_nav_report(args) -> dict:
+    from ..evaluation.navigation_run import merge_nav_results, write_nav_report
+    from ..io import read_json
+
+    return write_nav_report(merge_nav_results([read_json(p, "nav result") for p in args.results]), args.json)
 
 
 def cmd_train_nav(args) -> dict:
@@ -108,4 +127,4 @@ def cmd_eval_nav(args) -> dict:
     from ..evaluation.navigation_run import run_eval_nav
 
     return run_eval_nav(args.run, args.json, args.episodes, args.closed_loop, args.vlnce, not args.no_progress,
-                        args.localise, not args.no_floor)
+                        args.localise, not args.no_floor, args.skip_first)

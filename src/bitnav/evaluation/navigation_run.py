@@ -113,10 +113,12 @@ def trained_parts(cfg: dict) -> str:
 
 
 def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60, closed: int = 30, vlnce=None,
-                 progress: bool = True, localise: int = 3, floor: bool = True) -> dict:
+                 progress: bool = True, localise: int = 3, floor: bool = True, skip_first: int | None = None) -> dict:
     """Evaluate navigators side by side; writes ``out_json``, a Markdown table beside it and
     figures in ``<out_json stem>_figures/``. ``runs`` None: the shipped navigators. ``floor``:
-    the linear floor (:mod:`bitnav.evaluation.nav_floor`) on the same episodes, in the table."""
+    the linear floor (:mod:`bitnav.evaluation.nav_floor`) on the same episodes, in the table.
+    ``skip_first``: leave out that many episodes (default: the most any run validated on), so
+    that results of separate calls share their episodes and can be merged (:func:`merge_nav_results`)."""
     out_json = check_output_path(out_json, "--json")
     runs = list(runs) if runs else shipped_navigators()
     if not runs:
@@ -127,6 +129,10 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
         raise InputError(f"navigators validated on different splits ({', '.join(sorted(splits))}); give one kind")
     val = navigation_episodes(vlnce or cfgs[0].get("vlnce"), splits.pop(), "gt", progress=False)
     skip = max(int(c.get("val_episodes", 0)) for c in cfgs)
+    if skip_first is not None:
+        if skip_first < skip:
+            raise InputError(f"--skip-first {skip_first} would test on episodes a run validated on (the first {skip})")
+        skip = skip_first
     if skip + 1 > len(val):
         raise InputError(f"val_unseen has {len(val)} episodes, all used for validation in training")
     chosen = held_out_episodes(val, skip, episodes)
@@ -159,10 +165,36 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
         result["linear_floor"] = {"encoder": enc_cfg["checkpoint"], "source": "pooled", "per_episode": 10,
                                   "results": linear_floor(TrajectoryEncoder.from_pretrained(_encoder_of(enc_cfg)),
                                                           train_eps, chosen)}
+    return write_nav_report(result, out_json)
+
+
+def merge_nav_results(results: Sequence[dict]) -> dict:
+    """One result from several ``run_eval_nav`` results on the same episodes (setups side by side)."""
+    if not results:
+        raise InputError("nothing to merge")
+    first = results[0]
+    out = {k: v for k, v in first.items() if k not in ("setups", "figures", "linear_floor")}
+    out["setups"] = {}
+    for r in results:
+        for key in ("episode_ids", "skipped_validation", "closed_loop_episodes"):
+            if r.get(key) != first.get(key):
+                raise InputError(f"the results differ in {key}: evaluate them on the same episodes (--skip-first, "
+                                 "--episodes, --closed-loop)")
+        for name, row in r["setups"].items():
+            if name in out["setups"]:
+                raise InputError(f"setup {name!r} is in more than one result")
+            out["setups"][name] = row
+        if r.get("linear_floor") and "linear_floor" not in out:
+            out["linear_floor"] = r["linear_floor"]
+    return out
+
+
+def write_nav_report(result: dict, out_json) -> dict:
+    """Write ``out_json``, its Markdown table and its figures folder; returns the result."""
+    out_json = check_output_path(out_json, "--json")
+    result["figures"] = write_nav_figures(result, Path(out_json).with_name(Path(out_json).stem + "_figures"))
     write_json(out_json, result)
     table = nav_table(result["setups"], (result.get("linear_floor") or {}).get("results"))
     write_text(Path(out_json).with_suffix(".md"), table)
-    result["figures"] = write_nav_figures(result, Path(out_json).with_name(Path(out_json).stem + "_figures"))
-    write_json(out_json, result)
     print(table)
     return result
