@@ -83,7 +83,7 @@ def test_missing_gt_is_one_line(vlnce_root, tmp_path):
 
 @pytest.mark.parametrize("cmd", [[], ["data"], ["data", "build"], ["data", "check-follower"], ["data", "show"],
                                  ["data", "eval-set"], ["train"], ["eval"], ["eval", "retrieval"], ["eval", "probe"],
-                                 ["eval", "qa"], ["eval", "curve"], ["eval", "cross-source"], ["eval", "resolution"], ["eval", "nav"], ["train-nav"], ["demo"], ["report"], ["embed"], ["ablate"], ["align"], ["bench"]])
+                                 ["eval", "qa"], ["eval", "curve"], ["eval", "cross-source"], ["eval", "resolution"], ["eval", "nav"], ["eval", "nav-report"], ["train-nav"], ["demo"], ["report"], ["embed"], ["ablate"], ["align"], ["bench"]])
 def test_help_fits_one_screen(cmd):
     r = _cli(*cmd, "--help")
     assert r.returncode == 0 and len(r.stdout.splitlines()) < 60

@@ -21,19 +21,16 @@ _FLAGS = ("setup", "lm", "checkpoint", "init_projector", "init_from", "lora_rank
 def register(sub) -> None:
     p = sub.add_parser(
         "train-nav", help="train the navigator: next action from the instruction and the memory",
-        description="R2R train episodes (every instruction; the follower's actions) at decision steps drawn with "
-                    "class weights; the target is the next action as a word. Setups: no_history, text_history, "
-                    "bite (memory token), summary (fixed summary token), bite_only (memory token, no "
-                    "instruction). The projector trains; --lora-rank adds LoRA adapters on the language model "
-                    "(needed by the setups without a token). Validated on val_unseen (official actions). "
-                    "Resumable; runs under torchrun.")
+        description="The next action as a word, at decisions of every R2R train instruction (follower actions) "
+                    "drawn with class weights. Setups: no_history, text_history, bite (memory token), summary "
+                    "(summary token), bite_only (no instruction). The projector trains; --lora-rank adds LoRA "
+                    "(needed without a token). Validated on val_unseen; resumable; runs under torchrun.")
     p.add_argument("--setup", choices=NAV_SETUPS, help="default bite")
     p.add_argument("--checkpoint", help="the frozen encoder (default: the shipped default encoder)")
     p.add_argument("--lm", help="language model spec (default smollm2)")
     p.add_argument("--out", help="run folder (default runs/nav)")
-    p.add_argument("--init-projector", help="start from an aligned projector (e.g. models/projector_smollm2)")
-    p.add_argument("--init-from", help="warm start from a saved navigator (its projector and LoRA adapters), "
-                                       "e.g. models/nav_smollm2_bite to train it longer")
+    p.add_argument("--init-projector", metavar="DIR", help="start from an aligned projector")
+    p.add_argument("--init-from", metavar="NAV", help="warm start from a saved navigator (projector + LoRA)")
     p.add_argument("--lora-rank", type=nonnegative_int, help="LoRA rank on q/v projections (default 0: none)")
     add_vlnce_arg(p)
     p.add_argument("--resume", metavar="RUN_DIR", help="continue a run (--steps, --val-every, --threads may change)")
@@ -44,9 +41,8 @@ def register(sub) -> None:
     p.add_argument("--seed", type=nonnegative_int)
     p.add_argument("--threads", type=positive_int)
     p.add_argument("--class-balance", type=probability, help="class weight frequency**-B (default 0.5)")
-    p.add_argument("--micro-tokens", type=positive_int,
-                   help="forward and backward in micro-batches of about this many prompt tokens (default 4096; "
-                        "the step is the same, the memory of long text-history prompts bounded)")
+    p.add_argument("--micro-tokens", type=positive_int, metavar="N",
+                   help="micro-batches of about N prompt tokens, same step (default 4096)")
     p.add_argument("--val-episodes", type=nonnegative_int, help="val_unseen episodes to validate on (default 60)")
     p.add_argument("--val-every", type=positive_int)
     p.add_argument("--checkpoint-every", type=positive_int)
