@@ -1,16 +1,21 @@
 """Step time of the answer loss with vocabulary logits at every position against the answer positions only
 (forward + backward, 16 QA prompts, SmolLM2, bf16; run: .venv/bin/python tools/bench_answer_loss.py)."""
-import time, torch, numpy as np
+import time
+
+import numpy as np
+
 from bitnav.bridge.alignment import load_trajectory_lm
 from bitnav.bridge.projector import TrajectoryProjector
 from bitnav.bridge.prompts import user_text
 from bitnav.data.procedural import random_trajectories
 from bitnav.queries import QUERIES
+
 tlm = load_trajectory_lm("models/bite_r2r_7d_gru", "smollm2", TrajectoryProjector.from_pretrained("models/projector_smollm2_gru"))
 trajs = random_trajectories(16, 0, 15, 124)
-qs = list(QUERIES)
-prompts = [tlm.format_prompt(user_text("bite", QUERIES[qs[i % len(qs)]].question if hasattr(QUERIES[qs[i % len(qs)]], "question") else "Where am I facing?", actions=t)) for i, t in enumerate(trajs)]
-answers = ["left"] * 16
+qs = ["q1", "q2"]  # the two queries of Table I: an answer for every trajectory
+prompts = [tlm.format_prompt(user_text("bite", QUERIES[qs[i % len(qs)]].question, actions=t))
+           for i, t in enumerate(trajs)]
+answers = [QUERIES[qs[i % len(qs)]].answer(t, tlm.encoder.kinematics)[0] for i, t in enumerate(trajs)]
 x = tlm.encoder_inputs(trajs)
 res = {False: [], True: []}
 for rep in range(4):
