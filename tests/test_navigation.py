@@ -157,19 +157,26 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
         main(["eval", "nav-report", str(tmp_path / "b.json"), str(tmp_path / "c.json"), "--json", str(tmp_path / "y.json")])
 
 
-def test_eval_nav_refuses_a_navigator_for_another_encoder(vlnce_root, tmp_path, monkeypatch):
-    from bitnav.evaluation import navigation_run
-
-    enc, other = tmp_path / "enc", tmp_path / "other"
-    for seed, folder in ((0, enc), (1, other)):
-        torch.manual_seed(seed)
-        TrajectoryEncoder(TINY).save_pretrained(folder)
+def _tiny_navigator(vlnce_root, tmp_path) -> Path:
+    """A one-step bite navigator on a tiny encoder (tmp_path/enc) and language model (tmp_path/lm)."""
+    torch.manual_seed(0)
+    TrajectoryEncoder(TINY).save_pretrained(tmp_path / "enc")
     lm = tiny_llama(hidden=32)
     lm.model.save_pretrained(tmp_path / "lm")
     lm.tokenizer.save_pretrained(tmp_path / "lm")
-    main(["train-nav", "--setup", "bite", "--out", str(tmp_path / "nav"), "--checkpoint", str(enc), "--lm",
-          "hf:" + str(tmp_path / "lm"), "--vlnce", str(vlnce_root), "--max-train-episodes", "4", "--steps", "1",
-          "--batch-size", "2", "--val-episodes", "0", "--no-progress", "--threads", "1", "--fp32"])
+    main(["train-nav", "--setup", "bite", "--out", str(tmp_path / "nav"), "--checkpoint", str(tmp_path / "enc"),
+          "--lm", "hf:" + str(tmp_path / "lm"), "--vlnce", str(vlnce_root), "--max-train-episodes", "4", "--steps",
+          "1", "--batch-size", "2", "--val-episodes", "0", "--no-progress", "--threads", "1", "--fp32"])
+    return tmp_path / "nav"
+
+
+def test_eval_nav_refuses_a_navigator_for_another_encoder(vlnce_root, tmp_path, monkeypatch):
+    from bitnav.evaluation import navigation_run
+
+    _tiny_navigator(vlnce_root, tmp_path)
+    other = tmp_path / "other"
+    torch.manual_seed(1)
+    TrajectoryEncoder(TINY).save_pretrained(other)
     cfg_file = tmp_path / "nav" / "best" / "nav_config.json"
     meta = json.loads(cfg_file.read_text())
     meta["nav"]["checkpoint"] = str(other)
@@ -297,15 +304,7 @@ def _no_actions(eps, gt):
 
 @pytest.mark.parametrize("edit,expect", [(_blank_instruction, "empty instruction"), (_no_actions, "empty trajectory")])
 def test_eval_nav_bad_episodes_get_one_line_and_exit_2(vlnce_root, tmp_path, capsys, edit, expect):
-    enc = tmp_path / "enc"
-    torch.manual_seed(0)
-    TrajectoryEncoder(TINY).save_pretrained(enc)
-    lm = tiny_llama(hidden=32)
-    lm.model.save_pretrained(tmp_path / "lm")
-    lm.tokenizer.save_pretrained(tmp_path / "lm")
-    main(["train-nav", "--setup", "bite", "--out", str(tmp_path / "nav"), "--checkpoint", str(enc), "--lm",
-          "hf:" + str(tmp_path / "lm"), "--vlnce", str(vlnce_root), "--max-train-episodes", "4", "--steps", "1",
-          "--batch-size", "2", "--val-episodes", "0", "--no-progress", "--threads", "1", "--fp32"])
+    _tiny_navigator(vlnce_root, tmp_path)
     bad = _vlnce_copy(vlnce_root, tmp_path / "bad", edit)
     capsys.readouterr()
     with pytest.raises(SystemExit) as exc:

@@ -150,8 +150,7 @@ class TrajectoryLM:
         kw = dict(extra, **self._mm_types(ids))
         with self._autocast(autocast_bf16):
             if n_pre:  # the frozen prefix's keys and values, computed once for the whole run
-                kw["cache"] = self._prefix_cache(tuple(prompt_ids[0][:n_pre]), autocast_bf16, len(rows))
-                att = torch.cat([att.new_ones(len(rows), n_pre), att], dim=1)  # (B, P + S)
+                att = self._attach_prefix(kw, att, prompt_ids[0][:n_pre], autocast_bf16)
             with self.injector.inject(e_traj) if e_traj is not None else contextlib.nullcontext():
                 out = self.lm.model(input_ids=ids, attention_mask=att, labels=lab, **kw)
         return {"loss": out.loss.float(), "answer_tokens": int((lab != -100).sum())}
@@ -167,8 +166,7 @@ class TrajectoryLM:
         kw = {"position_ids": (n_pre + att.cumsum(1) - 1).clamp(min=0)}
         with self._autocast(bf16):
             if n_pre:
-                kw["cache"] = self._prefix_cache(tuple(prompt_ids[0][:n_pre]), bf16, len(ans))
-                att = torch.cat([att.new_ones(len(ans), n_pre), att], dim=1)
+                att = self._attach_prefix(kw, att, prompt_ids[0][:n_pre], bf16)
             with self.injector.inject(e_traj) if e_traj is not None else contextlib.nullcontext():
                 logits = self.lm.model(input_ids=ids, attention_mask=att, logits_to_keep=K + 1, **kw).logits
         loss = torch.nn.functional.cross_entropy(logits.float()[:, :-1].reshape(-1, logits.shape[-1]),
@@ -187,6 +185,12 @@ class TrajectoryLM:
             return 0
         n = first.index(tid)
         return n if all(len(p) > n and p[:n] == first[:n] for p in prompt_ids) else 0
+
+    def _attach_prefix(self, kw: dict, att: torch.Tensor, prefix, bf16: bool) -> torch.Tensor:
+        """Put the shared header's cache into ``kw`` for ``att``'s rows; returns the attention
+        mask with the header's positions in front, (B, P + S)."""
+        kw["cache"] = self._prefix_cache(tuple(prefix), bf16, len(att))
+        return torch.cat([att.new_ones(len(att), len(prefix)), att], dim=1)
 
     @torch.no_grad()
     def _prefix_cache(self, prefix: tuple[int, ...], bf16: bool, batch: int):
@@ -293,8 +297,7 @@ class TrajectoryLM:
             kw["position_ids"] = pos
         with self._autocast(autocast_bf16):
             if n_pre:
-                kw["cache"] = self._prefix_cache(tuple(prompt_ids[0][:n_pre]), autocast_bf16, len(rows))
-                att = torch.cat([att.new_ones(len(rows), n_pre), att], dim=1)
+                att = self._attach_prefix(kw, att, prompt_ids[0][:n_pre], autocast_bf16)
             with self.injector.inject(e) if e is not None else contextlib.nullcontext():
                 logits = self.lm.model(input_ids=ids, attention_mask=att, logits_to_keep=K + 1, **kw).logits
         logp = torch.log_softmax(logits.float()[:, :-1], dim=-1)  # (R, K, V): position i predicts i + 1
@@ -314,8 +317,7 @@ class TrajectoryLM:
         kw = {}
         with self._autocast(bf16):
             if n_pre:
-                kw["cache"] = self._prefix_cache(tuple(prompt_ids[0][:n_pre]), bf16, N)
-                att = torch.cat([att.new_ones(N, n_pre), att], dim=1)
+                att = self._attach_prefix(kw, att, prompt_ids[0][:n_pre], bf16)
             with self.injector.inject(e_traj) if e_traj is not None else contextlib.nullcontext():
                 out = self.lm.model(input_ids=ids, attention_mask=att, position_ids=pos.clamp(min=0), use_cache=True,
                                     logits_to_keep=1, **kw)
