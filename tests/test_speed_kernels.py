@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from bitnav.memory import TrajectoryMemory, streaming
-from bitnav.memory.kernels import GRUCell
+from bitnav.errors import InputError
+from bitnav.memory.kernels import GRUCell, GRUStack, Head
 from bitnav.models import EncoderConfig, TrajectoryEncoder
 from bitnav.models.backbones import GRUScan, numba
 
@@ -113,6 +114,84 @@ def test_numba_cell_equals_numpy_cell(H):
             h_f, h_s = fast.layer_step(inp[s], h_f), slow.layer_step(inp[s], h_s)
         assert np.abs(h_f - h_s).max() < 1e-5
     assert np.abs(h_f - ref[-1]).max() < 1e-5
+
+
+@needs_numba
+@pytest.mark.parametrize("H,weights", [(24, "float32"), (40, "float32"), (40, "float16")])
+def test_gru_stack_equals_nn_gru_and_the_numpy_cells(H, weights):
+    """The fused all-layer step (a narrow first input, read transposed, and a wide second
+    one when H >= 32) against the NumPy cells on the same weights, and against nn.GRU."""
+    torch.manual_seed(3)
+    gru = torch.nn.GRU(7, H, num_layers=2, batch_first=True)
+    x = torch.randn(1, 120, 7)
+    fast, slow = GRUStack(gru, "numba", weights), GRUStack(gru, "numpy", weights)
+    ref_total = np.zeros(H)
+    with torch.no_grad():
+        if weights == "float16":  # the reference model has the rounded weights too
+            for name, p in gru.named_parameters():
+                if name.startswith("weight"):
+                    p.copy_(p.half().float())
+        ref = gru(x)[0][0].numpy()
+    for s in range(x.shape[1]):
+        fast.step(x[0, s].numpy())
+        slow.step(x[0, s].numpy())
+        ref_total += ref[s]
+    for a, b in ((fast.h, slow.h), (fast.last, slow.last), (fast.total, slow.total)):
+        assert np.abs(a - b).max() < 1e-5
+    assert np.abs(fast.last - ref[-1]).max() < 1e-5
+    assert np.abs(fast.total - ref_total).max() < 1e-4
+    assert np.abs(fast.pooled(120, True) - np.concatenate([ref_total / 120, ref[-1]])).max() < 1e-5
+    fast.reset()
+    assert not fast.h.any() and not fast.total.any()
+
+
+@needs_numba
+@pytest.mark.parametrize("weights", ["float32", "float16"])
+def test_head_kernel_equals_the_encoder_head(weights):
+    torch.manual_seed(4)
+    enc = TrajectoryEncoder(EncoderConfig(arch="gru", hidden_size=32, head_hidden=48, embed_dim=16)).eval()
+    pooled = torch.randn(5, 32)
+    with torch.no_grad():
+        if weights == "float16":
+            for m in (enc.head.fc1, enc.head.fc2):
+                m.weight.copy_(m.weight.half().float())
+        ref = enc.head_outputs(pooled)
+    for backend in ("numba", "numpy"):
+        head = Head(enc.head, backend, weights)
+        for i in range(5):
+            z, u, hidden = head(pooled[i].numpy())
+            assert np.abs(z - ref.z[i].numpy()).max() < 1e-6
+            assert np.abs(u - ref.u[i].numpy()).max() < 1e-5
+            assert np.abs(hidden - ref.hidden[i].numpy()).max() < 1e-5
+
+
+@pytest.mark.parametrize("arch,mode", [("bigru", "exact"), ("gru", "incremental")])
+def test_float16_memory_is_the_float32_memory_to_half_precision(arch, mode):
+    """weights="float16": each backend equals the other (the same rounded weights), and z
+    stays within 3e-3 of the float32 memory over 400 steps (no drift with t)."""
+    torch.manual_seed(5)
+    enc = TrajectoryEncoder(EncoderConfig(arch=arch, hidden_size=64, head_hidden=32, embed_dim=16)).eval()
+    backends = ["numpy", "numba"] if numba else ["numpy"]
+    half = {be: TrajectoryMemory(enc, mode, backend=be, weights="float16") for be in backends}
+    full = TrajectoryMemory(enc, mode, backend="numpy")
+    worst = 0.0
+    for t, a in enumerate(np.random.default_rng(6).integers(0, 4, size=400), 1):
+        full.step(int(a))
+        for mem in half.values():
+            mem.step(int(a))
+        if t % 50 == 0:
+            zs = [mem.embedding().numpy() for mem in half.values()]
+            assert np.abs(zs[0] - zs[-1]).max() < 1e-5
+            worst = max(worst, float(np.abs(zs[0] - full.embedding().numpy()).max()))
+    assert 0 < worst < 3e-3  # rounded, so not identical, but close
+
+
+def test_memory_refuses_an_unknown_weight_precision_and_float16_without_kernels():
+    enc = TrajectoryEncoder(EncoderConfig(arch="lstm", hidden_size=8, head_hidden=8, embed_dim=4)).eval()
+    with pytest.raises(InputError, match="float32 or float16"):
+        TrajectoryMemory(enc, weights="int8")
+    with pytest.raises(InputError, match="needs the GRU kernels"):
+        TrajectoryMemory(enc, weights="float16")
 
 
 @pytest.mark.parametrize("arch,mode", [("bigru", "exact"), ("gru", "incremental")])

@@ -1,7 +1,9 @@
 """Streaming memory latency per step at several t, against re-encoding the prefix.
 
 The memory's rows use its default GRU backend (numba kernels when installed); the
-``*_numpy_ms`` rows are the same memory with the NumPy kernels, in the same process. The
+``*_numpy_ms`` rows are the same memory with the NumPy kernels and the ``*_fp16_ms`` rows
+with half-precision weights (``weights="float16"``), in the same process, beside the
+largest z difference that half precision makes on the same path. The
 incremental rows also run at ``incremental_ts`` (default up to t = 10,000), where only
 their flatness is in question.
 """
@@ -56,6 +58,18 @@ def _nn_gru_step_latency(gru: TrajectoryEncoder, actions, at: int, repeats: int)
     return float(np.median(times))
 
 
+def _z_diff(enc: TrajectoryEncoder, mode: str, actions, at) -> float:
+    """max |z| difference between the float16-weight and the float32 memory, read at each t of ``at``."""
+    full, half = TrajectoryMemory(enc, mode), TrajectoryMemory(enc, mode, weights="float16")
+    worst = 0.0
+    for t, a in enumerate(actions, 1):
+        full.step(int(a))
+        half.step(int(a))
+        if t in at:
+            worst = max(worst, float((full.embedding() - half.embedding()).abs().max()))
+    return round(worst, 6)
+
+
 def bench_streaming(ts=(10, 124, 1000), repeats: int = 5, seed: int = 0, bigru: TrajectoryEncoder | None = None,
                     gru: TrajectoryEncoder | None = None, threads: int = 1, incremental_ts=(10_000,)) -> dict:
     """Latency per decision step (milliseconds). Batch-1 recurrences gain nothing from more
@@ -77,18 +91,23 @@ def _bench(ts, repeats, seed, bigru, gru, incremental_ts) -> dict:
     longest = max(ts + incremental_ts) + repeats
     actions = random_trajectories(1, seed, longest, longest)[0]
     stock = bigru.backbone.to_torch_gru().eval()
-    out = {"exact_bigru_ms": {}, "exact_bigru_numpy_ms": {}, "reencode_nn_gru_ms": {}, "incremental_gru_ms": {},
-           "incremental_gru_numpy_ms": {}, "incremental_nn_gru_ms": {}}
+    out = {"exact_bigru_ms": {}, "exact_bigru_fp16_ms": {}, "exact_bigru_numpy_ms": {}, "reencode_nn_gru_ms": {},
+           "incremental_gru_ms": {}, "incremental_gru_fp16_ms": {}, "incremental_gru_numpy_ms": {},
+           "incremental_nn_gru_ms": {}}
     exact, inc = TrajectoryMemory(bigru, "exact"), TrajectoryMemory(gru, "incremental")
     out["backend"] = exact._cells[0]["fwd"].backend
     exact_np = TrajectoryMemory(bigru, "exact", backend="numpy")
     inc_np = TrajectoryMemory(gru, "incremental", backend="numpy")
+    exact16 = TrajectoryMemory(bigru, "exact", weights="float16")
+    inc16 = TrajectoryMemory(gru, "incremental", weights="float16")
     for t in sorted(set(ts + incremental_ts)):
         out["incremental_gru_ms"][t] = round(1000 * _step_latency(inc, actions, t, repeats), 3)
+        out["incremental_gru_fp16_ms"][t] = round(1000 * _step_latency(inc16, actions, t, repeats), 3)
         out["incremental_gru_numpy_ms"][t] = round(1000 * _step_latency(inc_np, actions, t, repeats), 3)
         out["incremental_nn_gru_ms"][t] = round(1000 * _nn_gru_step_latency(gru, actions, t, repeats), 3)
     for t in ts:
         out["exact_bigru_ms"][t] = round(1000 * _step_latency(exact, actions, t, repeats), 3)
+        out["exact_bigru_fp16_ms"][t] = round(1000 * _step_latency(exact16, actions, t, repeats), 3)
         out["exact_bigru_numpy_ms"][t] = round(1000 * _step_latency(exact_np, actions, t, repeats), 3)
         x = torch.from_numpy(bigru.featurize([actions[:t]])[0].numpy())
         with torch.no_grad():
@@ -105,6 +124,10 @@ def _bench(ts, repeats, seed, bigru, gru, incremental_ts) -> dict:
         t: round(out["incremental_nn_gru_ms"][t] / out["incremental_gru_ms"][t], 2) for t in inc_t}
     out["incremental_speedup_vs_numpy"] = {
         t: round(out["incremental_gru_numpy_ms"][t] / out["incremental_gru_ms"][t], 2) for t in inc_t}
+    # what half-precision weights cost in agreement: max |z_fp16 - z_fp32| over the reads of a path
+    out["fp16_max_abs_z_diff"] = {"exact_bigru": _z_diff(bigru, "exact", actions[: max(ts)], ts),
+                                  "incremental_gru": _z_diff(gru, "incremental", actions[: max(ts + incremental_ts)],
+                                                             ts + incremental_ts)}
     # max over min t, as before, now over all incremental t (up to 10,000 by default)
     out["incremental_flatness"] = round(out["incremental_gru_ms"][inc_t[-1]] / out["incremental_gru_ms"][inc_t[0]], 2)
     return out

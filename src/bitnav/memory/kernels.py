@@ -56,24 +56,38 @@ def _tanh(x):
     return p * x / q
 
 
+def _f32(w):
+    """A weight as float32 (the pure-Python stand-in; under numba, :func:`_f32` also reads
+    uint16 weights as the bits of IEEE halves)."""
+    return w
+
+
 def _matvec(W, v, out):
-    """out = W v for W (R, C), four rows at a time (four dot products share each load of v)."""
+    """out = W v for W (R, C), eight rows at a time (eight dot products share each load of v).
+
+    W is float32, or uint16 holding IEEE half-precision bits (``weights="float16"``): the
+    products and sums are float32 either way; halves only halve the bytes read."""
     R, C = W.shape
-    for j in range(R - R % 4, R):
+    R8 = R - R % 8
+    for j in range(R8, R):
         s = np.float32(0.0)
         for k in range(C):
-            s += W[j, k] * v[k]
+            s += _f32(W[j, k]) * v[k]
         out[j] = s
-    for j in range(0, R - R % 4, 4):
-        s0 = s1 = s2 = s3 = np.float32(0.0)
-        w0, w1, w2, w3 = W[j], W[j + 1], W[j + 2], W[j + 3]
+    for j in range(0, R8, 8):
+        s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = np.float32(0.0)
         for k in range(C):
             vk = v[k]
-            s0 += w0[k] * vk
-            s1 += w1[k] * vk
-            s2 += w2[k] * vk
-            s3 += w3[k] * vk
+            s0 += _f32(W[j, k]) * vk
+            s1 += _f32(W[j + 1, k]) * vk
+            s2 += _f32(W[j + 2, k]) * vk
+            s3 += _f32(W[j + 3, k]) * vk
+            s4 += _f32(W[j + 4, k]) * vk
+            s5 += _f32(W[j + 5, k]) * vk
+            s6 += _f32(W[j + 6, k]) * vk
+            s7 += _f32(W[j + 7, k]) * vk
         out[j], out[j + 1], out[j + 2], out[j + 3] = s0, s1, s2, s3
+        out[j + 4], out[j + 5], out[j + 6], out[j + 7] = s4, s5, s6, s7
 
 
 def _gru_step(gi, h, W_hh, b_hn, gh, h_out):
@@ -99,20 +113,111 @@ def _gru_run(gi, h0, W_hh, b_hn, reverse, out):
 
 
 def _gru_layer_step(x, W_ih, b_gi, h, W_hh, b_hn, gi, gh, h_out):
-    """One step of one layer from its input x: gi = W_ih x + b, then :func:`_gru_step`."""
-    _matvec(W_ih, x, gi)
-    for j in range(gi.shape[0]):
-        gi[j] += b_gi[j]
+    """One step of one layer from its input x: gi = W_ih x + b, then :func:`_gru_step`.
+
+    W_ih is (3H, in), or (in, 3H) for a narrow input (:data:`NARROW_INPUT`; the motion
+    features): a product over 7 columns does not vectorise, 7 scaled rows of 3H do."""
+    G = gi.shape[0]
+    if W_ih.shape[1] == G:  # transposed: gi = b + sum_k x_k W_ih[k]
+        for j in range(G):
+            gi[j] = b_gi[j]
+        for k in range(W_ih.shape[0]):
+            xk = x[k]
+            for j in range(G):
+                gi[j] += _f32(W_ih[k, j]) * xk
+    else:
+        _matvec(W_ih, x, gi)
+        for j in range(G):
+            gi[j] += b_gi[j]
     _gru_step(gi, h, W_hh, b_hn, gh, h_out)
 
 
+def _gru_stack_step(x, W_ih, b_gi, W_hh, b_hn, h, gi, gh, total, last):
+    """One step of every layer of a stacked GRU, in place: x (in,) -> h (L, H), the top
+    layer's output added to ``total`` (float64) and copied to ``last``. W_ih is a tuple of
+    the L input weights (the first reads x, the others H-vectors); W_hh is (L, 3H, H)."""
+    inp = x
+    for layer in range(h.shape[0]):
+        # _gru_step reads h[layer] whole (the product) before it writes it: in place is safe
+        _gru_layer_step(inp, W_ih[layer], b_gi[layer], h[layer], W_hh[layer], b_hn[layer], gi, gh, h[layer])
+        inp = h[layer]
+    for j in range(last.shape[0]):
+        last[j] = inp[j]
+        total[j] += inp[j]
+
+
+def _pooled(total, t, last, mean_last, out):
+    """h-bar of the incremental memory: total / t, then the newest output if ``mean_last``."""
+    H = total.shape[0]
+    inv = 1.0 / t
+    for j in range(H):
+        out[j] = total[j] * inv
+    if mean_last:
+        for j in range(H):
+            out[H + j] = last[j]
+
+
+def _head(pooled, W1, b1, W2, b2, hidden, u, z):
+    """Eq. (11)-(12) on h-bar: hidden = relu(W1 h-bar + b1), u = W2 hidden + b2, z = u / |u|
+    (F.normalize's eps). W1, W2 are the ``nn.Linear`` weights, (out, in)."""
+    _matvec(W1, pooled, hidden)
+    for j in range(hidden.shape[0]):
+        hidden[j] = max(hidden[j] + b1[j], np.float32(0.0))
+    _matvec(W2, hidden, u)
+    n2 = 0.0
+    for j in range(u.shape[0]):
+        u[j] += b2[j]
+        n2 += u[j] * u[j]
+    inv = 1.0 / max(np.sqrt(n2), 1e-12)
+    for j in range(u.shape[0]):
+        z[j] = u[j] * inv
+
+
 if numba is not None:
-    _jit = numba.njit(cache=True, fastmath=True)
-    _tanh = numba.njit(cache=True, fastmath=True, inline="always")(_tanh)
+    from llvmlite import ir
+    from numba import types
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def _f32(typingctx, w):  # noqa: F811 -- the compiled form of the stand-in above
+        if w == types.float32:
+            return types.float32(w), lambda context, builder, sig, args: args[0]
+        if w == types.uint16:  # the bits of a half: one vcvtph2ps per 16 weights with AVX-512/F16C
+            return types.float32(w), lambda context, builder, sig, args: builder.fpext(
+                builder.bitcast(args[0], ir.HalfType()), ir.FloatType())
+        return None
+
+    # error_model="numpy": no ZeroDivisionError branch on each division, which would keep LLVM
+    # from vectorising the gate loops (their tanh is a rational function)
+    _jit = numba.njit(cache=True, fastmath=True, error_model="numpy")
+    _tanh = numba.njit(cache=True, fastmath=True, error_model="numpy", inline="always")(_tanh)
     _matvec = _jit(_matvec)
     _gru_step = _jit(_gru_step)
     _gru_run = _jit(_gru_run)
     _gru_layer_step = _jit(_gru_layer_step)
+    _gru_stack_step = _jit(_gru_stack_step)
+    _pooled = _jit(_pooled)
+    _head = _jit(_head)
+
+WEIGHTS = ("float32", "float16")
+NARROW_INPUT = 32  # inputs narrower than this are kept as W_ih^T (in, 3H) for the kernels
+
+
+def _stored(W: np.ndarray, weights: str) -> np.ndarray:
+    """W as float32, or rounded to IEEE halves (``float16``) and kept as float32 values:
+    every path (NumPy, BLAS GEMMs, numba) then computes with the same rounded weights."""
+    return W.astype(np.float16).astype(np.float32) if weights == "float16" else W
+
+
+def _kernel_operand(W: np.ndarray, weights: str) -> np.ndarray:
+    """The numba kernels' row-major operand: float32, or the bits of halves (uint16)."""
+    W = np.ascontiguousarray(W)
+    return W.astype(np.float16).view(np.uint16) if weights == "float16" else W
+
+
+def check_weights(weights: str) -> None:
+    if weights not in WEIGHTS:
+        raise ValueError(f"unknown weight precision {weights!r} (choose float32 or float16)")
 
 
 class GRUCell:
@@ -122,21 +227,26 @@ class GRUCell:
     default is numba when it is installed.
     """
 
-    def __init__(self, gru: nn.GRU, layer: int = 0, backend: str | None = None):
+    def __init__(self, gru: nn.GRU, layer: int = 0, backend: str | None = None, weights: str = "float32"):
         backend = backend or DEFAULT_BACKEND
         if backend not in BACKENDS or (backend == "numba" and numba is None):
             raise ValueError(f"unknown or unavailable GRU backend {backend!r} (numba installed: {numba is not None})")
-        self.backend = backend
+        check_weights(weights)
+        self.backend, self.weights = backend, weights
         get = lambda name: getattr(gru, f"{name}_l{layer}").detach().cpu().numpy().astype(np.float32)  # noqa: E731
-        W_ih, W_hh, b_ih, b_hh = get("weight_ih"), get("weight_hh"), get("bias_ih"), get("bias_hh")
+        W_ih, W_hh = _stored(get("weight_ih"), weights), _stored(get("weight_hh"), weights)
+        b_ih, b_hh = get("bias_ih"), get("bias_hh")
         self.H = H = W_hh.shape[1]
         self.W_ih_T = np.ascontiguousarray(W_ih.T)  # (in, 3H): row-major GEMM operand
-        self._W_hh = np.ascontiguousarray(W_hh)  # (3H, H)
+        self._W_hh = np.ascontiguousarray(W_hh)  # (3H, H), float32 (the NumPy path's operand)
         # b_hr and b_hz add to the input gates, so they ride along with b_ih; b_hn sits inside r * (.)
         self._b_gi = b_ih.copy()
         self._b_gi[: 2 * H] += b_hh[: 2 * H]
         self._b_hn = b_hh[2 * H:].copy()
-        self._W_ih = np.ascontiguousarray(W_ih)  # (3H, in): the numba kernels' row-major operand
+        # the numba kernels' row-major operands: (3H, in) and (3H, H), float32 or half bits
+        narrow = W_ih.shape[1] < NARROW_INPUT  # the kernels read a narrow W_ih transposed
+        self._k_W_ih = _kernel_operand(W_ih.T if narrow else W_ih, weights)
+        self._k_W_hh = _kernel_operand(W_hh, weights)
         self._gh = np.empty(3 * H, np.float32)
         self._gi = np.empty(3 * H, np.float32)
         self._rz = np.empty(2 * H, np.float32)
@@ -158,7 +268,7 @@ class GRUCell:
         """The next state (H,) from the input gates ``gi`` (3H,) and the state ``h`` (H,)."""
         if self.backend == "numba":
             h_new = np.empty(self.H, np.float32)
-            _gru_step(gi, h, self._W_hh, self._b_hn, self._gh, h_new)
+            _gru_step(gi, h, self._k_W_hh, self._b_hn, self._gh, h_new)
             return h_new
         return self._step_numpy(gi, h)
 
@@ -167,7 +277,7 @@ class GRUCell:
         the input projection and the step together (one kernel call with numba)."""
         if self.backend == "numba":
             h_new = np.empty(self.H, np.float32)
-            _gru_layer_step(np.ascontiguousarray(x, np.float32), self._W_ih, self._b_gi, h, self._W_hh,
+            _gru_layer_step(np.ascontiguousarray(x, np.float32), self._k_W_ih, self._b_gi, h, self._k_W_hh,
                             self._b_hn, self._gi, self._gh, h_new)
             return h_new
         return self.step(self.input_gates(x[None])[0], h)
@@ -195,13 +305,87 @@ class GRUCell:
         out = np.empty((T, self.H), np.float32)
         h = np.zeros(self.H, np.float32) if h0 is None else h0
         if self.backend == "numba":
-            _gru_run(np.ascontiguousarray(gi, np.float32), h, self._W_hh, self._b_hn, reverse, out)
+            _gru_run(np.ascontiguousarray(gi, np.float32), h, self._k_W_hh, self._b_hn, reverse, out)
             return out
         order = range(T - 1, -1, -1) if reverse else range(T)
         for s in order:
             h = self.step(gi[s], h)
             out[s] = h
         return out
+
+
+class GRUStack:
+    """All layers of a (unidirectional) ``nn.GRU`` stepped together at batch size 1, with the
+    running sum and the newest output of the top layer: the incremental memory's state.
+
+    With numba a step is one call (:func:`_gru_stack_step`); with NumPy it is the layers'
+    :class:`GRUCell` steps in turn (the reference)."""
+
+    def __init__(self, gru: nn.GRU, backend: str | None = None, weights: str = "float32"):
+        self.cells = [GRUCell(gru, layer, backend, weights) for layer in range(gru.num_layers)]
+        self.backend, self.H = self.cells[0].backend, self.cells[0].H
+        if self.backend == "numba":
+            c = self.cells
+            self._W_ih = tuple(cell._k_W_ih for cell in c)
+            self._W_hh = np.stack([cell._k_W_hh for cell in c])
+            self._b_gi = np.stack([cell._b_gi for cell in c])
+            self._b_hn = np.stack([cell._b_hn for cell in c])
+        self.reset()
+
+    def reset(self) -> None:
+        self.h = np.zeros((len(self.cells), self.H), np.float32)
+        self.total = np.zeros(self.H, np.float64)  # sum of the top layer's outputs
+        self.last = np.zeros(self.H, np.float32)  # the top layer's newest output
+
+    def step(self, x: np.ndarray) -> None:
+        """Advance every layer by one input row ``x`` (in,)."""
+        if self.backend == "numba":
+            c = self.cells[0]
+            _gru_stack_step(np.ascontiguousarray(x, np.float32), self._W_ih, self._b_gi, self._W_hh, self._b_hn,
+                            self.h, c._gi, c._gh, self.total, self.last)
+            return
+        for layer, cell in enumerate(self.cells):
+            x = self.h[layer] = cell.layer_step(x, self.h[layer])
+        self.last[:] = x
+        self.total += x
+
+    def pooled(self, t: int, mean_last: bool) -> np.ndarray:
+        """h-bar (float32) after ``t`` steps: the mean of the top outputs [; the newest one]."""
+        out = np.empty(2 * self.H if mean_last else self.H, np.float32)
+        if self.backend == "numba":
+            _pooled(self.total, t, self.last, mean_last, out)
+        else:
+            out[: self.H] = self.total / t
+            if mean_last:
+                out[self.H:] = self.last
+        return out
+
+
+class Head:
+    """The projection head (Eq. 11-12) for batch-1 reads, with the weights of an encoder's
+    ``ProjectionHead``: h-bar (pooled_dim,) -> (z, u, hidden), NumPy or one numba call."""
+
+    def __init__(self, head: nn.Module, backend: str | None = None, weights: str = "float32"):
+        backend = backend or DEFAULT_BACKEND
+        check_weights(weights)
+        self.backend = backend
+        get = lambda m: _stored(m.weight.detach().cpu().numpy().astype(np.float32), weights)  # noqa: E731
+        W1, W2 = get(head.fc1), get(head.fc2)
+        self.b1 = head.fc1.bias.detach().cpu().numpy().astype(np.float32)
+        self.b2 = head.fc2.bias.detach().cpu().numpy().astype(np.float32)
+        self.W1_T, self.W2_T = W1.T.copy(), W2.T.copy()  # (in, out): NumPy's operands
+        self._k_W1, self._k_W2 = _kernel_operand(W1, weights), _kernel_operand(W2, weights)
+
+    def __call__(self, pooled: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        pooled = np.ascontiguousarray(pooled, np.float32)
+        if self.backend == "numba":
+            hidden, u, z = np.empty(len(self.b1), np.float32), np.empty(len(self.b2), np.float32), \
+                np.empty(len(self.b2), np.float32)
+            _head(pooled, self._k_W1, self.b1, self._k_W2, self.b2, hidden, u, z)
+            return z, u, hidden
+        hidden = np.maximum(pooled @ self.W1_T + self.b1, 0.0)
+        u = hidden @ self.W2_T + self.b2
+        return u / max(float(np.sqrt(u @ u)), 1e-12), u, hidden  # F.normalize's eps
 
 
 class Rows:

@@ -44,7 +44,7 @@ from ..errors import InputError
 from ..features.actions import FORWARD, TURN_LEFT, TURN_RIGHT, parse_action
 from ..features.motion import FEATURE_SETS, feature_row
 from ..models.encoder import EncoderOutput, TrajectoryEncoder
-from .kernels import GRUCell, Rows
+from .kernels import GRUCell, GRUStack, Head, Rows, check_weights
 
 MODES = ("exact", "incremental")
 LONG_EXACT = 2000  # exact reads past this many steps are logged once, with their cost
@@ -67,7 +67,7 @@ def _pose_array(pose, what: str) -> np.ndarray:
 class TrajectoryMemory:
     def __init__(self, encoder: TrajectoryEncoder, mode: str | None = None,
                  move_eps: float = 0.02, turn_eps_deg: float = 1.0, window: int | None = None,
-                 backend: str | None = None):
+                 backend: str | None = None, weights: str = "float32"):
         """
         Args:
             encoder: a trained encoder (put in eval mode; its weights are not changed).
@@ -85,6 +85,11 @@ class TrajectoryMemory:
                 the exact memory.
             backend: ``numba`` or ``numpy`` for the GRU recurrences (default numba when
                 installed; see :mod:`bitnav.memory.kernels`).
+            weights: ``float32`` (default: the encoder's numbers to float32 rounding) or
+                ``float16``: the recurrences' and the head's weights rounded to IEEE halves,
+                which halves the bytes a step reads (the whole incremental GRU then fits
+                a 2 MB L2 cache). Arithmetic stays float32; z then differs from the float32
+                memory by about 1e-3 (docs/speed.md has the measured agreement).
         """
         arch = encoder.config.arch
         mode = mode or ("incremental" if arch in ("gru", "lstm") else "exact")
@@ -97,9 +102,13 @@ class TrajectoryMemory:
             raise InputError(f"window must be a whole number >= 1, for the exact mode only (got {window!r} "
                              f"in {mode} mode)")
         self.encoder = encoder.eval()
+        try:
+            check_weights(weights)
+        except ValueError as e:
+            raise InputError(str(e)) from None
         self.mode = mode
         self.window = window
-        self.backend = backend
+        self.backend, self.weights = backend, weights
         self.feature_set = encoder.config.feature_set
         self.columns = FEATURE_SETS[self.feature_set]
         self.kin = encoder.kinematics
@@ -108,27 +117,26 @@ class TrajectoryMemory:
         # only the torch read-out (exact mode without NumPy cells) re-reads the feature
         # rows; the incremental mode keeps O(1) state, the exact Bi-GRU its own caches
         self._keep_rows = mode == "exact" and self._cells is None
-        head = [encoder.head.fc1, encoder.head.fc2]
-        self._head = [(m.weight.detach().cpu().numpy().T.copy(), m.bias.detach().cpu().numpy().copy()) for m in head]
+        self._head = Head(encoder.head, backend, weights)
         self.reset()
 
-    def _head_outputs(self, pooled: np.ndarray) -> EncoderOutput:
-        """Eq. (11)-(12) in NumPy on h-bar (pooled_dim,); the same numbers as ``TrajectoryEncoder.head_outputs``."""
-        (W1, b1), (W2, b2) = self._head
-        hidden = np.maximum(pooled @ W1 + b1, 0.0)
-        u = hidden @ W2 + b2
-        z = u / max(float(np.sqrt(u @ u)), 1e-12)  # F.normalize's eps
-        t = lambda a: torch.from_numpy(np.ascontiguousarray(a, dtype=np.float32))[None]  # noqa: E731
-        return EncoderOutput(z=t(z), u=t(u), hidden=t(hidden), pooled=t(pooled))
+    def _head_outputs(self, pooled: np.ndarray) -> dict[str, np.ndarray]:
+        """Eq. (11)-(12) on h-bar (pooled_dim,); the numbers of ``TrajectoryEncoder.head_outputs``."""
+        z, u, hidden = self._head(pooled)
+        return {"z": z, "u": u, "hidden": hidden, "pooled": pooled}
 
     def _build_cells(self):
         """NumPy copies of the recurrences this mode steps (None: stay with torch)."""
         bb, arch = self.encoder.backbone, self.encoder.config.arch
         be = self.backend
+        w = self.weights
         if self.mode == "incremental" and arch == "gru":
-            return [GRUCell(bb.rnn, layer, be) for layer in range(bb.rnn.num_layers)]
+            return GRUStack(bb.rnn, be, w)
         if self.mode == "exact" and arch == "bigru":
-            return [{"fwd": GRUCell(layer["fwd"], 0, be), "bwd": GRUCell(layer["bwd"], 0, be)} for layer in bb.layers]
+            return [{"fwd": GRUCell(layer["fwd"], 0, be, w), "bwd": GRUCell(layer["bwd"], 0, be, w)} for layer in bb.layers]
+        if w != "float32":
+            raise InputError(f"weights={w!r} needs the GRU kernels: an incremental gru or an exact bigru memory, "
+                             f"not {self.mode} {arch}")
         return None
 
     # ---------------------------------------------------------------- state
@@ -142,9 +150,11 @@ class TrajectoryMemory:
         self._last_raw_theta = None if start_pose is None else float(self._pose0[2])
         self._rows = Rows(len(self.columns))
         self._per_step = [self._rows]  # every per-step buffer, for the window to trim
-        self._h = None  # incremental: recurrent state(s); exact bigru: layer-1 forward state
-        self._sum = None  # incremental: running sum of top-layer outputs (float64)
-        self._cache: EncoderOutput | None = None
+        self._h = None  # incremental lstm: recurrent state; exact bigru: layer-1 forward state
+        self._sum = None  # incremental lstm: running sum of top-layer outputs (float64); a GRU's lives in its GRUStack
+        if self._cells is not None and self.mode == "incremental":
+            self._cells.reset()
+        self._cache: dict[str, np.ndarray] | None = None
         if self._cells is not None and self.mode == "exact":  # exact bigru caches, one row per step
             H = self._cells[0]["fwd"].H
             self._h1f = Rows(H)  # layer-1 forward outputs
@@ -189,13 +199,9 @@ class TrajectoryMemory:
             self.step(a)
 
     def _step_incremental(self, row: np.ndarray) -> None:
-        if self._cells is not None:  # GRU kernels: one step of every layer
-            hs = self._h or [np.zeros(c.H, np.float32) for c in self._cells]
-            x = row
-            for i, cell in enumerate(self._cells):
-                x = hs[i] = cell.layer_step(x, hs[i])
-            self._h = hs
-            out = x.astype(np.float64)
+        if self._cells is not None:  # GRU kernels: one step of every layer, the sum and the last output
+            self._cells.step(row)
+            return
         else:  # LSTM through torch
             with torch.no_grad():
                 y, self._h = self.encoder.backbone.rnn(torch.from_numpy(row)[None, None], self._h)
@@ -238,9 +244,9 @@ class TrajectoryMemory:
         return self._row(c, self._theta, d_theta, f_fwd, f_turn, delta_x)
 
     # ---------------------------------------------------------------- read-out
-    @torch.no_grad()
-    def outputs(self) -> EncoderOutput:
-        """Encoder outputs for the trajectory so far, each with a batch dimension of 1."""
+    def _read(self) -> dict[str, np.ndarray]:
+        """The outputs for the trajectory so far as float32 arrays without a batch dimension
+        (z, u, hidden, pooled), computed once per step and kept until the next."""
         if self.t == 0:
             raise InputError("the memory is empty: step() at least once first")
         if self._cache is not None:
@@ -250,20 +256,27 @@ class TrajectoryMemory:
             logger.warning("exact %s memory at t = %d: every read re-encodes all t steps, so its cost grows "
                            "linearly with t; pass window=N to bound it", enc.config.arch, self.t)
         n = self.t if self.window is None else min(self.t, self.window)  # steps re-encoded
-        if self.mode == "incremental":
+        mean_last = enc.config.pooling == "mean_last"
+        if self.mode == "incremental" and self._cells is not None:  # GRU kernels
+            out = self._head_outputs(self._cells.pooled(self.t, mean_last))
+        elif self.mode == "incremental":  # LSTM
             pooled = self._sum / self.t
-            if enc.config.pooling == "mean_last":
-                pooled = np.concatenate([pooled, self._last])
-            out = self._head_outputs(pooled.astype(np.float32))
+            out = self._head_outputs((np.concatenate([pooled, self._last]) if mean_last else pooled).astype(np.float32))
         elif self._cells is not None:
             out = self._bigru_exact(n)
         else:
             x = torch.from_numpy(self._rows.view[-n:].copy())[None]  # (1, n, F)
-            out = enc(x, torch.tensor([n]))
+            with torch.no_grad():
+                o = enc(x, torch.tensor([n]))
+            out = {k: getattr(o, k)[0].numpy() for k in ("z", "u", "hidden", "pooled")}
         self._cache = out
         return out
 
-    def _bigru_exact(self, n: int) -> EncoderOutput:
+    def outputs(self) -> EncoderOutput:
+        """Encoder outputs for the trajectory so far, each with a batch dimension of 1."""
+        return EncoderOutput(**{k: torch.from_numpy(v)[None] for k, v in self._read().items()})
+
+    def _bigru_exact(self, n: int) -> dict[str, np.ndarray]:
         """The Bi-GRU over the last ``n`` steps (all t of them unless a window cuts it)."""
         cells = self._cells
         H = cells[0]["fwd"].H
@@ -284,4 +297,4 @@ class TrajectoryMemory:
     def embedding(self, output: str = "z") -> torch.Tensor:
         """The memory vector: ``z`` (default), ``hidden`` or ``pooled``; shape (D,)."""
         self.encoder.config.output_dim(output)  # an unknown name is refused here
-        return getattr(self.outputs(), output)[0]
+        return torch.from_numpy(self._read()[output])
