@@ -4,11 +4,17 @@ At batch size 1 a GRU step is one matrix-vector product (3H x H) and a handful o
 element-wise operations on vectors of length H. ``nn.GRU`` spends most of such a step in
 dispatch and allocation; NumPy's per-call cost is a fraction of it, but still most of a
 step at H = 256 (a dozen calls on 256-vectors). The numba kernels (``backend="numba"``,
-the default when numba is installed) fuse a step into one compiled loop and run a whole
-recurrence in one call from Python, on the same weights, resident in the cell. Both agree
-with ``nn.GRU`` to float32 rounding (tests/test_memory.py, tests/test_speed_kernels.py).
-At H = 256 a step then costs about one read of W_hh (768 KB) from cache: the product is
-bound by cache bandwidth, not by arithmetic.
+the default when numba is installed) fuse a step into one compiled loop, run a whole
+recurrence (:class:`GRUCell`), or one step of every layer (:class:`GRUStack`), in one call
+from Python, on weights resident in the object, and compute the head (:class:`Head`) the
+same way. Both agree with ``nn.GRU`` to float32 rounding (tests/test_memory.py,
+tests/test_speed_kernels.py).
+
+What bounds a step is reading the weights: a 768 x 256 float32 matrix (768 KB) from the
+2 MB L2 takes about 8-10 us. The incremental GRU reads three of them and the head a step
+(3 MB, more than L2 holds), so ``weights="float16"`` keeps IEEE halves (1.5 MB, converted
+to float32 in registers; the arithmetic stays float32) for a memory that must be fast
+rather than exact to 1e-5 (docs/speed.md has both, and the z difference).
 
 The gate equations are PyTorch's (r, z, n in that order along the 3H axis):
 r = sigma(W_ir x + b_ir + W_hr h + b_hr), z = sigma(W_iz x + b_iz + W_hz h + b_hz),

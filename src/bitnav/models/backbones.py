@@ -180,10 +180,16 @@ class GRUScan(torch.autograd.Function):
 
 
 def _gemm(a: torch.Tensor, b: torch.Tensor, dtype=None) -> torch.Tensor:
-    """Batched ``a @ b`` in float32, its operands rounded to ``dtype`` first when given (autocast)."""
-    if dtype is None:
-        return a @ b
-    return (a.to(dtype) @ b.to(dtype)).float()
+    """Batched ``a @ b`` (D, M, K) @ (D, K, N) in float32, its operands rounded to ``dtype``
+    first when given (autocast). Run as D plain GEMMs: the CPU ``bmm`` on a transposed
+    operand (every weight gradient here, and W_ih^T) reaches about half the rate of ``mm``
+    on the same shapes (docs/speed.md)."""
+    if dtype is not None:
+        a, b = a.to(dtype), b.to(dtype)
+    out = a.new_empty(a.shape[0], a.shape[1], b.shape[2])
+    for d in range(a.shape[0]):
+        torch.mm(a[d], b[d], out=out[d])
+    return out if dtype is None else out.float()
 
 
 def gru_scan(x: torch.Tensor, grus: list[nn.GRU], layer: int, active: tuple[int, ...]) -> torch.Tensor:
