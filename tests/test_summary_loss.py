@@ -40,3 +40,25 @@ def test_targets_match_an_explicit_loop_with_padding_and_stops():
     got = summary_targets(x, lengths).numpy()
     want = np.array([loop_summary(list(t)) for t in trajs])
     np.testing.assert_allclose(got, want, atol=1e-5)
+
+
+def test_end_pose_readout_is_asked_for_the_end_pose_alone():
+    """A 4-wide read-out (summary_targets="end_pose") is scored on x, y, sin, cos of the end:
+    the loss is the mean squared error against those four columns of the loop above."""
+    import pytest
+    import torch
+
+    from bitnav.errors import InputError
+    from bitnav.losses.summary import SUMMARY_TARGET_SETS, summary_regression_loss
+    from bitnav.training.config import TrainConfig
+
+    trajs = random_trajectories(8, seed=5, min_length=3, max_length=30)
+    model = TrajectoryEncoder(EncoderConfig(arch="gru", hidden_size=8, head_hidden=8, embed_dim=4))
+    x, lengths = model.featurize(trajs)
+    z = torch.randn(len(trajs), 4)
+    readout = torch.nn.Linear(4, len(SUMMARY_TARGET_SETS["end_pose"]))
+    want = np.array([loop_summary(list(t))[:4] for t in trajs])
+    expected = float(((readout(z).detach().numpy() - want) ** 2).mean())
+    assert abs(summary_regression_loss(readout, z, x, lengths).item() - expected) < 1e-5
+    with pytest.raises(InputError, match="summary_targets"):
+        TrainConfig(data="x.parquet", summary_targets="heading")

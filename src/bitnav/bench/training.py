@@ -106,6 +106,8 @@ def bench_training(table: GroupTable, steps: int = 20, groups_per_batch: int = 6
         "useful_gflops": {k: round(v * flops / 1e9, 1) for k, v in rows.items()},
         "gemm_2048_gflops": {"fp32": round(gemm32, 1), "bf16": round(gemm16, 1)},
         "best_fraction_of_fp32_gemm": round(best * flops / 1e9 / gemm32, 3),
+        # the goal's figure: the fp32 step against the fp32 GEMM (bf16 beside it, for reference)
+        "fraction_of_fp32_gemm": {k: round(rows[f"ours_{k}"] * flops / 1e9 / gemm32, 3) for k in ("fp32", "bf16")},
         "scan_speedup_vs_nn_gru": {"fp32": round(rows["ours_fp32"] / rows["ours_nn_gru_fp32"], 2),
                                    "bf16": round(rows["ours_bf16"] / rows["ours_nn_gru_bf16"], 2)},
         "steps": steps, "batch_trajectories": 10 * groups_per_batch,

@@ -22,7 +22,7 @@ from .common import (
 # flag name -> TrainConfig field, for the options that have their own flag
 _FLAGS = ("epochs", "lr", "weight_decay", "optimizer", "schedule", "warmup_steps", "groups_per_batch",
           "accum_steps", "tau", "seed", "threads", "max_steps", "length_buckets", "checkpoint_every",
-          "val_max_groups", "hard_negative_ratio", "summary_weight", "init_from")
+          "val_max_groups", "hard_negative_ratio", "summary_weight", "summary_targets", "init_from")
 
 
 def register(sub) -> None:
@@ -66,6 +66,8 @@ def register(sub) -> None:
     p.add_argument("--summary-weight", type=nonnegative_float, metavar="W",
                    help="add W x the error of a linear read-out of z's path summary (end pose, action "
                         "shares; 7d only; default 0: InfoNCE alone)")
+    p.add_argument("--summary-targets", choices=("all", "end_pose"),
+                   help="what that read-out is asked for (default all; end_pose: x, y, sin, cos of the end)")
     p.add_argument("--init-from", metavar="ENCODER", help="start from this encoder's weights (same architecture)")
     p.add_argument("--bf16", action="store_true", default=None, help="bfloat16 autocast in the forward pass")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

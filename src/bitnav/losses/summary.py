@@ -18,6 +18,9 @@ import torch
 
 POSITION_SCALE_M = 4.0  # R2R paths end within about 10 m of the start; this keeps targets near unit size
 SUMMARY_TARGETS = ("end_x", "end_y", "sin_theta", "cos_theta", "share_forward", "share_left", "share_right")
+# what a read-out may be asked for: everything, or the end pose alone (which every execution
+# of a path shares, unlike the action shares; TrainConfig.summary_targets)
+SUMMARY_TARGET_SETS = {"all": SUMMARY_TARGETS, "end_pose": SUMMARY_TARGETS[:4]}
 
 
 def summary_targets(x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
@@ -37,5 +40,7 @@ def summary_targets(x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
 
 def summary_regression_loss(readout: torch.nn.Module, z: torch.Tensor, x: torch.Tensor,
                             lengths: torch.Tensor) -> torch.Tensor:
-    """Mean squared error of the linear read-out of z against :func:`summary_targets`."""
-    return torch.nn.functional.mse_loss(readout(z), summary_targets(x.float(), lengths))
+    """Mean squared error of the linear read-out of z against :func:`summary_targets`, or
+    against their first ``readout.out_features`` columns (the end pose, for a 4-wide one)."""
+    target = summary_targets(x.float(), lengths)
+    return torch.nn.functional.mse_loss(readout(z), target[:, : readout.out_features])

@@ -179,6 +179,12 @@ def _head(pooled, W1, b1, W2, b2, hidden, u, z):
         z[j] = u[j] * inv
 
 
+def _pooled_head(total, t, last, mean_last, W1, b1, W2, b2, pooled, hidden, u, z):
+    """:func:`_pooled` then :func:`_head`, in one call."""
+    _pooled(total, t, last, mean_last, pooled)
+    _head(pooled, W1, b1, W2, b2, hidden, u, z)
+
+
 if numba is not None:
     from llvmlite import ir
     from numba import types
@@ -203,6 +209,7 @@ if numba is not None:
     _gru_layer_step = _jit(_gru_layer_step)
     _gru_stack_step = _jit(_gru_stack_step)
     _pooled = _jit(_pooled)
+    _pooled_head = _jit(_pooled_head)
     _head = _jit(_head)
 
 WEIGHTS = ("float32", "float16")
@@ -389,6 +396,23 @@ class Head:
                 np.empty(len(self.b2), np.float32)
             _head(pooled, self._k_W1, self.b1, self._k_W2, self.b2, hidden, u, z)
             return z, u, hidden
+        return self._numpy(pooled)
+
+    def of_stack(self, stack: GRUStack, t: int, mean_last: bool) -> dict[str, np.ndarray]:
+        """The outputs of an incremental memory after ``t`` steps, h-bar included: with
+        numba one call for the mean-pool and the head (the read of every decision)."""
+        if self.backend != "numba" or stack.backend != "numba":
+            pooled = stack.pooled(t, mean_last)
+            z, u, hidden = self(pooled)
+        else:
+            pooled = np.empty(2 * stack.H if mean_last else stack.H, np.float32)
+            hidden, u, z = np.empty(len(self.b1), np.float32), np.empty(len(self.b2), np.float32), \
+                np.empty(len(self.b2), np.float32)
+            _pooled_head(stack.total, t, stack.last, mean_last, self._k_W1, self.b1, self._k_W2, self.b2,
+                         pooled, hidden, u, z)
+        return {"z": z, "u": u, "hidden": hidden, "pooled": pooled}
+
+    def _numpy(self, pooled: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         hidden = np.maximum(pooled @ self.W1_T + self.b1, 0.0)
         u = hidden @ self.W2_T + self.b2
         return u / max(float(np.sqrt(u @ u)), 1e-12), u, hidden  # F.normalize's eps

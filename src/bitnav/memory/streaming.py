@@ -247,10 +247,10 @@ class TrajectoryMemory:
     def _read(self) -> dict[str, np.ndarray]:
         """The outputs for the trajectory so far as float32 arrays without a batch dimension
         (z, u, hidden, pooled), computed once per step and kept until the next."""
-        if self.t == 0:
-            raise InputError("the memory is empty: step() at least once first")
         if self._cache is not None:
             return self._cache
+        if self.t == 0:
+            raise InputError("the memory is empty: step() at least once first")
         enc = self.encoder
         if self.mode == "exact" and self.window is None and self.t == LONG_EXACT + 1:
             logger.warning("exact %s memory at t = %d: every read re-encodes all t steps, so its cost grows "
@@ -258,7 +258,7 @@ class TrajectoryMemory:
         n = self.t if self.window is None else min(self.t, self.window)  # steps re-encoded
         mean_last = enc.config.pooling == "mean_last"
         if self.mode == "incremental" and self._cells is not None:  # GRU kernels
-            out = self._head_outputs(self._cells.pooled(self.t, mean_last))
+            out = self._head.of_stack(self._cells, self.t, mean_last)
         elif self.mode == "incremental":  # LSTM
             pooled = self._sum / self.t
             out = self._head_outputs((np.concatenate([pooled, self._last]) if mean_last else pooled).astype(np.float32))

@@ -15,7 +15,7 @@ from ..evaluation.encoder_eval import evaluate_encoder
 from ..features.motion import end_pose
 from ..io import write_json
 from ..losses.infonce import multi_positive_infonce
-from ..losses.summary import SUMMARY_TARGETS, summary_regression_loss
+from ..losses.summary import SUMMARY_TARGET_SETS, summary_regression_loss
 from ..models.encoder import TrajectoryEncoder, count_parameters
 from .config import TrainConfig
 from .distributed import average_gradients, barrier, mean_scalar
@@ -65,7 +65,8 @@ def _train(cfg: TrainConfig, resume: bool, interrupt_after, rank: int, world: in
                              f"run's {cfg.encoder.to_dict()}")
         model.load_state_dict(start.state_dict())
     # the summary read-out trains with the encoder and is checkpointed with it, never shipped
-    readout = torch.nn.Linear(cfg.encoder.embed_dim, len(SUMMARY_TARGETS)) if cfg.summary_weight else None
+    readout = torch.nn.Linear(cfg.encoder.embed_dim, len(SUMMARY_TARGET_SETS[cfg.summary_targets])) \
+        if cfg.summary_weight else None
     trained = model if readout is None else torch.nn.ModuleDict({"encoder": model, "readout": readout})
     opt = build_optimizer(cfg, trained.parameters())
     kin = model.kinematics
