@@ -48,7 +48,7 @@ def cmd_bench(args) -> dict:
         res["training"] = bench_training(table, steps=2 if args.quick else 20)
     if "streaming" in args.only:
         from ..bench.streaming import bench_streaming
-        res["streaming"] = bench_streaming((5, 12, 30) if args.quick else (10, 124, 1000), repeats=2 if args.quick else 5,
+        res["streaming"] = bench_streaming((5, 12, 30) if args.quick else (10, 124, 1000), repeats=2 if args.quick else 21,
                                            incremental_ts=(60,) if args.quick else (10_000,),
                                            bigru=enc if enc is not None and enc.config.arch == "bigru" else None,
                                            gru=TrajectoryEncoder.from_pretrained(args.gru_encoder) if args.gru_encoder

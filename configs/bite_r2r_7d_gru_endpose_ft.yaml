@@ -1,0 +1,22 @@
+# Lever measured in session 6 (issue 10): 3,600 more steps from the tau-0.05 fine-tune with a
+# read-out of the end pose alone (x, y, sin, cos) beside InfoNCE, weight 0.5, tau 0.05.
+data: data/r2r_train_groups_exec.parquet
+val: data/r2r_val_unseen_groups.parquet
+out: runs/bite_r2r_7d_gru_endpose_ft
+init_from: runs/bite_r2r_7d_gru_tau05_ft/best
+summary_weight: 0.5
+summary_targets: end_pose
+encoder:
+  arch: gru
+  feature_set: 7d
+  pooling: mean_last
+epochs: 6
+groups_per_batch: 6
+lr: 0.0003
+weight_decay: 0.0001
+schedule: cosine
+warmup_steps: 100
+tau: 0.05
+seed: 4
+length_buckets: 8
+checkpoint_every: 100
