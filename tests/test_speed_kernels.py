@@ -117,13 +117,15 @@ def test_numba_cell_equals_numpy_cell(H):
 
 
 @needs_numba
-@pytest.mark.parametrize("H,weights", [(24, "float32"), (40, "float32"), (40, "float16")])
-def test_gru_stack_equals_nn_gru_and_the_numpy_cells(H, weights):
+@pytest.mark.parametrize("I,H,weights", [(7, 24, "float32"), (7, 40, "float32"), (7, 40, "float16"),
+                                          (48, 16, "float32")])
+def test_gru_stack_equals_nn_gru_and_the_numpy_cells(I, H, weights):
     """The fused all-layer step (a narrow first input, read transposed, and a wide second
-    one when H >= 32) against the NumPy cells on the same weights, and against nn.GRU."""
+    one when H >= 32; a wide first input exactly 3H wide) against the NumPy cells on the
+    same weights, and against nn.GRU."""
     torch.manual_seed(3)
-    gru = torch.nn.GRU(7, H, num_layers=2, batch_first=True)
-    x = torch.randn(1, 120, 7)
+    gru = torch.nn.GRU(I, H, num_layers=2, batch_first=True)
+    x = torch.randn(1, 120, I)
     fast, slow = GRUStack(gru, "numba", weights), GRUStack(gru, "numpy", weights)
     ref_total = np.zeros(H)
     with torch.no_grad():

@@ -118,13 +118,14 @@ def _gru_run(gi, h0, W_hh, b_hn, reverse, out):
         h = out[s]
 
 
-def _gru_layer_step(x, W_ih, b_gi, h, W_hh, b_hn, gi, gh, h_out):
+def _gru_layer_step(x, W_ih, transposed, b_gi, h, W_hh, b_hn, gi, gh, h_out):
     """One step of one layer from its input x: gi = W_ih x + b, then :func:`_gru_step`.
 
-    W_ih is (3H, in), or (in, 3H) for a narrow input (:data:`NARROW_INPUT`; the motion
-    features): a product over 7 columns does not vectorise, 7 scaled rows of 3H do."""
+    W_ih is (3H, in), or (in, 3H) when ``transposed`` (inputs narrower than
+    :data:`NARROW_INPUT`, the motion features): a product over 7 columns does not
+    vectorise, 7 scaled rows of 3H do."""
     G = gi.shape[0]
-    if W_ih.shape[1] == G:  # transposed: gi = b + sum_k x_k W_ih[k]
+    if transposed:  # gi = b + sum_k x_k W_ih[k]
         for j in range(G):
             gi[j] = b_gi[j]
         for k in range(W_ih.shape[0]):
@@ -138,14 +139,15 @@ def _gru_layer_step(x, W_ih, b_gi, h, W_hh, b_hn, gi, gh, h_out):
     _gru_step(gi, h, W_hh, b_hn, gh, h_out)
 
 
-def _gru_stack_step(x, W_ih, b_gi, W_hh, b_hn, h, gi, gh, total, last):
+def _gru_stack_step(x, W_ih, transposed, b_gi, W_hh, b_hn, h, gi, gh, total, last):
     """One step of every layer of a stacked GRU, in place: x (in,) -> h (L, H), the top
     layer's output added to ``total`` (float64) and copied to ``last``. W_ih is a tuple of
     the L input weights (the first reads x, the others H-vectors); W_hh is (L, 3H, H)."""
     inp = x
     for layer in range(h.shape[0]):
         # _gru_step reads h[layer] whole (the product) before it writes it: in place is safe
-        _gru_layer_step(inp, W_ih[layer], b_gi[layer], h[layer], W_hh[layer], b_hn[layer], gi, gh, h[layer])
+        _gru_layer_step(inp, W_ih[layer], transposed[layer], b_gi[layer], h[layer], W_hh[layer], b_hn[layer],
+                        gi, gh, h[layer])
         inp = h[layer]
     for j in range(last.shape[0]):
         last[j] = inp[j]
@@ -257,8 +259,8 @@ class GRUCell:
         self._b_gi[: 2 * H] += b_hh[: 2 * H]
         self._b_hn = b_hh[2 * H:].copy()
         # the numba kernels' row-major operands: (3H, in) and (3H, H), float32 or half bits
-        narrow = W_ih.shape[1] < NARROW_INPUT  # the kernels read a narrow W_ih transposed
-        self._k_W_ih = _kernel_operand(W_ih.T if narrow else W_ih, weights)
+        self._ih_transposed = W_ih.shape[1] < NARROW_INPUT  # the kernels read a narrow W_ih transposed
+        self._k_W_ih = _kernel_operand(W_ih.T if self._ih_transposed else W_ih, weights)
         self._k_W_hh = _kernel_operand(W_hh, weights)
         self._gh = np.empty(3 * H, np.float32)
         self._gi = np.empty(3 * H, np.float32)
@@ -290,8 +292,8 @@ class GRUCell:
         the input projection and the step together (one kernel call with numba)."""
         if self.backend == "numba":
             h_new = np.empty(self.H, np.float32)
-            _gru_layer_step(np.ascontiguousarray(x, np.float32), self._k_W_ih, self._b_gi, h, self._k_W_hh,
-                            self._b_hn, self._gi, self._gh, h_new)
+            _gru_layer_step(np.ascontiguousarray(x, np.float32), self._k_W_ih, self._ih_transposed, self._b_gi, h,
+                            self._k_W_hh, self._b_hn, self._gi, self._gh, h_new)
             return h_new
         return self.step(self.input_gates(x[None])[0], h)
 
@@ -340,6 +342,7 @@ class GRUStack:
         if self.backend == "numba":
             c = self.cells
             self._W_ih = tuple(cell._k_W_ih for cell in c)
+            self._ih_transposed = np.array([cell._ih_transposed for cell in c])
             self._W_hh = np.stack([cell._k_W_hh for cell in c])
             self._b_gi = np.stack([cell._b_gi for cell in c])
             self._b_hn = np.stack([cell._b_hn for cell in c])
@@ -354,8 +357,8 @@ class GRUStack:
         """Advance every layer by one input row ``x`` (in,)."""
         if self.backend == "numba":
             c = self.cells[0]
-            _gru_stack_step(np.ascontiguousarray(x, np.float32), self._W_ih, self._b_gi, self._W_hh, self._b_hn,
-                            self.h, c._gi, c._gh, self.total, self.last)
+            _gru_stack_step(np.ascontiguousarray(x, np.float32), self._W_ih, self._ih_transposed, self._b_gi,
+                            self._W_hh, self._b_hn, self.h, c._gi, c._gh, self.total, self.last)
             return
         for layer, cell in enumerate(self.cells):
             x = self.h[layer] = cell.layer_step(x, self.h[layer])
