@@ -89,7 +89,8 @@ class TrajectoryMemory:
                 ``float16``: the recurrences' and the head's weights rounded to IEEE halves,
                 which halves the bytes a step reads (the whole incremental GRU then fits
                 a 2 MB L2 cache). Arithmetic stays float32; z then differs from the float32
-                memory by about 1e-3 (docs/speed.md has the measured agreement).
+                memory by about 1e-4 (`bitnav bench`'s ``fp16_max_abs_z_diff``: 5.4e-5
+                incremental, 9.9e-5 exact for the shipped encoders).
         """
         arch = encoder.config.arch
         mode = mode or ("incremental" if arch in ("gru", "lstm") else "exact")
@@ -202,10 +203,9 @@ class TrajectoryMemory:
         if self._cells is not None:  # GRU kernels: one step of every layer, the sum and the last output
             self._cells.step(row)
             return
-        else:  # LSTM through torch
-            with torch.no_grad():
-                y, self._h = self.encoder.backbone.rnn(torch.from_numpy(row)[None, None], self._h)
-            out = y[0, 0].double().numpy()
+        with torch.no_grad():  # LSTM through torch
+            y, self._h = self.encoder.backbone.rnn(torch.from_numpy(row)[None, None], self._h)
+        out = y[0, 0].double().numpy()
         self._sum = out if self._sum is None else self._sum + out
         self._last = out
 
