@@ -395,8 +395,7 @@ class Head:
     def __call__(self, pooled: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         pooled = np.ascontiguousarray(pooled, np.float32)
         if self.backend == "numba":
-            hidden, u, z = np.empty(len(self.b1), np.float32), np.empty(len(self.b2), np.float32), \
-                np.empty(len(self.b2), np.float32)
+            hidden, u, z = self._outputs()
             _head(pooled, self._k_W1, self.b1, self._k_W2, self.b2, hidden, u, z)
             return z, u, hidden
         return self._numpy(pooled)
@@ -409,11 +408,14 @@ class Head:
             z, u, hidden = self(pooled)
         else:
             pooled = np.empty(2 * stack.H if mean_last else stack.H, np.float32)
-            hidden, u, z = np.empty(len(self.b1), np.float32), np.empty(len(self.b2), np.float32), \
-                np.empty(len(self.b2), np.float32)
+            hidden, u, z = self._outputs()
             _pooled_head(stack.total, t, stack.last, mean_last, self._k_W1, self.b1, self._k_W2, self.b2,
                          pooled, hidden, u, z)
         return {"z": z, "u": u, "hidden": hidden, "pooled": pooled}
+
+    def _outputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Fresh (hidden, u, z) arrays for the kernels to fill (a read's results outlive the next step)."""
+        return np.empty(len(self.b1), np.float32), np.empty(len(self.b2), np.float32), np.empty(len(self.b2), np.float32)
 
     def _numpy(self, pooled: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         hidden = np.maximum(pooled @ self.W1_T + self.b1, 0.0)
