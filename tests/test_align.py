@@ -158,6 +158,29 @@ def test_shared_prefix_replies_equal_separate_generation(parts):
         assert shared[q] == ask(tlm, trajs, q, "text_history", batch_size=1, progress=False)
 
 
+def test_no_history_decodes_each_distinct_prompt_once_with_the_same_replies(parts, monkeypatch):
+    from bitnav.bridge.prompts import user_text
+    from bitnav.evaluation.qa import ask
+    from bitnav.queries import get_query
+    from bitnav.training.align import AlignConfig, build_model
+
+    tlm = build_model(AlignConfig(checkpoint=str(parts / "enc"), lm="hf:" + str(parts / "lm")))
+    rng = np.random.default_rng(5)
+    trajs = [np.r_[rng.integers(1, 4, size=n - 1), last] for n, last in
+             ((21, 1), (21, 1), (30, 2), (21, 1), (30, 2), (21, 3))]  # 3 distinct last lines
+    question = get_query("q1").question
+    alone = [tlm.generate([tlm.format_prompt(user_text("no_history", question, actions=t))], max_new_tokens=6)[0]
+             for t in trajs]
+    calls = []
+    generate = tlm.generate
+    monkeypatch.setattr(tlm, "generate", lambda prompts, *a, **k: calls.append(len(prompts)) or generate(prompts, *a, **k))
+    assert ask(tlm, trajs, "q1", "no_history", batch_size=2, max_new_tokens=6, progress=False) == alone
+    assert sum(calls) == 3
+    calls.clear()
+    ask(tlm, trajs, "q1", "bite", batch_size=2, max_new_tokens=6, progress=False)
+    assert sum(calls) == len(trajs)  # the token differs per trajectory: no sharing
+
+
 def test_parse_answer_and_scoring():
     assert parse_answer("q1", "The robot is facing to the left.") == "left"
     assert parse_answer("q1", "right, then left") == "right"

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from bitnav.memory import TrajectoryMemory, streaming
 from bitnav.errors import InputError
+from bitnav.memory import TrajectoryMemory, streaming
 from bitnav.memory.kernels import GRUCell, GRUStack, Head
 from bitnav.models import EncoderConfig, TrajectoryEncoder
 from bitnav.models.backbones import GRUScan, numba

@@ -83,18 +83,30 @@ def ask(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], query: str, setup
         batch_size: int = 16, max_new_tokens: int = MAX_NEW_TOKENS, progress: bool = True,
         bf16: bool = False) -> list[str]:
     """Generated replies of one setup to one query, one per trajectory (``tlm``'s projector
-    fills the token of the ``bite`` and ``summary`` setups)."""
+    fills the token of the ``bite`` and ``summary`` setups).
+
+    Without a token the prompt depends on the trajectory only through its last action line,
+    so many trajectories share one prompt (on the r2r protocol most of them): each distinct
+    prompt is decoded once and its reply given to all of them (greedy decoding is a function
+    of the prompt).
+    """
     q = get_query(query)
-    order = np.argsort([len(t) for t in trajectories], kind="stable")  # similar prompt lengths together
-    out: list[str | None] = [None] * len(trajectories)
+    prompts = [tlm.format_prompt(user_text(setup, q.question, actions=t)) for t in trajectories]
+    if setup in TOKEN_SETUPS:
+        todo = list(range(len(trajectories)))
+    else:
+        first: dict[str, int] = {}
+        todo = [first.setdefault(p, i) for i, p in enumerate(prompts) if p not in first]
+    order = sorted(todo, key=lambda i: len(trajectories[i]))  # similar prompt lengths together
+    reply: dict[int, str] = {}
     for s in tqdm(range(0, len(order), batch_size), desc=f"{setup}/{query}", unit="batch", disable=not progress):
         idx = order[s:s + batch_size]
-        trajs = [trajectories[i] for i in idx]
-        prompts = [tlm.format_prompt(user_text(setup, q.question, actions=t)) for t in trajs]
-        e = tlm.trajectory_vectors(trajs) if setup in TOKEN_SETUPS else None
-        for i, r in zip(idx, tlm.generate(prompts, e, max_new_tokens=max_new_tokens, autocast_bf16=bf16)):
-            out[i] = r
-    return [r or "" for r in out]
+        e = tlm.trajectory_vectors([trajectories[i] for i in idx]) if setup in TOKEN_SETUPS else None
+        replies = tlm.generate([prompts[i] for i in idx], e, max_new_tokens=max_new_tokens, autocast_bf16=bf16)
+        reply.update(zip(idx, replies))
+    if setup in TOKEN_SETUPS:
+        return [reply[i] or "" for i in range(len(trajectories))]
+    return [reply[first[p]] or "" for p in prompts]
 
 
 @torch.no_grad()
