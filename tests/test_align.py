@@ -67,7 +67,27 @@ def test_align_then_eval_qa(parts, tmp_path):
     # the report redraws from the JSON alone; the text-history subset keeps its own indices
     (tmp_path / "qa" / "qa_table.md").unlink()
     main(["eval", "qa-report", str(out)])
-    assert (tmp_path / "qa" / "qa_table.md").read_text().startswith("| Steps |")
+    table = (tmp_path / "qa" / "qa_table.md").read_text()
+    assert table.startswith("| Steps |")
+    # setups asked in separate runs merge back into the one table
+    halves = []
+    for i, keep in enumerate((("bite", "summary"), ("no_history", "text_history"))):
+        part = {k: ({s: v[s] for s in keep} if k in ("precision", "answered", "accuracy", "per_item") else v)
+                for k, v in on_disk.items()}
+        halves.append(tmp_path / f"half{i}.json")
+        halves[-1].write_text(json.dumps(part))
+    main(["eval", "qa-report", *map(str, halves), "--out", str(tmp_path / "merged" / "qa.json")])
+    merged = json.loads((tmp_path / "merged" / "qa.json").read_text())
+    assert merged["accuracy"] == on_disk["accuracy"] and merged["per_item"] == on_disk["per_item"]
+    assert (tmp_path / "merged" / "qa_table.md").read_text() == table
+    from bitnav.errors import InputError
+    from bitnav.evaluation.qa_report import merge_qa_results
+
+    with pytest.raises(InputError, match="more than one"):
+        merge_qa_results([on_disk, on_disk])
+    other = dict(json.loads(halves[1].read_text()), lengths=on_disk["lengths"] + [1])
+    with pytest.raises(InputError, match="lengths"):
+        merge_qa_results([json.loads(halves[0].read_text()), other])
     sub = main(["eval", "qa", "--checkpoint", str(parts / "enc"), "--projector", str(tmp_path / "run"),
                 "--lm", "hf:" + str(parts / "lm"), "--json", str(tmp_path / "qa2" / "qa.json"), "--trajectories",
                 str(parts / "t.jsonl"), "--history-per-length", "1", "--queries", "q1", "--no-progress",

@@ -48,10 +48,13 @@ def register(esub) -> None:
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_qa)
 
-    r = esub.add_parser("qa-report", help="redraw Table I and the Fig. 7 figures from a QA JSON",
+    r = esub.add_parser("qa-report", help="redraw Table I and the Fig. 7 figures from QA JSON results",
                         description="Reads the JSON of `bitnav eval qa` and writes qa_table.md, qa_classes.md and the "
-                                    "figures beside it again, without asking the model anything.")
-    r.add_argument("json", metavar="QA.json")
+                                    "figures beside it again, without asking the model anything. Several results of "
+                                    "the same protocol that asked different setups (text history run on its own, "
+                                    "say) are merged into --out first.")
+    r.add_argument("json", metavar="QA.json", nargs="+")
+    r.add_argument("--out", metavar="MERGED.json", help="with several results: the merged result to write")
     r.set_defaults(func=cmd_qa_report)
 
 
@@ -59,16 +62,32 @@ def cmd_qa_report(args) -> dict:
     import json
 
     from ..errors import InputError
-    from ..evaluation.qa_report import write_report
+    from ..evaluation.qa_report import merge_qa_results, write_report
+    from ..io import check_output_path, write_json
 
+    if len(args.json) > 1 and not args.out:
+        raise InputError("several results are merged: say where with --out MERGED.json")
+    results = []
+    for path in args.json:
+        try:
+            results.append(json.loads(Path(path).read_text()))
+            if not isinstance(results[-1].get("accuracy"), dict):
+                raise KeyError("accuracy")
+        except FileNotFoundError:
+            raise InputError(f"{path}: no such file") from None
+        except (json.JSONDecodeError, AttributeError, KeyError, TypeError) as e:
+            raise InputError(f"{path}: not a `bitnav eval qa` result ({type(e).__name__}: {e})") from None
+    target = Path(args.json[0])
+    if args.out:
+        target = Path(check_output_path(args.out, "merged QA result"))
+        merged = merge_qa_results(results)
+        write_json(target, merged)
+        results = [merged]
     try:
-        out = json.loads(Path(args.json).read_text())
-        print(write_report(out, Path(args.json).parent))
-    except FileNotFoundError:
-        raise InputError(f"{args.json}: no such file") from None
-    except (json.JSONDecodeError, AttributeError, KeyError, StopIteration, TypeError) as e:
-        raise InputError(f"{args.json}: not a `bitnav eval qa` result ({type(e).__name__}: {e})") from None
-    return {"json": args.json}
+        print(write_report(results[0], target.parent))
+    except (AttributeError, KeyError, StopIteration, TypeError) as e:
+        raise InputError(f"{target}: not a `bitnav eval qa` result ({type(e).__name__}: {e})") from None
+    return {"json": str(target)}
 
 
 def cmd_qa(args) -> dict:

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import InputError
 from ..plotting import pyplot, save_figure
 from .qa import BINS, bin_label
 
@@ -104,3 +105,37 @@ def write_report(result: dict, folder: Path) -> str:
     for q in queries:
         plot_accuracy(result["per_item"], result["lengths"], q, folder / f"qa_accuracy_{q}.png")
     return table
+
+
+_PER_SETUP = ("precision", "answered", "accuracy", "per_item")
+
+
+def merge_qa_results(results) -> dict:
+    """One QA result from several runs of the same protocol that asked different setups (for
+    example text history run on its own): their setups side by side.
+
+    The runs must have asked the same trajectories (source and lengths), the same queries and
+    the same language model, and no setup may appear twice; ``merged_from`` keeps each run's
+    config. Raises :class:`InputError` otherwise.
+    """
+    results = list(results)
+    if not results:
+        raise InputError("nothing to merge")
+    first = results[0]
+    out = {k: v for k, v in first.items() if k not in _PER_SETUP + ("config", "projectors", "table")}
+    out.update({k: {} for k in _PER_SETUP}, projectors={}, merged_from=[])
+    queries = list(next(iter(first["accuracy"].values())))
+    for i, r in enumerate(results):
+        for key in ("source", "lengths", "lm", "bins", "max_new_tokens"):
+            if r.get(key) != first.get(key):
+                raise InputError(f"result {i + 1} differs from the first in {key!r}: they did not ask the same questions")
+        for setup, acc in r["accuracy"].items():
+            if setup in out["accuracy"]:
+                raise InputError(f"setup {setup!r} is in more than one result")
+            if list(acc) != queries:
+                raise InputError(f"result {i + 1} asked other queries ({', '.join(acc)}) than the first ({', '.join(queries)})")
+            for k in _PER_SETUP:
+                out[k][setup] = r[k][setup]
+        out["projectors"].update(r.get("projectors", {}))
+        out["merged_from"].append(r.get("config", {}))
+    return out
