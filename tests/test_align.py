@@ -201,6 +201,40 @@ def test_no_history_decodes_each_distinct_prompt_once_with_the_same_replies(part
     assert sum(calls) == len(trajs)  # the token differs per trajectory: no sharing
 
 
+def test_sampler_draws_queries_by_weight_and_classes_by_frequency_power():
+    from bitnav.training.align import BalancedQuerySampler
+
+    targets = {"q1": ["a"] * 900 + ["b"] * 100, "q2": ["c"] * 500 + ["d"] * 500}
+    rng = np.random.default_rng(0)
+    for balance, p_a in ((1.0, 0.9), (0.5, 0.75), (0.0, 0.5)):
+        qs, idx = BalancedQuerySampler(targets, balance).draw(rng, 20000)
+        q1 = np.array(qs) == "q1"
+        assert abs(q1.mean() - 0.5) < 0.015
+        assert abs(np.mean([targets["q1"][i] == "a" for i in idx[q1]]) - p_a) < 0.015
+    qs, _ = BalancedQuerySampler(targets, 0.5, {"q1": 3.0}).draw(rng, 20000)
+    assert abs(np.mean(np.array(qs) == "q1") - 0.75) < 0.015
+    qs, _ = BalancedQuerySampler(targets, 0.5, {"q2": 0.0}).draw(rng, 2000)
+    assert set(qs) == {"q1"}
+
+
+def test_align_init_from_starts_at_the_given_projector(parts, tmp_path):
+    from safetensors.torch import load_file
+
+    first = _projector(parts, tmp_path)
+    main(_align_args(parts, tmp_path / "init", "--init-from", str(first), "--steps", "1", "--lr", "1e-12",
+                     "--warmup-steps", "0", "--val-trajectories", "0", "--query-weights", "q1=2", "net_turn=0"))
+    a, b = (load_file(str(d / "best" / "projector.safetensors")) for d in (first, tmp_path / "init"))
+    assert _max_diff(a, b) < 1e-6  # mu, sigma and the weights all come from --init-from
+    stored = json.loads((tmp_path / "init" / "config.json").read_text())["align"]
+    assert stored["init_from"] == str(first) and stored["query_weights"] == {"q1": 2.0, "net_turn": 0.0}
+    summary = _align_args(parts, tmp_path / "bad", "--init-from", str(first), "--projector-input", "summary")
+    r = subprocess.run([sys.executable, "-m", "bitnav", *summary], capture_output=True, text=True)
+    assert r.returncode == 2 and "pooled projector" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    r = subprocess.run([sys.executable, "-m", "bitnav", *_align_args(parts, tmp_path / "bad2", "--query-weights", "q9=1")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and "q9=1" in r.stderr
+
+
 def test_parse_answer_and_scoring():
     assert parse_answer("q1", "The robot is facing to the left.") == "left"
     assert parse_answer("q1", "right, then left") == "right"

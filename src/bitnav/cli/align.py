@@ -6,7 +6,15 @@ from ..bridge.projector import PROJECTOR_INPUTS
 from ..errors import InputError
 from ..queries import QUERIES
 from ..training.config import load_yaml
-from .common import finite_positive_float, nonnegative_int, positive_int, print_table, probability, stored_config
+from .common import (
+    finite_positive_float,
+    nonnegative_float,
+    nonnegative_int,
+    positive_int,
+    print_table,
+    probability,
+    stored_config,
+)
 
 _FLAGS = ("steps", "batch_size", "lr", "seed", "threads", "random_trajectories", "val_trajectories",
           "val_every", "checkpoint_every", "warmup_steps", "class_balance", "select_metric")
@@ -24,6 +32,9 @@ def register(sub) -> None:
     p.add_argument("--out", help="run folder (default runs/align)")
     p.add_argument("--projector-input", choices=PROJECTOR_INPUTS, help="encoder output fed to the projector")
     p.add_argument("--queries", nargs="+", choices=list(QUERIES), help="queries to train on (default: all)")
+    p.add_argument("--query-weights", nargs="+", metavar="QUERY=W", type=_query_weight,
+                   help="relative chance of each named query (others 1), e.g. q1=3 q2=3")
+    p.add_argument("--init-from", metavar="PROJECTOR", help="start from this projector's weights (same encoder)")
     p.add_argument("--train-groups", help="R2R group file whose trajectories join the pool")
     p.add_argument("--config", metavar="YAML", help="options from a YAML file (AlignConfig fields)")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue from the latest checkpoint (--steps, --val-every "
@@ -50,6 +61,18 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_align)
 
 
+def _query_weight(text: str) -> tuple[str, float]:
+    import argparse
+
+    q, sep, w = text.partition("=")
+    try:
+        if not sep or q not in QUERIES:
+            raise ValueError
+        return q, nonnegative_float(w)
+    except (ValueError, argparse.ArgumentTypeError):
+        raise argparse.ArgumentTypeError(f"{text!r} is not QUERY=WEIGHT with a known query and a weight >= 0") from None
+
+
 def cmd_align(args) -> dict:
     from ..training.align import RESUMABLE, AlignConfig, align
 
@@ -62,15 +85,18 @@ def cmd_align(args) -> dict:
         given["progress"] = False
     if args.resume:
         d = stored_config(args.resume, "align", given, RESUMABLE,
-                          bool(args.checkpoint or args.lm or args.config or args.force))
+                          bool(args.checkpoint or args.lm or args.config or args.force or args.init_from
+                               or args.query_weights))
         cfg, resume = AlignConfig.from_dict(d), True
     else:
         d = load_yaml(args.config) if args.config else {}
         for k, attr in (("checkpoint", "checkpoint"), ("lm", "lm"), ("out", "out"),
                         ("projector_input", "projector_input"), ("queries", "queries"),
-                        ("train_groups", "train_groups")):
+                        ("train_groups", "train_groups"), ("init_from", "init_from")):
             if getattr(args, attr):
                 d[k] = getattr(args, attr)
+        if args.query_weights:
+            d["query_weights"] = dict(args.query_weights)
         d.update(given)
         if not d.get("checkpoint"):
             raise InputError("--checkpoint is required (the trained encoder)")

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from ..bridge.alignment import TrajectoryLM, load_trajectory_lm
+from ..bridge.projector import TrajectoryProjector
 from ..bridge.prompts import user_text
 from ..configs import field_defaults, from_known_keys
 from ..data.groups import read_groups
@@ -40,6 +41,8 @@ class AlignConfig:
     projector_input: str = "pooled"  # z | hidden | pooled | summary (the fixed-summary baseline)
     projector_hidden: int = 1024
     queries: tuple[str, ...] = tuple(QUERIES)
+    query_weights: dict[str, float] | None = None  # query -> relative chance of being asked (default: equal)
+    init_from: str | None = None  # a projector folder whose weights start the run (same encoder and shape)
     train_groups: str | None = None  # R2R group file for the trajectory pool
     group_prefix_prob: float = 0.5  # chance that a group trajectory is cut to a random prefix
     class_balance: float = 0.5  # answer classes drawn with p ~ frequency**class_balance (1: as they come, 0: uniform)
@@ -70,6 +73,14 @@ class AlignConfig:
         unknown = [q for q in self.queries if q not in QUERIES]
         if unknown:
             raise InputError(f"unknown query {unknown[0]!r} (choose from {', '.join(QUERIES)})")
+        if self.query_weights is not None:
+            self.query_weights = {str(q): float(w) for q, w in dict(self.query_weights).items()}
+            bad = [q for q in self.query_weights if q not in self.queries]
+            if bad:
+                raise InputError(f"query_weights names {bad[0]!r}, which is not among the queries trained on")
+            if any(not np.isfinite(w) or w < 0 for w in self.query_weights.values()) or \
+                    not any(self.query_weights.get(q, 1.0) > 0 for q in self.queries):
+                raise InputError("query weights must be finite and >= 0, and not all 0")
         if not 0.0 <= self.class_balance <= 1.0:
             raise InputError(f"class_balance must lie in [0, 1], got {self.class_balance}")
         if self.select_metric not in ("mean", "balanced_mean"):
@@ -106,7 +117,13 @@ def trajectory_pool(cfg: AlignConfig) -> list[np.ndarray]:
 
 
 def build_model(cfg: AlignConfig, projector=None) -> TrajectoryLM:
-    """The frozen encoder and language model of ``cfg`` with ``projector`` (or a fresh one)."""
+    """The frozen encoder and language model of ``cfg`` with ``projector`` (else the one
+    ``cfg.init_from`` names, else a fresh one)."""
+    if projector is None and cfg.init_from:
+        projector = TrajectoryProjector.from_pretrained(cfg.init_from)
+        if projector.config.input != cfg.projector_input or projector.config.hidden_dim != cfg.projector_hidden:
+            raise InputError(f"{cfg.init_from}: a {projector.config.input} projector with {projector.config.hidden_dim} "
+                             f"hidden units, not the {cfg.projector_input} / {cfg.projector_hidden} of this run")
     return load_trajectory_lm(cfg.checkpoint, cfg.lm, projector, projector_input=cfg.projector_input,
                               projector_hidden=cfg.projector_hidden, seed=cfg.seed)
 
@@ -115,7 +132,7 @@ RESUMABLE = {"steps", "threads", "progress", "val_every"}
 
 
 class BalancedQuerySampler:
-    """Draws (query, trajectory) pairs: a query uniformly, then one of its answer classes with
+    """Draws (query, trajectory) pairs: a query (uniformly, or by ``query_weights``), then one of its answer classes with
     probability proportional to frequency**``balance``, then a trajectory of that class.
 
     ``balance`` 1 draws trajectories as they come (rare answers stay rare), 0 makes every
@@ -123,8 +140,10 @@ class BalancedQuerySampler:
     as Q1 ``behind`` are seen often enough to be learnt without trading the common ones away.
     """
 
-    def __init__(self, targets: dict[str, list[str]], balance: float):
+    def __init__(self, targets: dict[str, list[str]], balance: float, query_weights: dict[str, float] | None = None):
         self.queries = list(targets)
+        w = np.array([(query_weights or {}).get(q, 1.0) for q in self.queries], dtype=np.float64)
+        self.query_p = w / w.sum()
         self.classes = {}
         for q, labels in targets.items():
             labels = np.asarray(labels)
@@ -134,7 +153,7 @@ class BalancedQuerySampler:
             self.classes[q] = (members, p / p.sum())
 
     def draw(self, rng: np.random.Generator, n: int) -> tuple[list[str], np.ndarray]:
-        qs = rng.choice(self.queries, size=n)
+        qs = rng.choice(self.queries, size=n, p=self.query_p)
         idx = np.empty(n, dtype=np.int64)
         for j, q in enumerate(qs):
             members, p = self.classes[q]
@@ -161,10 +180,10 @@ def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path)
     t0 = time.perf_counter()
     pool = trajectory_pool(cfg)
     feats = tlm.encoder_inputs_batched(pool)  # (N, in_dim)
-    if not resume:  # mu, sigma of the projector's input standardisation; resumed runs load them
+    if not resume and not cfg.init_from:  # mu, sigma of the input standardisation; resumed/initialised runs have them
         proj.set_input_statistics(feats)
     targets = {q: answers(q, pool, tlm.encoder.kinematics)[0] for q in cfg.queries}
-    sampler = BalancedQuerySampler(targets, cfg.class_balance)
+    sampler = BalancedQuerySampler(targets, cfg.class_balance, cfg.query_weights)
     val = random_trajectories(cfg.val_trajectories, cfg.random_seed + 1) if cfg.val_trajectories else []
     log.info("alignment pool: %d trajectories embedded in %.0f s; projector %d parameters (%s input)",
              len(pool), time.perf_counter() - t0, proj.num_parameters(), proj.config.input)
