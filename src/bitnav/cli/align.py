@@ -31,7 +31,8 @@ def register(sub) -> None:
     p.add_argument("--lm", help="smollm2 (default), qwen3-vl:PATH_OR_ID or hf:PATH_OR_ID")
     p.add_argument("--out", help="run folder (default runs/align)")
     p.add_argument("--projector-input", choices=PROJECTOR_INPUTS, help="encoder output fed to the projector")
-    p.add_argument("--queries", nargs="+", choices=list(QUERIES), help="queries to train on (default: all)")
+    p.add_argument("--queries", nargs="+", choices=list(QUERIES), metavar="QUERY",
+                   help=f"queries to train on (default: all: {', '.join(QUERIES)})")
     p.add_argument("--query-weights", nargs="+", metavar="QUERY=W", type=_query_weight,
                    help="relative chance of each named query (others 1), e.g. q1=3 q2=3")
     p.add_argument("--init-from", metavar="PROJECTOR", help="start from this projector's weights (same encoder)")
@@ -40,20 +41,20 @@ def register(sub) -> None:
     p.add_argument("--resume", metavar="RUN_DIR", help="continue from the latest checkpoint (--steps, --val-every "
                                                        "and --threads may change)")
     p.add_argument("--force", action="store_true", help="clear --out if it holds another run")
-    p.add_argument("--steps", type=positive_int)
-    p.add_argument("--batch-size", type=positive_int)
+    p.add_argument("--steps", type=positive_int, metavar="N")
+    p.add_argument("--batch-size", type=positive_int, metavar="N")
     p.add_argument("--lr", type=finite_positive_float)
-    p.add_argument("--warmup-steps", type=nonnegative_int)
-    p.add_argument("--seed", type=nonnegative_int)
-    p.add_argument("--threads", type=positive_int)
-    p.add_argument("--random-trajectories", type=nonnegative_int)
-    p.add_argument("--val-trajectories", type=nonnegative_int)
+    p.add_argument("--warmup-steps", type=nonnegative_int, metavar="N")
+    p.add_argument("--seed", type=nonnegative_int, metavar="N")
+    p.add_argument("--threads", type=positive_int, metavar="N")
+    p.add_argument("--random-trajectories", type=nonnegative_int, metavar="N")
+    p.add_argument("--val-trajectories", type=nonnegative_int, metavar="N")
     p.add_argument("--class-balance", type=probability,
                    help="answer classes drawn with p ~ frequency**B: 1 as they come, 0 uniform (default 0.5)")
     p.add_argument("--select-metric", choices=("mean", "balanced_mean"),
                    help="validation figure that picks best/ (default mean)")
-    p.add_argument("--val-every", type=positive_int)
-    p.add_argument("--checkpoint-every", type=positive_int)
+    p.add_argument("--val-every", type=positive_int, metavar="N")
+    p.add_argument("--checkpoint-every", type=positive_int, metavar="N")
     p.add_argument("--fp32", action="store_true", help="no bfloat16 autocast")
     p.add_argument("--no-prefix-cache", action="store_true",
                    help="recompute the shared chat header every step (for timing the cache; same loss)")
