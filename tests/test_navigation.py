@@ -195,6 +195,13 @@ def test_batched_closed_loop_takes_the_actions_of_one_episode_at_a_time(vlnce_ro
     many = closed_loop(tlm, "bite", eps, max_ratio=0.5, progress=False, batch_size=3, keep_actions=True)
     assert [r["actions"] for r in one["per_episode"]] == [r["actions"] for r in many["per_episode"]]
     assert one["success"] == many["success"] and one["spl"] == many["spl"]
+    uniform = closed_loop(tlm, "bite", eps, max_ratio=0.5, progress=False, keep_actions=True,
+                          trained_prior=np.full(4, 0.25))  # dividing out a uniform prior changes no argmax
+    assert [r["actions"] for r in uniform["per_episode"]] == [r["actions"] for r in one["per_episode"]]
+    assert uniform["rule"] == "balanced" and one["rule"] == "argmax"
+    rare_stop = closed_loop(tlm, "bite", eps, max_ratio=0.5, progress=False, keep_actions=True,
+                            trained_prior=np.array([0.5, 0.25, 0.25, 1e-30]))  # NAV_IDS order: stop last
+    assert all(r["actions"] == [0] for r in rare_stop["per_episode"]) and rare_stop["stopped"] == 1.0
 
 
 def test_balanced_rule_divides_out_the_training_prior():

@@ -59,10 +59,10 @@ def localisation_traces(episodes: Sequence[NavEpisode], scores: np.ndarray, ep_i
 def nav_table(results: dict[str, dict], floor: dict[str, dict] | None = None) -> str:
     """One row per setup: open loop (argmax, and the balanced rule of
     :func:`bitnav.evaluation.navigation.prior_corrected`), tokens per decision at step 124,
-    free-space closed loop (argmax)."""
+    free-space closed loop (argmax, then the balanced rule where it was run)."""
     head = ["setup", "trains", "accuracy", "balanced", "forward", "turn left", "turn right", "stop", "stop P", "stop R",
             "stop F1", "balanced (balanced rule)", "stop F1 (balanced rule)", "prompt tokens @124", "memory tokens @124", "success (free space)", "SPL", "stopped",
-            "median dist m"]
+            "median dist m", "success (balanced rule)", "stopped (balanced rule)"]
     rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for setup, r in results.items():
         o = r["open_loop"]
@@ -74,12 +74,14 @@ def nav_table(results: dict[str, dict], floor: dict[str, dict] | None = None) ->
                  o["stop"]["f1"], pcr.get("balanced", float("nan")), pcr.get("stop", {}).get("f1", float("nan")),
                  _at(tok["prompt"], 124), _at(tok["memory"], 124),
                  c.get("success", float("nan")), c.get("spl", float("nan")), c.get("stopped", float("nan")),
-                 c.get("distance_m_median", float("nan"))]
+                 c.get("distance_m_median", float("nan")),
+                 (r.get("closed_loop_balanced") or {}).get("success", float("nan")),
+                 (r.get("closed_loop_balanced") or {}).get("stopped", float("nan"))]
         rows.append("| " + " | ".join(f"{v:.3f}" if isinstance(v, float) else str(v) for v in cells) + " |")
     for kind, o in (floor or {}).items():  # the linear floor: already balanced by its class weights
         pc = [o["per_class"].get(c, {}).get("accuracy", float("nan")) for c in NAV_ACTIONS]
         cells = [f"linear floor: {kind}", "logistic regression", o["accuracy"], o["balanced"], *pc,
-                 o["stop"]["precision"], o["stop"]["recall"], o["stop"]["f1"], "-", "-", "-", "-", "-", "-", "-", "-"]
+                 o["stop"]["precision"], o["stop"]["recall"], o["stop"]["f1"], *["-"] * 10]
         rows.append("| " + " | ".join(f"{v:.3f}" if isinstance(v, float) else str(v) for v in cells) + " |")
     return "\n".join(rows) + "\n"
 

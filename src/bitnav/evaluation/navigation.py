@@ -151,8 +151,12 @@ def goal_in_start_frame(ep: NavEpisode) -> np.ndarray:
 @torch.no_grad()
 def closed_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], max_ratio: float = 2.0,
                 progress: bool = True, bf16: bool = False, batch_size: int = 16,
-                keep_actions: bool = False) -> dict:
+                keep_actions: bool = False, trained_prior: np.ndarray | None = None) -> dict:
     """Execute the model's own actions in free space (no walls), one memory step per decision.
+
+    Each decision is the argmax of the action scores, or with ``trained_prior`` the balanced
+    rule (:func:`prior_corrected`), which stops more often where the training drew stops
+    rarely.
 
     Up to ``batch_size`` episodes run side by side, each with its own
     :class:`~bitnav.memory.TrajectoryMemory` (one robot each); a decision is scored for all
@@ -183,7 +187,9 @@ def closed_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], m
             prompts = [tlm.format_prompt(nav_user_text(setup, chunk[i].instruction, np.asarray(taken[i], np.int8)))
                        for i in running]
             inputs = torch.stack([memory_input(mems[i], taken[i]) for i in running]) if token else None
-            choice = np.asarray(NAV_IDS)[action_scores(tlm, setup, prompts, inputs, bf16).argmax(1)]
+            scores = action_scores(tlm, setup, prompts, inputs, bf16)
+            choice = (prior_corrected(scores, trained_prior) if trained_prior is not None
+                      else np.asarray(NAV_IDS)[scores.argmax(1)])
             still = []
             for i, a in zip(running, choice.tolist()):
                 taken[i].append(int(a))
@@ -198,6 +204,7 @@ def closed_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], m
             rows.append(_closed_loop_row(ep, acts, keep_actions))
     bar.close()
     return {"episodes": len(rows), "free_space": True, "max_ratio": max_ratio,
+            "rule": "argmax" if trained_prior is None else "balanced",
             "success": float(np.mean([r["success"] for r in rows])),
             "spl": float(np.mean([r["spl"] for r in rows])),
             "stopped": float(np.mean([r["stopped"] for r in rows])),

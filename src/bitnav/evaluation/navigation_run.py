@@ -155,6 +155,8 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
                "localisation": localisation_traces(chosen, scores, ep_idx, t, localise)}
         if loop_eps:
             res["closed_loop"] = closed_loop(tlm, cfg["setup"], loop_eps, progress=progress, bf16=bf16)
+            res["closed_loop_balanced"] = closed_loop(tlm, cfg["setup"], loop_eps, progress=progress, bf16=bf16,
+                                                      trained_prior=prior)
         result["setups"][label] = res
         del tlm
     if floor:
