@@ -45,7 +45,7 @@ for rep in range(a.repeats + 1):  # interleaved, the first round discarded (warm
         out["loss"].backward()
         if rep:
             times[(lean, cache)].append(time.perf_counter() - t0)
-        losses[(lean, cache)] = float(out["loss"])
+        losses[(lean, cache)] = float(out["loss"].detach())
 rows = []
 base = float(np.median(times[(False, False)]))
 for (lean, cache), v in times.items():
