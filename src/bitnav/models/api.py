@@ -29,9 +29,10 @@ def embed(checkpoint, trajectories, output: str = "z") -> np.ndarray:
 # The shipped models live in the repository's models/ folder. ``default`` is the memory
 # encoder chosen on the cross-source benchmark (docs/encoder.md); ``projector_encoder`` is
 # the encoder the shipped projector was aligned to (a projector is tied to one encoder's
-# weights). Until the projector is realigned to the default encoder, the two differ.
+# weights): since session 7 the default encoder itself. The first pair (the Bi-GRU and
+# ``projector_smollm2``) stays in models/ with its results in docs/qa/first_pair/.
 SHIPPED = {"default": "bite_r2r_7d_gru", "bigru": "bite_r2r_7d", "gru": "bite_r2r_7d_gru",
-           "projector": "projector_smollm2", "projector_encoder": "bite_r2r_7d",
+           "projector": "projector_smollm2_gru", "projector_encoder": "bite_r2r_7d_gru",
            "summary_projector": "projector_smollm2_summary"}
 
 
