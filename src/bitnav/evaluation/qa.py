@@ -195,8 +195,8 @@ def evaluate_qa(models: TrajectoryLM | dict[str, TrajectoryLM], trajectories, qu
         models: the model of each setup (``{"bite": tlm, "summary": tlm_summary}``; the
             setups without a token use any of them), or one model for every setup but
             ``summary``.
-        bf16: the batched setups run under bfloat16 autocast (the precision alignment trains
-            in). The text-history setup decodes on a shared prefix in float32.
+        bf16: every setup runs under bfloat16 autocast (the precision alignment trains in;
+            on a CPU with AMX also 2-3x faster for the long text-history prefill).
         subsets: setup -> indices of the trajectories it answers (default all);
             ``per_item[setup]["index"]`` records them.
         bins: the length (step) bins of the table.
@@ -210,12 +210,12 @@ def evaluate_qa(models: TrajectoryLM | dict[str, TrajectoryLM], trajectories, qu
         tlm = models.get(setup, any_model)
         idx = list(range(len(trajectories))) if not subsets or setup not in subsets else list(subsets[setup])
         trajs = [trajectories[i] for i in idx]
-        shared = (ask_shared_prefix(tlm, trajs, queries, setup, max_new_tokens, progress, bf16=False)
+        shared = (ask_shared_prefix(tlm, trajs, queries, setup, max_new_tokens, progress, bf16=bf16)
                   if setup == "text_history" and len(queries) > 1 else None)
         per_item[setup] = {"index": idx}
         for query in queries:
             replies = shared[query] if shared else ask(tlm, trajs, query, setup, batch_size,
-                                                       max_new_tokens, progress, bf16 and setup != "text_history")
+                                                       max_new_tokens, progress, bf16)
             acc.setdefault(setup, {})[query] = score(query, trajs, replies, bins)
             _, correct = answers(query, trajs)
             per_item[setup][query] = [

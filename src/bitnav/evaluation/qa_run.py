@@ -167,7 +167,7 @@ def ask_and_score(cfg: QAConfig, models: dict[str, TrajectoryLM], trajs, source:
                       progress=cfg.progress, bf16=cfg.bf16, subsets=subsets, bins=bins)
     return {"config": cfg.to_dict(), "protocol": cfg.protocol, "trajectories": len(trajs), "source": source,
             "bins": [list(b) for b in bins], "lm": cfg.lm, "max_new_tokens": cfg.max_new_tokens,
-            "precision": {s: "float32" if not cfg.bf16 or s == "text_history" else "bfloat16 autocast"
+            "precision": {s: "float32" if not cfg.bf16 else "bfloat16 autocast"
                           for s in cfg.setups},
             "answered": {s: len(res["per_item"][s]["index"]) for s in cfg.setups},
             "checkpoint": cfg.checkpoint,
