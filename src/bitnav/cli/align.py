@@ -32,9 +32,9 @@ def register(sub) -> None:
     p.add_argument("--out", help="run folder (default runs/align)")
     p.add_argument("--projector-input", choices=PROJECTOR_INPUTS, help="encoder output fed to the projector")
     p.add_argument("--queries", nargs="+", choices=list(QUERIES), metavar="QUERY",
-                   help=f"queries to train on (default: all: {', '.join(QUERIES)})")
+                   help="queries to train on (default: all eleven, see bitnav.queries)")
     p.add_argument("--query-weights", nargs="+", metavar="QUERY=W", type=_query_weight,
-                   help="relative chance of each named query (others 1), e.g. q1=3 q2=3")
+                   help="relative chance of a query (others 1): q1=3 q2=3")
     p.add_argument("--init-from", metavar="PROJECTOR", help="start from this projector's weights (same encoder)")
     p.add_argument("--train-groups", help="R2R group file whose trajectories join the pool")
     p.add_argument("--config", metavar="YAML", help="options from a YAML file (AlignConfig fields)")
@@ -49,7 +49,7 @@ def register(sub) -> None:
     p.add_argument("--threads", type=positive_int, metavar="N")
     p.add_argument("--random-trajectories", type=nonnegative_int, metavar="N")
     p.add_argument("--val-trajectories", type=nonnegative_int, metavar="N")
-    p.add_argument("--class-balance", type=probability,
+    p.add_argument("--class-balance", type=probability, metavar="B",
                    help="answer classes drawn with p ~ frequency**B: 1 as they come, 0 uniform (default 0.5)")
     p.add_argument("--select-metric", choices=("mean", "balanced_mean"),
                    help="validation figure that picks best/ (default mean)")
