@@ -118,6 +118,23 @@ def test_probe_reads_what_the_embedding_holds_and_nothing_more():
     assert abs(r["pooled"]["q1"] - r["majority"]["q1"]) < 0.06  # noise reads no better than the majority class
 
 
+def test_probe_per_class_counts_the_canonical_answers():
+    """Per-class accuracy: the oracle's z is right on every class; the noise probe's per-class
+    figures, weighted by their counts, give back its overall accuracy; balanced is their mean."""
+    from bitnav.data.procedural import evaluation_trajectories
+    from bitnav.evaluation.probes import linear_probe
+    from bitnav.queries import answers
+
+    r = linear_probe(_Oracle(), queries=("q1",), n_train=600, class_weight="balanced")
+    truth = answers("q1", evaluation_trajectories())[0]
+    per_z, per_p = r["per_class"]["z"]["q1"], r["per_class"]["pooled"]["q1"]
+    assert {a: v["n"] for a, v in per_z.items()} == {a: truth.count(a) for a in set(truth)}
+    assert all(v["accuracy"] == 1.0 for v in per_z.values()) and r["balanced"]["z"]["q1"] == 1.0
+    n = sum(v["n"] for v in per_p.values())
+    assert abs(sum(v["accuracy"] * v["n"] for v in per_p.values()) / n - r["pooled"]["q1"]) < 1e-9
+    assert abs(r["balanced"]["pooled"]["q1"] - np.mean([v["accuracy"] for v in per_p.values()])) < 1e-12
+
+
 def test_eval_bad_inputs(encoder_dir, tmp_path):
     bad = tmp_path / "bad.jsonl"
     bad.write_text('{"actions": [1, 2]}\n{"actions": [1, 7]}\n')

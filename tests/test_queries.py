@@ -64,3 +64,24 @@ def test_path_shape_queries_are_listed_and_answerable():
     assert set(PATH_SHAPE_QUERIES) <= set(QUERIES)
     for q in QUERIES:
         assert QUERIES[q].question.endswith(".") and len(QUERIES[q].choices) >= 2
+
+
+def test_q1_edge_distance_tool_against_a_heading_walk():
+    """tools/q1_edges.py: turns from the nearest Q1 edge, against a walk in degrees."""
+    import importlib.util
+    from pathlib import Path
+
+    from bitnav.features.actions import TURN_LEFT, TURN_RIGHT
+
+    spec = importlib.util.spec_from_file_location("q1_edges", Path(__file__).parents[1] / "tools" / "q1_edges.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        a = rng.integers(1, 4, size=int(rng.integers(1, 80)))
+        deg = 0.0
+        for x in a:
+            deg += 15.0 if x == TURN_LEFT else -15.0 if x == TURN_RIGHT else 0.0
+        wrapped = abs((deg + 180.0) % 360.0 - 180.0)  # |heading| in [0, 180]
+        assert mod.edge_distance(a) == round(min(wrapped, 180.0 - wrapped) / 15.0)
+    assert mod.edge_distance([TURN_LEFT] * 12) == 0 and mod.edge_distance([TURN_RIGHT] * 6) == 6

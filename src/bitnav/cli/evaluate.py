@@ -71,6 +71,8 @@ def register(sub) -> None:
     pr.add_argument("--checkpoint", required=True)
     pr.add_argument("--queries", nargs="+", default=["q1", "q2"])
     pr.add_argument("--n-train", type=positive_int, default=4000)
+    pr.add_argument("--balanced", action="store_true",
+                    help="weigh training classes by inverse frequency (reads rare answers as well as z allows)")
     pr.add_argument("--json", metavar="OUT.json")
     pr.set_defaults(func=cmd_probe)
 
@@ -202,11 +204,18 @@ def cmd_probe(args) -> dict:
         check_writable(args.json, "--json")
     model = TrajectoryEncoder.from_pretrained(args.checkpoint)
     result = {"checkpoint": str(resolve_checkpoint(args.checkpoint)),
-              **linear_probe(model, tuple(args.queries), n_train=args.n_train)}
-    print(f"linear probe accuracy (train {result['n_train']}, test {result['n_test']})")
-    print(f"  {'query':<12}{'z':>8}{'pooled':>8}{'majority':>10}")
+              **linear_probe(model, tuple(args.queries), n_train=args.n_train,
+                             class_weight="balanced" if args.balanced else None)}
+    print(f"linear probe accuracy (train {result['n_train']}, test {result['n_test']}"
+          f"{', balanced class weights' if args.balanced else ''})")
+    print(f"  {'query':<12}{'answer':<12}{'n':>6}{'z':>8}{'pooled':>8}{'majority':>10}")
     for q in args.queries:
-        print(f"  {q:<12}{result['z'][q]:>8.3f}{result['pooled'][q]:>8.3f}{result['majority'][q]:>10.3f}")
+        print(f"  {q:<12}{'all':<12}{result['n_test']:>6}{result['z'][q]:>8.3f}{result['pooled'][q]:>8.3f}"
+              f"{result['majority'][q]:>10.3f}")
+        for a, v in result["per_class"]["z"][q].items():
+            print(f"  {'':<12}{a:<12}{v['n']:>6}{v['accuracy']:>8.3f}"
+                  f"{result['per_class']['pooled'][q][a]['accuracy']:>8.3f}")
+        print(f"  {'':<12}{'balanced':<12}{'':>6}{result['balanced']['z'][q]:>8.3f}{result['balanced']['pooled'][q]:>8.3f}")
     if args.json:
         write_json(args.json, result)
     return result
