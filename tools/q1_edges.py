@@ -34,7 +34,8 @@ def edge_distance(actions) -> int:
 
 def q1_edges(result: dict) -> dict:
     known = set(QAConfig.__dataclass_fields__)
-    cfg = QAConfig(**{k: v for k, v in result["config"].items() if k in known})
+    config = result["config"] if "config" in result else result["merged_from"][0]  # merged: the runs' configs
+    cfg = QAConfig(**{k: v for k, v in config.items() if k in known})
     trajs, _, _ = protocol_trajectories(cfg)
     out = {}
     for setup, items in result["per_item"].items():
