@@ -274,3 +274,20 @@ def test_qa_with_a_projector_for_another_encoder_is_refused_before_the_lm_loads(
     with pytest.raises(InputError, match="trained on a different encoder checkpoint"):
         qa_run.run_qa(cfg)
     assert not (tmp_path / "qa").exists()
+
+
+def test_query_means_average_the_queries_each_setup_asked():
+    from bitnav.evaluation.qa_report import means_markdown, query_means
+
+    acc = {"bite": {"q1": {"overall": 0.9, "balanced": 0.5}, "revisit": {"overall": 0.6, "balanced": 0.4},
+                    "first_turn": {"overall": 0.3, "balanced": 0.2}},
+           "no_history": {"q1": {"overall": 0.5, "balanced": 0.25}, "revisit": {"overall": 1.0, "balanced": 0.5},
+                          "first_turn": {"overall": 0.5, "balanced": 0.5}}}
+    m = query_means(acc)
+    assert m["bite"]["all"] == pytest.approx({"queries": 3, "accuracy": 0.6, "balanced": 1.1 / 3})
+    assert m["bite"]["path_shape"] == pytest.approx({"queries": 2, "accuracy": 0.45, "balanced": 0.3})
+    assert m["no_history"]["path_shape"]["accuracy"] == pytest.approx(0.75)
+    md = means_markdown(acc)
+    assert "| q1 | 0.900 (0.500) | 0.500 (0.250) |" in md
+    assert "| **mean, path-shape (2)** | **0.450** (0.300) | **0.750** (0.500) |" in md
+    assert "path-shape" not in means_markdown({s: {"q1": v["q1"]} for s, v in acc.items()})

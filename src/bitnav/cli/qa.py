@@ -20,7 +20,7 @@ def register(esub) -> None:
                     "Protocols: random (the paper's: 10 random trajectories of every length 20-124, seed 0), "
                     "r2r (prefixes of the val_unseen official actions every --every steps), file (--trajectories). "
                     "Writes the JSON (accuracy[setup][query]: overall, by bin, per class, balanced, confusion; "
-                    "token counts by step) and beside it qa_table.md (Table I), qa_classes.md and the Fig. 7 "
+                    "token counts by step) and beside it qa_table.md (Table I), qa_classes.md, qa_means.md and the Fig. 7 "
                     "figures. Defaults: the shipped encoder and projectors.")
     p.add_argument("--checkpoint", default=d.checkpoint, help="the frozen encoder (default %(default)s)")
     p.add_argument("--projector", default=d.projector, help="projector of the bite token (default %(default)s)")
@@ -49,7 +49,7 @@ def register(esub) -> None:
     p.set_defaults(func=cmd_qa)
 
     r = esub.add_parser("qa-report", help="redraw Table I and the Fig. 7 figures from QA JSON results",
-                        description="Reads the JSON of `bitnav eval qa` and writes qa_table.md, qa_classes.md and the "
+                        description="Reads the JSON of `bitnav eval qa` and writes qa_table.md, qa_classes.md, qa_means.md and the "
                                     "figures beside it again, without asking the model anything. Several results of "
                                     "the same protocol that asked different setups (text history run on its own, "
                                     "say) are merged into --out first.")

@@ -8,6 +8,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..plotting import pyplot, save_figure
+from ..queries import PATH_SHAPE_QUERIES
 from .qa import BINS, bin_label
 
 SETUP_NAMES = {"bite": "BITE", "summary": "Summary", "no_history": "w/o Hist.", "text_history": "w/ Hist."}
@@ -49,6 +50,40 @@ def classes_markdown(accuracy: dict, queries) -> str:
             rows.append(f"| {q} | {c} | {v['n']} | " + " | ".join(cells) + " |")
         rows.append(f"| {q} | **balanced** | | " + " | ".join(
             f"**{accuracy[s][q].get('balanced', float('nan')):.2f}**" for s in setups) + " |")
+    return "\n".join(rows) + "\n"
+
+
+def query_means(accuracy: dict) -> dict:
+    """Per setup: the mean accuracy and mean balanced accuracy over all its queries and over
+    the path-shape queries it asked (``{setup: {"all": {...}, "path_shape": {...}}}``)."""
+    out = {}
+    for s in [s for s in SETUP_ORDER if s in accuracy]:
+        acc = accuracy[s]
+        groups = {"all": list(acc), "path_shape": [q for q in acc if q in PATH_SHAPE_QUERIES]}
+        out[s] = {g: {"queries": len(qs),
+                      "accuracy": float(np.mean([acc[q]["overall"] for q in qs])),
+                      "balanced": float(np.mean([acc[q].get("balanced", np.nan) for q in qs]))}
+                  for g, qs in groups.items() if qs}
+    return out
+
+
+def means_markdown(accuracy: dict) -> str:
+    """Overall accuracy (balanced in brackets) of every query and setup, then the means of
+    :func:`query_means`: the table that puts the setups side by side in a few lines."""
+    setups = [s for s in SETUP_ORDER if s in accuracy]
+    queries = list(accuracy[setups[0]])
+    rows = ["| query | " + " | ".join(f"{SETUP_NAMES[s]} (balanced)" for s in setups) + " |",
+            "|---|" + "---|" * len(setups)]
+    for q in queries:
+        rows.append(f"| {q} | " + " | ".join(
+            f"{accuracy[s][q]['overall']:.3f} ({accuracy[s][q].get('balanced', float('nan')):.3f})"
+            for s in setups) + " |")
+    means = query_means(accuracy)
+    for g, label in (("all", "all"), ("path_shape", "path-shape")):
+        if all(g in means[s] for s in setups):
+            n = means[setups[0]][g]["queries"]
+            rows.append(f"| **mean, {label} ({n})** | " + " | ".join(
+                f"**{means[s][g]['accuracy']:.3f}** ({means[s][g]['balanced']:.3f})" for s in setups) + " |")
     return "\n".join(rows) + "\n"
 
 
@@ -100,6 +135,7 @@ def write_report(result: dict, folder: Path) -> str:
     table = table_markdown(result["accuracy"], queries, bins)
     write_text(folder / "qa_table.md", table)
     write_text(folder / "qa_classes.md", classes_markdown(result["accuracy"], queries))
+    write_text(folder / "qa_means.md", means_markdown(result["accuracy"]))
     tokens = result["tokens"]
     plot_tokens(tokens["qwen3"], tokens["steps"], folder / "qa_tokens.png", "prompt tokens (Qwen3 tokenizer)")
     for q in queries:

@@ -10,7 +10,8 @@ Protocols:
 - ``file``: trajectories from a JSON-lines file.
 
 Writes the JSON result, ``qa_table.md`` (Table I), ``qa_classes.md`` (per-class accuracy and
-balanced accuracy) and the Fig. 7 figures beside it.
+balanced accuracy), ``qa_means.md`` (every query's accuracy and balanced accuracy side by side,
+with the means over all queries and over the path-shape queries) and the Fig. 7 figures beside it.
 """
 
 from __future__ import annotations
