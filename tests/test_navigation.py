@@ -121,11 +121,12 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
               "--closed-loop", "2", "--json", str(tmp_path / "nav.json"), "--vlnce", str(vlnce_root),
               "--no-progress"])
     saved = json.loads((tmp_path / "nav.json").read_text())
-    assert set(saved["setups"]) == {"bite", "text_history"} and saved["skipped_validation"] == 2
+    bite_label = "bite, projector only"  # no LoRA: the paper's recipe, marked in the table
+    assert set(saved["setups"]) == {bite_label, "text_history"} and saved["skipped_validation"] == 2
     assert not set(saved["episode_ids"]) & {e.episode_id for e in navigation_episodes(vlnce_root, "val_unseen",
                                                                                      "gt", progress=False)[:2]}
-    bite = saved["setups"]["bite"]
-    assert bite["open_loop"]["decisions"] == r["setups"]["bite"]["open_loop"]["decisions"] > 0
+    bite = saved["setups"][bite_label]
+    assert bite["open_loop"]["decisions"] == r["setups"][bite_label]["open_loop"]["decisions"] > 0
     assert bite["tokens_per_decision"]["memory"]["124"] == 1
     text = saved["setups"]["text_history"]["tokens_per_decision"]
     assert text["memory"]["124"] > text["memory"]["62"] > 0  # the written-out history grows
@@ -133,7 +134,7 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
     assert cl["episodes"] == 2 and cl["free_space"] and 0 <= cl["success"] <= 1
     assert all(row["steps"] >= 1 for row in cl["per_episode"])
     md = (tmp_path / "nav.md").read_text()
-    assert "| bite |" in md and "| linear floor: instruction + memory |" in md
+    assert "| bite, projector only | projector |" in md and "| linear floor: instruction + memory |" in md
     floor = saved["linear_floor"]["results"]
     assert set(floor) == {"instruction", "instruction + step", "instruction + memory", "memory"}
     assert all(f["decisions"] == bite["open_loop"]["decisions"] for f in floor.values())  # the same decisions
@@ -145,8 +146,8 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
               "2", "--no-floor", "--json", str(tmp_path / f"{name}.json"), "--vlnce", str(vlnce_root), "--no-progress"])
     merged = main(["eval", "nav-report", str(tmp_path / "a.json"), str(tmp_path / "b.json"),
                    "--json", str(tmp_path / "m.json")])
-    assert list(merged["setups"]) == ["bite", "text_history"]
-    for name in ("bite", "text_history"):
+    assert list(merged["setups"]) == [bite_label, "text_history"]
+    for name in (bite_label, "text_history"):
         assert merged["setups"][name]["open_loop"] == saved["setups"][name]["open_loop"]
     with pytest.raises(SystemExit):  # before the runs' own validation episodes
         main(["eval", "nav", "--run", str(tmp_path / "bite"), "--skip-first", "1", "--json", str(tmp_path / "x.json"),
