@@ -199,6 +199,16 @@ def _manifest_is_a_folder(w: Path) -> Probe:
     return Probe(_build(w, "--out", w / "o.parquet"), "manifest")
 
 
+def _run_with(w: Path, name: str, text: str) -> Path:
+    """A folder holding one file ``name`` with ``text`` (a broken run or navigator folder)."""
+    return _file(_dir(w / "r") / name, text).parent
+
+
+def _bytes(p: Path, data: bytes) -> Path:
+    p.write_bytes(data)
+    return p
+
+
 PROBES: dict[str, Callable[[Path, Path], Probe]] = {
     # data build: numbers (issue: -1 seed and NaN ratio gave tracebacks; -1 ratio and 1 variant were accepted)
     "build --seed -1": lambda i, w: Probe(_build(w, "--seed", "-1", "--out", w / "o.parquet"), "--seed"),
@@ -298,6 +308,42 @@ PROBES: dict[str, Callable[[Path, Path], Probe]] = {
     "bench --json DIR/": lambda i, w: Probe(["bench", "--quick", "--json", _dir(w / "b")], "directory"),
     "bench --json /dev/full": lambda i, w: Probe(["bench", "--quick", "--json", "/dev/full"], "special file",
                                                  check=_dev_full_untouched),
+    # run and result files written by bitnav itself, then broken (found by a review in session 9)
+    "train --resume: empty config.json": lambda i, w: Probe(
+        ["train", "--resume", _run_with(w, "config.json", "")], "config.json: not a run configuration"),
+    "train-nav --resume: config without 'nav'": lambda i, w: Probe(
+        ["train-nav", "--resume", _run_with(w, "config.json", '{"x": 1}')], "no 'nav' section"),
+    "eval curve: a broken metrics line": lambda i, w: Probe(
+        ["eval", "curve", _run_with(w, "metrics.jsonl", '{"split": "train", "step": 1, "loss": 2}\n{bad\n'),
+         "--out", w / "c.png"], "metrics.jsonl:2"),
+    "eval curve --metric nosuch": lambda i, w: Probe(
+        ["eval", "curve", _run_with(w, "metrics.jsonl", '{"split": "train", "step": 1, "loss": 2}\n'
+                                    '{"split": "val", "step": 1, "infonce": 2, "recall@9": 0.5}\n'),
+         "--out", w / "c.png", "--metric", "nosuch"], "no validation column 'nosuch'"),
+    "eval nav: nav_config.json without a 'nav' mapping": lambda i, w: Probe(
+        ["eval", "nav", "--run", _run_with(w, "nav_config.json", '{"nav": 5}'), "--json", w / "n.json"],
+        "not a navigator config"),
+    "eval nav-report: not a nav result": lambda i, w: Probe(
+        ["eval", "nav-report", _file(w / "l.json", "[1]"), "--json", w / "n.json"], "not a `bitnav eval nav` result"),
+    "eval qa-report: not UTF-8": lambda i, w: Probe(
+        ["eval", "qa-report", _bytes(w / "b.json", b"\xff\xfe{")], "not a `bitnav eval qa` result"),
+    "eval qa-report: results that cannot merge": lambda i, w: Probe(
+        ["eval", "qa-report", _file(w / "a.json", '{"accuracy": {"bite": {"q1": 0.5}}}'),
+         _file(w / "b.json", '{"accuracy": {"summary": {"q1": 0.5}}}'), "--out", w / "m" / "qa.json"], "to merge"),
+    "eval qa --trajectories with --protocol random": lambda i, w: Probe(
+        ["eval", "qa", "--trajectories", i / "t.jsonl", "--protocol", "random", "--json", w / "q.json"],
+        "file protocol only"),
+    "eval probe --n-train 1": lambda i, w: Probe(
+        ["eval", "probe", "--checkpoint", i / "enc", "--queries", "q1", "--n-train", "1", "--json", w / "p.json"],
+        "one answer only"),
+    "eval probe --queries q9": lambda i, w: Probe(
+        ["eval", "probe", "--checkpoint", i / "enc", "--queries", "q9", "--json", w / "p.json"], "invalid choice"),
+    "eval resolution --out X.json": lambda i, w: Probe(
+        ["eval", "resolution", "--checkpoint", i / "enc", "--out", w / "r.json"], ".png"),
+    "ablate: missing data leaves no folder": lambda i, w: Probe(
+        ["ablate", "--data", w / "none.parquet", "--val", i / "g.parquet", "--out", w / "grid"], "file not found"),
+    "build --procedural with --executions": lambda i, w: Probe(_build(w, "--executions", "--out", w / "o.parquet"),
+                                                               "--executions"),
     "unknown subcommand": lambda i, w: Probe(["data", "fly"], "invalid choice"),
     "unknown option": lambda i, w: Probe(["data", "eval-set", "--out", w / "e.jsonl", "--fast"], "unrecognized"),
 }

@@ -85,6 +85,15 @@ def read_json(path: str | os.PathLike, what: str = "JSON file") -> Any:
         raise InputError(f"{path}: not a {what} ({e})") from None
 
 
+def read_json_section(path: str | os.PathLike, section: str, what: str) -> dict:
+    """The mapping ``section`` of a JSON file of the user's (a run's ``config.json``, say);
+    anything else is one :class:`InputError` line that names the file."""
+    d = read_json(path, what)
+    if not isinstance(d, dict) or not isinstance(d.get(section), dict):
+        raise InputError(f"{path}: not a {what} (no {section!r} section)")
+    return d[section]
+
+
 def write_json(path: str | os.PathLike, obj: Any) -> None:
     """Write ``obj`` as indented JSON, atomically."""
     with atomic_path(path) as tmp:

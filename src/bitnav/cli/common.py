@@ -10,6 +10,7 @@ import sys
 
 from ..errors import InputError
 from ..io import check_output_path as check_writable  # noqa: F401  (the CLI's name for it)
+from ..io import read_json_section
 
 
 def print_json(obj) -> None:
@@ -130,6 +131,6 @@ def stored_config(run_dir: str, section: str, given: dict, may_change: set, conf
     if conflicting or set(given) - may_change:
         raise InputError(f"--resume continues the stored configuration; only "
                          f"{', '.join('--' + k.replace('_', '-') for k in sorted(may_change - {'progress'}))} may change")
-    d = json.loads(stored.read_text())[section]
+    d = dict(read_json_section(stored, section, "run configuration"))
     d.update(given)
     return d

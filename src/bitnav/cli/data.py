@@ -13,6 +13,7 @@ from ..data.groups import build_groups, manifest_header, manifest_path, read_gro
 from ..data.plot import plot_group
 from ..data.procedural import ProceduralConfig, evaluation_trajectories, r2r_like_sources
 from ..data.sources import SOURCES, vlnce_sources
+from ..errors import InputError
 from ..features.actions import Kinematics
 from ..io import atomic_path, check_output_path
 from .common import (
@@ -117,6 +118,9 @@ def cmd_build(args) -> dict:
     aug = AugmentConfig(variants=args.variants, max_length_ratio=args.max_length_ratio,
                         max_length=args.max_length, keep_end_heading=not args.free_end_heading)
     follower = FollowerConfig()
+    if args.procedural and args.executions is not None:
+        raise InputError("--executions runs the follower on real R2R paths; procedural groups (--procedural) have "
+                         "none: give one or the other")
     if args.procedural:
         sources = r2r_like_sources(args.procedural, seed=args.seed, follower=follower)
         header = manifest_header(None, "procedural", args.seed, aug, follower,

@@ -9,8 +9,10 @@ import numpy as np
 from ..data.follower import CROSS_SOURCE_POLICIES
 from ..data.groups import load_manifest, read_groups
 from ..data.trajectories import read_trajectories
+from ..errors import InputError
 from ..io import atomic_path, write_json
 from ..models.encoder import TrajectoryEncoder, resolve_checkpoint
+from ..queries import QUERIES
 from .common import add_vlnce_arg, check_writable, positive_int
 
 LONG_TRAJECTORY = 10_000  # steps; a longer trajectory gets a line saying what is coming
@@ -69,7 +71,7 @@ def register(sub) -> None:
                                      "the frozen embedding z and from the pooled vector h-bar; scored on the "
                                      "Sec. IV-C evaluation set.")
     pr.add_argument("--checkpoint", required=True)
-    pr.add_argument("--queries", nargs="+", default=["q1", "q2"])
+    pr.add_argument("--queries", nargs="+", default=["q1", "q2"], choices=list(QUERIES))
     pr.add_argument("--n-train", type=positive_int, default=4000)
     pr.add_argument("--balanced", action="store_true",
                     help="weigh training classes by inverse frequency (reads rare answers as well as z allows)")
@@ -167,6 +169,8 @@ def cmd_resolution(args) -> dict:
     from ..evaluation.cross_source import real_executions
     from ..evaluation.resolution import plot_resolution, resolution
 
+    if Path(args.out).suffix.lower() != ".png":
+        raise InputError(f"--out {args.out}: give the figure's .png path (the JSON is written beside it)")
     check_writable(args.out, "--out")
     json_out = Path(args.out).with_suffix(".json")
     check_writable(json_out, "the JSON beside --out")

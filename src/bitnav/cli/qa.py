@@ -75,12 +75,16 @@ def cmd_qa_report(args) -> dict:
                 raise KeyError("accuracy")
         except FileNotFoundError:
             raise InputError(f"{path}: no such file") from None
-        except (json.JSONDecodeError, AttributeError, KeyError, TypeError) as e:
+        except (json.JSONDecodeError, UnicodeDecodeError, AttributeError, KeyError, TypeError) as e:
             raise InputError(f"{path}: not a `bitnav eval qa` result ({type(e).__name__}: {e})") from None
     target = Path(args.json[0])
     if args.out:
         target = Path(check_output_path(args.out, "merged QA result"))
-        merged = merge_qa_results(results)
+        try:
+            merged = merge_qa_results(results)
+        except (AttributeError, KeyError, StopIteration, TypeError) as e:
+            raise InputError(f"{', '.join(args.json)}: not `bitnav eval qa` results to merge "
+                             f"({type(e).__name__}: {e})") from None
         write_json(target, merged)
         results = [merged]
     try:
@@ -91,9 +95,13 @@ def cmd_qa_report(args) -> dict:
 
 
 def cmd_qa(args) -> dict:
+    from ..errors import InputError
     from ..evaluation.qa_run import QAConfig, run_qa
 
     protocol = args.protocol or ("file" if args.trajectories else "random")
+    if args.trajectories and protocol != "file":
+        raise InputError(f"--trajectories {args.trajectories} is read by the file protocol only, not by "
+                         f"--protocol {protocol}: give one or the other")
     cfg = QAConfig(checkpoint=args.checkpoint, projector=args.projector, summary_projector=args.summary_projector,
                    lm=args.lm, json=args.json, protocol=protocol, trajectories=args.trajectories, vlnce=args.vlnce,
                    every=args.every, max_paths=args.max_paths, per_length=args.per_length,

@@ -103,7 +103,8 @@ def config_from_args(args) -> tuple[TrainConfig, bool]:
     d.update(given)
     unknown = set(d) - {f.name for f in fields(TrainConfig)}
     if unknown:
-        raise InputError(f"unknown training option(s): {', '.join(sorted(map(str, unknown)))}")
+        where = f"{args.config}: " if args.config else ""
+        raise InputError(f"{where}unknown training option(s): {', '.join(sorted(map(str, unknown)))}")
     if not d.get("data"):
         raise InputError("--data is required (a group file from `bitnav data build`)")
     return _checked_config(d, enc, args.config), False

@@ -64,7 +64,8 @@ def _action_probs(probs) -> np.ndarray | None:
         return None
     p = np.asarray(probs, dtype=np.float64)
     if p.shape != (3,) or not np.isfinite(p).all() or (p < 0).any() or p.sum() <= 0:
-        raise InputError(f"probs must be three non-negative numbers (forward, left, right), got {list(probs)}")
+        raise InputError(f"probs must be three non-negative numbers (forward, left, right) with a positive sum, "
+                         f"got {list(probs)}")
     return p / p.sum()
 
 

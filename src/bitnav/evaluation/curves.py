@@ -13,7 +13,26 @@ def read_metrics(run_dir: str | Path) -> list[dict]:
     path = Path(run_dir) / "metrics.jsonl"
     if not path.exists():
         raise InputError(f"{run_dir}: no metrics.jsonl (not a training run folder)")
-    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    if not path.is_file():
+        raise InputError(f"{path}: not a file")
+    rows = []
+    try:
+        lines = path.read_text().splitlines()
+    except UnicodeDecodeError as e:
+        raise InputError(f"{path}: not a metrics file ({e})") from None
+    for n, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError as e:
+            raise InputError(f"{path}:{n}: not a JSON line ({e})") from None
+        if not isinstance(row, dict) or not isinstance(row.get("step"), (int, float)):
+            raise InputError(f"{path}:{n}: not a metrics row (a JSON object with a 'step')")
+        if row.get("split") == "train" and not isinstance(row.get("loss"), (int, float)):
+            raise InputError(f"{path}:{n}: a train row without a 'loss'")
+        rows.append(row)
+    return rows
 
 
 def plot_curve(run_dir: str | Path, out: str | Path, metric: str = "recall@9") -> dict:
@@ -25,6 +44,8 @@ def plot_curve(run_dir: str | Path, out: str | Path, metric: str = "recall@9") -
     rows = read_metrics(run_dir)
     train = [r for r in rows if r.get("split") == "train"]
     val = [r for r in rows if r.get("split") == "val"]
+    if not train:
+        raise InputError(f"{Path(run_dir) / 'metrics.jsonl'}: no train rows to plot")
     plt = pyplot()
     fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.4), dpi=120)
     a.plot([r["step"] for r in train], [r["loss"] for r in train], lw=0.6, alpha=0.5, label="batch")
@@ -46,14 +67,16 @@ def plot_curve(run_dir: str | Path, out: str | Path, metric: str = "recall@9") -
         b.legend(fontsize=8)
         b.grid(alpha=0.3)
     elif val:
+        if metric not in val[0]:
+            have = sorted(k for k in val[0] if k not in ("split", "step"))
+            raise InputError(f"{run_dir}: no validation column {metric!r} (have {', '.join(have)})")
         steps = [r["step"] for r in val]
         if "infonce" in val[0]:
             b.plot(steps, [r["infonce"] for r in val], "o-", color="tab:red", label="val InfoNCE")
             b.set_ylabel("val InfoNCE", color="tab:red")
         b2 = b.twinx()
-        if metric in val[0]:
-            b2.plot(steps, [r[metric] for r in val], "s-", color="tab:green", label=f"val {metric}")
-            b2.set_ylabel(f"val {metric}", color="tab:green")
+        b2.plot(steps, [r[metric] for r in val], "s-", color="tab:green", label=f"val {metric}")
+        b2.set_ylabel(f"val {metric}", color="tab:green")
         b.set_xlabel("optimiser step")
         b.grid(alpha=0.3)
     save_figure(fig, out)

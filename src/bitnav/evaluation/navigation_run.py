@@ -7,7 +7,6 @@ val_unseen episodes that leaves out those the training runs validated on (the fi
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Sequence
 
@@ -20,7 +19,7 @@ from ..bridge.projector import TrajectoryProjector
 from ..bridge.prompts import nav_user_text
 from ..data.navigation import NAV_ACTIONS, NAV_IDS, NavEpisode, decision_steps, navigation_episodes
 from ..errors import InputError
-from ..io import check_output_path, write_json, write_text
+from ..io import check_output_path, read_json_section, write_json, write_text
 from ..models.api import shipped_model
 from .nav_report import localisation_traces, nav_table, write_nav_figures
 from .navigation import closed_loop, open_loop, trained_class_prior
@@ -42,6 +41,15 @@ def navigator_folder(run: str | Path) -> Path:
     return folder
 
 
+def nav_config(run: str | Path) -> dict:
+    """The ``nav`` section of a navigator's ``nav_config.json``; a broken one is one line."""
+    cfg = read_json_section(navigator_folder(run) / "nav_config.json", "nav", "navigator config")
+    missing = [k for k in ("setup", "checkpoint", "lm") if not isinstance(cfg.get(k), str)]
+    if missing:
+        raise InputError(f"{navigator_folder(run) / 'nav_config.json'}: not a navigator config (no {missing[0]!r})")
+    return cfg
+
+
 def _encoder_of(cfg: dict) -> str:
     """The navigator's frozen encoder: its recorded path, or a shipped model folder by name."""
     enc = Path(cfg["checkpoint"])
@@ -57,7 +65,7 @@ def load_navigator(run: str | Path) -> tuple[TrajectoryLM, dict]:
     loads, so a navigator for another encoder costs no model load.
     """
     folder = navigator_folder(run)
-    cfg = json.loads((folder / "nav_config.json").read_text())["nav"]
+    cfg = nav_config(folder)
     projector = TrajectoryProjector.from_pretrained(folder)
     encoder = _encoder_of(cfg)
     check_projector_encoder(encoder, projector)  # before the language model loads
@@ -127,7 +135,7 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
     runs = list(runs) if runs else shipped_navigators()
     if not runs:
         raise InputError("no navigator given (--run) and none shipped under models/")
-    cfgs = [json.loads((navigator_folder(r) / "nav_config.json").read_text())["nav"] for r in runs]
+    cfgs = [nav_config(r) for r in runs]
     splits = {c.get("val_split", "val_unseen") for c in cfgs}
     if len(splits) > 1:
         raise InputError(f"navigators validated on different splits ({', '.join(sorted(splits))}); give one kind")
@@ -138,7 +146,8 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
             raise InputError(f"--skip-first {skip_first} would test on episodes a run validated on (the first {skip})")
         skip = skip_first
     if skip + 1 > len(val):
-        raise InputError(f"val_unseen has {len(val)} episodes, all used for validation in training")
+        why = f"--skip-first {skip} leaves none" if skip_first is not None else "all used for validation in training"
+        raise InputError(f"val_unseen has {len(val)} episodes, {why}")
     chosen = held_out_episodes(val, skip, episodes)
     loop_eps = held_out_episodes(val, skip, closed)
     train_eps = navigation_episodes(vlnce or cfgs[0].get("vlnce"), cfgs[0].get("train_split", "train"), "follower",
@@ -178,10 +187,13 @@ def merge_nav_results(results: Sequence[dict]) -> dict:
     """One result from several ``run_eval_nav`` results on the same episodes (setups side by side)."""
     if not results:
         raise InputError("nothing to merge")
-    first = results[0]
+    first = results[0] if isinstance(results[0], dict) else {}
     out = {k: v for k, v in first.items() if k not in ("setups", "figures", "linear_floor")}
     out["setups"] = {}
-    for r in results:
+    for i, r in enumerate(results):
+        if not isinstance(r, dict) or not isinstance(r.get("setups"), dict) or \
+                not all(isinstance(v, dict) and "open_loop" in v for v in r["setups"].values()):
+            raise InputError(f"result {i + 1} is not a `bitnav eval nav` result (no 'setups' with open-loop scores)")
         for key in ("episode_ids", "skipped_validation", "closed_loop_episodes"):
             if r.get(key) != first.get(key):
                 raise InputError(f"the results differ in {key}: evaluate them on the same episodes (--skip-first, "

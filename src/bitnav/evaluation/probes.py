@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..data.procedural import evaluation_trajectories, random_trajectories
+from ..errors import InputError
 from ..models.encoder import TrajectoryEncoder
 from ..queries import answers
 
@@ -45,6 +46,9 @@ def linear_probe(model: TrajectoryEncoder, queries=("q1", "q2"), outputs=("z", "
         y_train, _ = answers(q, train)
         y_test, correct = answers(q, test)
         classes, counts = np.unique(y_train, return_counts=True)
+        if len(classes) < 2:
+            raise InputError(f"n_train {n_train}: the probe's training trajectories give {q} one answer only "
+                             f"({str(classes[0])!r}); give more")
         result["majority"][q] = float(np.mean([classes[np.argmax(counts)] in c for c in correct]))
         for o in outputs:
             clf = make_pipeline(StandardScaler(), LogisticRegression(max_iter=3000, C=1.0, class_weight=class_weight))

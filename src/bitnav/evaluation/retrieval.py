@@ -26,7 +26,7 @@ def retrieval_metrics(emb: np.ndarray | torch.Tensor, labels, ks=(1, 5, 9), metr
                       chunk: int = 1024) -> dict[str, float]:
     """Leave-one-out retrieval metrics of ``emb`` (N, D) with group ``labels`` (N,)."""
     x = torch.as_tensor(np.asarray(emb, dtype=np.float32))
-    y = torch.as_tensor(np.asarray(labels)).long()
+    y = torch.from_numpy(np.array(labels, dtype=np.int64))  # a copy: labels may be a read-only Arrow view
     N = x.shape[0]
     if N < 2:
         raise InputError(f"the retrieval pool needs at least 2 trajectories, got {N}")

@@ -16,6 +16,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
+from ..errors import InputError
 from ..io import write_json, write_text
 from ..models.config import ARCHS, EncoderConfig
 from ..plotting import pyplot, save_figure
@@ -47,6 +48,9 @@ def run_grid(base: TrainConfig, out: str | Path, features=FEATURE_ORDER, archs=A
     from .loop import train
 
     out = Path(out)
+    for what, path in (("--data", base.data), ("--val", base.val)):
+        if path and not Path(path).is_file():  # before the grid folder is made: a failed start leaves nothing
+            raise InputError(f"{what} {path}: file not found")
     out.mkdir(parents=True, exist_ok=True)
     cells = []
     for fs in features:
