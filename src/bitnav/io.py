@@ -34,9 +34,21 @@ def check_output_path(path: str | os.PathLike, what: str = "output") -> Path:
         probe = probe.parent
     if not probe.is_dir():
         raise InputError(f"{path}: cannot create a folder inside {probe}, which is a file")
-    if not os.access(probe, os.W_OK | os.X_OK):
+    if not os.access(probe, os.W_OK | os.X_OK) or not _can_create_in(probe):
         raise InputError(f"{path}: folder {probe} is not writable")
     return path
+
+
+def _can_create_in(folder: Path) -> bool:
+    """Whether a file can really be made in ``folder``: ``os.access`` says yes to root
+    everywhere, even in /proc or a read-only mount, so a hidden file is made and removed."""
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".bitnav-probe.", dir=folder)
+    except OSError:
+        return False
+    os.close(fd)
+    os.unlink(tmp)
+    return True
 
 
 @contextlib.contextmanager
