@@ -254,6 +254,8 @@ PROBES: dict[str, Callable[[Path, Path], Probe]] = {
         ["data", "show", i / "string_group_id.parquet", "--out", w / "s.png"], "row 0: column group_id"),
     "show: missing file": lambda i, w: Probe(["data", "show", w / "none.parquet", "--out", w / "s.png"],
                                              "file not found"),
+    "show: a folder as the group file": lambda i, w: Probe(
+        ["data", "show", _dir(w / "g.parquet"), "--out", w / "s.png"], "is a directory"),
     "show --group -1": lambda i, w: Probe(["data", "show", i / "g.parquet", "--group", "-1", "--out", w / "s.png"],
                                           "--group"),
     "show --out DIR/": lambda i, w: Probe(["data", "show", i / "g.parquet", "--out", _dir(w / "d.png")], "directory"),

@@ -183,6 +183,8 @@ def read_groups(path: str | os.PathLike) -> GroupTable:
     path = Path(path)
     if not path.exists():
         raise InputError(f"{path}: file not found")
+    if path.is_dir():  # pyarrow would read a folder as a dataset of its files
+        raise InputError(f"{path}: is a directory; give a group file (.parquet)")
     try:
         t = pq.read_table(path)
     except (pa.ArrowException, OSError) as e:
