@@ -19,9 +19,9 @@ def register(esub) -> None:
                     "from the fixed summary vector; no_history; text_history: all past actions in the prompt). "
                     "Protocols: random (the paper's: 10 random trajectories of every length 20-124, seed 0), "
                     "r2r (prefixes of the val_unseen official actions every --every steps), file (--trajectories). "
-                    "Writes the JSON (accuracy[setup][query]: overall, by bin, per class, balanced, confusion; "
-                    "token counts by step) and beside it qa_table.md (Table I), qa_classes.md, qa_means.md and the Fig. 7 "
-                    "figures. Defaults: the shipped encoder and projectors.")
+                    "Writes the JSON (accuracy by bin, per class, balanced, confusion; tokens by step) and "
+                    "beside it qa_table.md (Table I), qa_classes.md, qa_means.md and the Fig. 7 figures. "
+                    "Defaults: the shipped encoder and projectors.")
     p.add_argument("--checkpoint", default=d.checkpoint, help="the frozen encoder (default %(default)s)")
     p.add_argument("--projector", default=d.projector, help="projector of the bite token (default %(default)s)")
     p.add_argument("--summary-projector", default=d.summary_projector,
@@ -39,9 +39,9 @@ def register(esub) -> None:
     p.add_argument("--setups", nargs="+", default=list(d.setups), choices=list(SETUPS))
     p.add_argument("--per-length", type=positive_int, default=d.per_length, help="random: trajectories per length")
     p.add_argument("--history-per-length", type=positive_int, metavar="N",
-                   help="text_history answers only the first N trajectories of every length (default: all)")
+                   help="text_history: the first N of each length only")
     p.add_argument("--max-new-tokens", type=positive_int, default=d.max_new_tokens,
-                   help="reply length cap (default 24: room for a sentence from the baselines)")
+                   help="reply length cap (default %(default)s)")
     p.add_argument("--batch-size", type=positive_int, default=d.batch_size)
     p.add_argument("--fp32", action="store_true",
                    help="run the language model in float32 (default: bfloat16 autocast, as alignment trains)")
