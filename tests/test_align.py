@@ -61,8 +61,10 @@ def test_align_then_eval_qa(parts, tmp_path):
     tok = on_disk["tokens"]["qwen3"]
     assert max(tok["bite"]) - min(tok["bite"]) <= 4  # constant but for the [Action N] line (digits, action name)
     assert tok["text_history"][-1] > 5 * tok["bite"][-1]
-    for f in ("qa_table.md", "qa_classes.md", "qa_tokens.png", "qa_accuracy_q1.png", "qa_accuracy_q2.png"):
+    for f in ("qa_table.md", "qa_classes.md", "qa_means.md", "qa_tokens.png", "qa_accuracy_q1.png",
+              "qa_accuracy_q2.png"):
         assert (tmp_path / "qa" / f).exists()
+    assert not list((tmp_path / "qa").glob("*.partial.jsonl"))  # the text-history journal goes with the result
     assert r["trajectories"] == 6
     # the report redraws from the JSON alone; the text-history subset keeps its own indices
     (tmp_path / "qa" / "qa_table.md").unlink()
@@ -176,6 +178,38 @@ def test_shared_prefix_replies_equal_separate_generation(parts):
     shared = ask_shared_prefix(tlm, trajs, ["q1", "q2", "last_turn"], "text_history", progress=False)
     for q in ("q1", "q2", "last_turn"):
         assert shared[q] == ask(tlm, trajs, q, "text_history", batch_size=1, progress=False)
+
+
+def test_an_interrupted_text_history_run_goes_on_from_its_journal(parts, tmp_path, monkeypatch):
+    from bitnav.evaluation.qa import ReplyJournal, ask_shared_prefix
+    from bitnav.training.align import AlignConfig, build_model
+
+    tlm = build_model(AlignConfig(checkpoint=str(parts / "enc"), lm="hf:" + str(parts / "lm")))
+    rng = np.random.default_rng(4)
+    trajs = [rng.integers(1, 4, size=n) for n in (21, 26, 33)]
+    queries = ["q1", "last_turn"]
+    whole = ask_shared_prefix(tlm, trajs, queries, "text_history", max_new_tokens=6, progress=False)
+    model = tlm.lm.model
+    generate, calls = model.generate, []
+
+    def failing_second(*a, **k):  # the run is killed while it decodes the second trajectory
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return generate(*a, **k)
+
+    journal = ReplyJournal(tmp_path / "qa.json.partial.jsonl", {"lm": "tiny"})
+    monkeypatch.setattr(model, "generate", failing_second)
+    with pytest.raises(KeyboardInterrupt):
+        ask_shared_prefix(tlm, trajs, queries, "text_history", max_new_tokens=6, progress=False, journal=journal)
+    assert list(journal.load()) == [0]
+    with open(journal.path, "a") as f:
+        f.write('{"index": 1, "repl')  # a line cut short by the kill
+    calls.clear()
+    monkeypatch.setattr(model, "generate", lambda *a, **k: calls.append(1) or generate(*a, **k))
+    again = ask_shared_prefix(tlm, trajs, queries, "text_history", max_new_tokens=6, progress=False, journal=journal)
+    assert again == whole and len(calls) == 2  # the first trajectory's replies were not decoded again
+    assert ReplyJournal(journal.path, {"lm": "another"}).load() == {}  # another run's journal is not reused
 
 
 def test_no_history_decodes_each_distinct_prompt_once_with_the_same_replies(parts, monkeypatch):

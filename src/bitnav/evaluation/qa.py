@@ -20,8 +20,12 @@ answer class with a confusion matrix, and as balanced accuracy (the mean over cl
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
+import os
 import re
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np
@@ -109,10 +113,63 @@ def ask(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], query: str, setup
     return [reply[first[p]] or "" for p in prompts]
 
 
+class ReplyJournal:
+    """The replies of a long setup so far, one JSON line per trajectory, so that an
+    interrupted ``bitnav eval qa`` continues where it stopped (text history on the 1,050
+    random trajectories takes over an hour on 2 cores).
+
+    The first line is a digest of everything a reply depends on (the trajectories, the
+    queries, the setup, the model and the decoding); a journal with another digest belongs to
+    another run and is started afresh, so replies of two runs are never mixed. A last line
+    cut short by a crash is ignored. The caller removes the journal once the result is written.
+    """
+
+    def __init__(self, path: str | os.PathLike, key: dict):
+        self.path = Path(path)
+        self.digest = hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()
+
+    def load(self) -> dict[int, dict[str, str]]:
+        """Replies already in the journal, by trajectory index (empty if none or another run's)."""
+        if not self.path.is_file():
+            return {}
+        lines = self.path.read_text().splitlines()
+        try:
+            if not lines or json.loads(lines[0]).get("digest") != self.digest:
+                log.warning("%s: a reply journal of another run; starting afresh", self.path)
+                return {}
+        except (json.JSONDecodeError, AttributeError):
+            return {}
+        done = {}
+        for line in lines[1:]:
+            try:
+                row = json.loads(line)
+                done[int(row["index"])] = dict(row["replies"])
+            except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+                break  # a line cut short: everything before it stands
+        return done
+
+    def start(self, done: dict[int, dict[str, str]]) -> None:
+        """Rewrite the journal with its header and the replies kept (drops a torn last line)."""
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.path, "w") as f:
+            f.write(json.dumps({"digest": self.digest}) + "\n")
+            for i, r in sorted(done.items()):
+                f.write(json.dumps({"index": i, "replies": r}) + "\n")
+
+    def add(self, index: int, replies: dict[str, str]) -> None:
+        with open(self.path, "a") as f:
+            f.write(json.dumps({"index": index, "replies": replies}) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+    def remove(self) -> None:
+        self.path.unlink(missing_ok=True)
+
+
 @torch.no_grad()
 def ask_shared_prefix(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], queries: Sequence[str], setup: str,
                       max_new_tokens: int = MAX_NEW_TOKENS, progress: bool = True,
-                      bf16: bool = False) -> dict[str, list[str]]:
+                      bf16: bool = False, journal: ReplyJournal | None = None) -> dict[str, list[str]]:
     """Replies to several queries per trajectory: their common prompt prefix prefilled once,
     then all the queries decoded together as one batch.
 
@@ -121,13 +178,24 @@ def ask_shared_prefix(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], que
     expanded over the queries. Each query's own tokens follow the prefix after padding
     (masked), so positions stay contiguous; greedy decoding then gives the replies of
     separate generation (``tests/test_align.py`` checks it). This is what makes the
-    text-history setup affordable on a CPU.
+    text-history setup affordable on a CPU. ``journal``: keep each trajectory's replies as
+    they come and reuse those of an interrupted run (:class:`ReplyJournal`).
     """
     from transformers import DynamicCache
 
     tok, model = tlm.lm.tokenizer, tlm.lm.model
     out: dict[str, list[str]] = {q: [] for q in queries}
-    for traj in tqdm(trajectories, desc=f"{setup}/shared-prefix", unit="traj", disable=not progress):
+    done = journal.load() if journal is not None else {}
+    done = {i: r for i, r in done.items() if i < len(trajectories) and set(r) == set(queries)}
+    if journal is not None:
+        journal.start(done)
+        if done:
+            log.info("%s: %d of %d trajectories answered before; going on", journal.path, len(done), len(trajectories))
+    for i, traj in enumerate(tqdm(trajectories, desc=f"{setup}/shared-prefix", unit="traj", disable=not progress)):
+        if i in done:
+            for q in queries:
+                out[q].append(done[i][q])
+            continue
         ids = [tok(tlm.format_prompt(user_text(setup, get_query(q).question, actions=traj)),
                    add_special_tokens=False)["input_ids"] for q in queries]
         n = 0
@@ -144,8 +212,11 @@ def ask_shared_prefix(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], que
             gen = model.generate(input_ids=torch.tensor(rows, device=tlm.device),
                                  attention_mask=torch.tensor(mask, device=tlm.device), cache=cache,
                                  do_sample=False, max_new_tokens=max_new_tokens, pad_token_id=tlm.pad_id)
-        for q, g in zip(queries, gen):
-            out[q].append(tok.decode(g[n + width:].cpu(), skip_special_tokens=True).strip())
+        replies = {q: tok.decode(g[n + width:].cpu(), skip_special_tokens=True).strip() for q, g in zip(queries, gen)}
+        for q in queries:
+            out[q].append(replies[q])
+        if journal is not None:
+            journal.add(i, replies)
     return out
 
 
@@ -188,7 +259,7 @@ def score(query: str, trajectories, replies, bins=BINS) -> dict:
 def evaluate_qa(models: TrajectoryLM | dict[str, TrajectoryLM], trajectories, queries=("q1", "q2"),
                 setups=("bite", "no_history", "text_history"), batch_size: int = 16,
                 max_new_tokens: int = MAX_NEW_TOKENS, progress: bool = True, bf16: bool = False,
-                subsets: dict | None = None, bins=BINS) -> dict:
+                subsets: dict | None = None, bins=BINS, journal_key: tuple[Path, dict] | None = None) -> dict:
     """``accuracy[setup][query]`` plus per-trajectory correctness for the figures.
 
     Args:
@@ -200,6 +271,9 @@ def evaluate_qa(models: TrajectoryLM | dict[str, TrajectoryLM], trajectories, qu
         subsets: setup -> indices of the trajectories it answers (default all);
             ``per_item[setup]["index"]`` records them.
         bins: the length (step) bins of the table.
+        journal_key: ``(path, key)`` of the text-history :class:`ReplyJournal` (resumable
+            replies); the key must name everything the replies depend on besides the setup's
+            trajectories and queries, which are added here.
     """
     models = models if isinstance(models, dict) else {"bite": models}
     any_model = next(iter(models.values()))
@@ -210,7 +284,13 @@ def evaluate_qa(models: TrajectoryLM | dict[str, TrajectoryLM], trajectories, qu
         tlm = models.get(setup, any_model)
         idx = list(range(len(trajectories))) if not subsets or setup not in subsets else list(subsets[setup])
         trajs = [trajectories[i] for i in idx]
-        shared = (ask_shared_prefix(tlm, trajs, queries, setup, max_new_tokens, progress, bf16=bf16)
+        journal = None
+        if journal_key is not None and setup == "text_history" and len(queries) > 1:
+            key = dict(journal_key[1], setup=setup, queries=list(queries), max_new_tokens=max_new_tokens, bf16=bf16,
+                       trajectories=hashlib.sha256(json.dumps([np.asarray(t).tolist() for t in trajs]).encode())
+                       .hexdigest())
+            journal = ReplyJournal(journal_key[0], key)
+        shared = (ask_shared_prefix(tlm, trajs, queries, setup, max_new_tokens, progress, bf16=bf16, journal=journal)
                   if setup == "text_history" and len(queries) > 1 else None)
         per_item[setup] = {"index": idx}
         for query in queries:

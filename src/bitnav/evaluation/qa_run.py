@@ -146,8 +146,12 @@ def run_qa(cfg: QAConfig) -> dict:
     subsets = ({"text_history": first_per_length(trajs, cfg.history_per_length)}
                if cfg.history_per_length and cfg.protocol != "r2r" else None)
     tokens = qa_token_counts(any_model, cfg.queries[0])
-    result = ask_and_score(cfg, models, trajs, source, bins, tokens, subsets)
+    # text history's replies are journalled beside the result: an interrupted run goes on from them
+    journal = Path(str(out_path) + ".text_history.partial.jsonl")
+    result = ask_and_score(cfg, models, trajs, source, bins, tokens, subsets,
+                           journal_key=(journal, {"lm": cfg.lm, "source": source}))
     write_json(out_path, result)
+    journal.unlink(missing_ok=True)
     result["table"] = write_report(result, Path(out_path).parent)
     return result
 
@@ -161,11 +165,11 @@ def qa_token_counts(model: TrajectoryLM, query: str, steps=tuple(range(1, 125)))
 
 
 def ask_and_score(cfg: QAConfig, models: dict[str, TrajectoryLM], trajs, source: str, bins, tokens: dict,
-                  subsets: dict | None = None) -> dict:
+                  subsets: dict | None = None, journal_key: tuple | None = None) -> dict:
     """The QA result of ``bitnav eval qa`` (accuracy, per-item correctness, tokens, provenance)
-    for trajectories and models already at hand."""
+    for trajectories and models already at hand (``journal_key``: see :func:`evaluate_qa`)."""
     res = evaluate_qa(models, trajs, cfg.queries, cfg.setups, cfg.batch_size, cfg.max_new_tokens,
-                      progress=cfg.progress, bf16=cfg.bf16, subsets=subsets, bins=bins)
+                      progress=cfg.progress, bf16=cfg.bf16, subsets=subsets, bins=bins, journal_key=journal_key)
     return {"config": cfg.to_dict(), "protocol": cfg.protocol, "trajectories": len(trajs), "source": source,
             "bins": [list(b) for b in bins], "lm": cfg.lm, "max_new_tokens": cfg.max_new_tokens,
             "precision": {s: "float32" if not cfg.bf16 else "bfloat16 autocast"
