@@ -77,13 +77,20 @@ def nav_table(results: dict[str, dict], floor: dict[str, dict] | None = None) ->
                  c.get("distance_m_median", float("nan")),
                  (r.get("closed_loop_balanced") or {}).get("success", float("nan")),
                  (r.get("closed_loop_balanced") or {}).get("stopped", float("nan"))]
-        rows.append("| " + " | ".join(f"{v:.3f}" if isinstance(v, float) else str(v) for v in cells) + " |")
+        rows.append("| " + " | ".join(map(_cell, cells)) + " |")
     for kind, o in (floor or {}).items():  # the linear floor: already balanced by its class weights
         pc = [o["per_class"].get(c, {}).get("accuracy", float("nan")) for c in NAV_ACTIONS]
         cells = [f"linear floor: {kind}", "logistic regression", o["accuracy"], o["balanced"], *pc,
                  o["stop"]["precision"], o["stop"]["recall"], o["stop"]["f1"], *["-"] * 10]
-        rows.append("| " + " | ".join(f"{v:.3f}" if isinstance(v, float) else str(v) for v in cells) + " |")
+        rows.append("| " + " | ".join(map(_cell, cells)) + " |")
     return "\n".join(rows) + "\n"
+
+
+def _cell(v) -> str:
+    """Three decimals; a figure that was not measured (NaN: an older result, a class never seen) is '-'."""
+    if isinstance(v, float):
+        return "-" if v != v else f"{v:.3f}"
+    return str(v)
 
 
 def _at(d: dict, t: int):
