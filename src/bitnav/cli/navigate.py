@@ -91,16 +91,11 @@ def register_report(esub) -> None:
 
 
 def cmd_nav_report(args) -> dict:
-    from ..errors import InputError
     from ..evaluation.navigation_run import merge_nav_results, write_nav_report
     from ..io import read_json
 
-    results = []
-    for p in args.results:
-        results.append(read_json(p, "nav result"))
-        if not isinstance(results[-1], dict) or not isinstance(results[-1].get("setups"), dict):
-            raise InputError(f"{p}: not a `bitnav eval nav` result (no 'setups')")
-    return write_nav_report(merge_nav_results(results), args.json)
+    results = [read_json(p, "nav result") for p in args.results]
+    return write_nav_report(merge_nav_results(results, names=args.results), args.json)
 
 
 def cmd_train_nav(args) -> dict:

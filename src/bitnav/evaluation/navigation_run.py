@@ -43,10 +43,11 @@ def navigator_folder(run: str | Path) -> Path:
 
 def nav_config(run: str | Path) -> dict:
     """The ``nav`` section of a navigator's ``nav_config.json``; a broken one is one line."""
-    cfg = read_json_section(navigator_folder(run) / "nav_config.json", "nav", "navigator config")
+    path = navigator_folder(run) / "nav_config.json"
+    cfg = read_json_section(path, "nav", "navigator config")
     missing = [k for k in ("setup", "checkpoint", "lm") if not isinstance(cfg.get(k), str)]
     if missing:
-        raise InputError(f"{navigator_folder(run) / 'nav_config.json'}: not a navigator config (no {missing[0]!r})")
+        raise InputError(f"{path}: not a navigator config (no {missing[0]!r})")
     return cfg
 
 
@@ -183,17 +184,20 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
     return write_nav_report(result, out_json)
 
 
-def merge_nav_results(results: Sequence[dict]) -> dict:
-    """One result from several ``run_eval_nav`` results on the same episodes (setups side by side)."""
+def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = None) -> dict:
+    """One result from several ``run_eval_nav`` results on the same episodes (setups side by
+    side); ``names`` (their files, say) name a result that is not one in the error."""
     if not results:
         raise InputError("nothing to merge")
-    first = results[0] if isinstance(results[0], dict) else {}
-    out = {k: v for k, v in first.items() if k not in ("setups", "figures", "linear_floor")}
-    out["setups"] = {}
     for i, r in enumerate(results):
         if not isinstance(r, dict) or not isinstance(r.get("setups"), dict) or \
                 not all(isinstance(v, dict) and "open_loop" in v for v in r["setups"].values()):
-            raise InputError(f"result {i + 1} is not a `bitnav eval nav` result (no 'setups' with open-loop scores)")
+            name = names[i] if names else f"result {i + 1}"
+            raise InputError(f"{name}: not a `bitnav eval nav` result (no 'setups' with open-loop scores)")
+    first = results[0]
+    out = {k: v for k, v in first.items() if k not in ("setups", "figures", "linear_floor")}
+    out["setups"] = {}
+    for r in results:
         for key in ("episode_ids", "skipped_validation", "closed_loop_episodes"):
             if r.get(key) != first.get(key):
                 raise InputError(f"the results differ in {key}: evaluate them on the same episodes (--skip-first, "

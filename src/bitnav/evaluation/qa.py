@@ -162,9 +162,6 @@ class ReplyJournal:
             f.flush()
             os.fsync(f.fileno())
 
-    def remove(self) -> None:
-        self.path.unlink(missing_ok=True)
-
 
 @torch.no_grad()
 def ask_shared_prefix(tlm: TrajectoryLM, trajectories: Sequence[np.ndarray], queries: Sequence[str], setup: str,
