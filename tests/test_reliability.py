@@ -310,6 +310,11 @@ PROBES: dict[str, Callable[[Path, Path], Probe]] = {
     "bench --json DIR/": lambda i, w: Probe(["bench", "--quick", "--json", _dir(w / "b")], "directory"),
     "bench --json /dev/full": lambda i, w: Probe(["bench", "--quick", "--json", "/dev/full"], "special file",
                                                  check=_dev_full_untouched),
+    # session 10: --vlnce was ignored under --quick, and a missing folder failed after the other parts
+    "bench --quick --only data --vlnce DIR": lambda i, w: Probe(
+        ["bench", "--quick", "--only", "data", "--vlnce", w / "missing"], "--quick benchmarks the data build"),
+    "bench --only data --vlnce /missing": lambda i, w: Probe(
+        ["bench", "--only", "training", "data", "--vlnce", w / "missing"], "VLN-CE data folder not found"),
     # run and result files written by bitnav itself, then broken (found by a review in session 9)
     "train --resume: empty config.json": lambda i, w: Probe(
         ["train", "--resume", _run_with(w, "config.json", "")], "config.json: not a run configuration"),

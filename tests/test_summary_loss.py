@@ -62,3 +62,40 @@ def test_end_pose_readout_is_asked_for_the_end_pose_alone():
     assert abs(summary_regression_loss(readout, z, x, lengths).item() - expected) < 1e-5
     with pytest.raises(InputError, match="summary_targets"):
         TrainConfig(data="x.parquet", summary_targets="heading")
+
+
+def loop_heading_class(actions, n=24):
+    """The end heading by hand: net left turns minus right turns, modulo a circle."""
+    net = sum(1 for a in actions if a == LEFT) - sum(1 for a in actions if a == RIGHT)
+    return net % n
+
+
+def test_heading_class_targets_match_a_turn_count_with_a_circle_and_behind():
+    """``heading_class``: the class is the net turn count mod 24, checked on random
+    trajectories, a full circle (class 0), facing behind (12) and one right turn (23); the
+    loss is the cross-entropy of a 24-way read-out (scaled logits) against those classes."""
+    import torch
+
+    from bitnav.losses.summary import (
+        HEADING_CLASSES,
+        HEADING_LOGIT_SCALE,
+        heading_classes,
+        readout_width,
+        summary_readout_loss,
+    )
+
+    trajs = random_trajectories(20, seed=7, min_length=3, max_length=60)
+    trajs += [np.array([LEFT] * 24 + [FORWARD]), np.array([FORWARD] + [RIGHT] * 12), np.array([RIGHT, STOP]),
+              np.array([LEFT] * 30 + [RIGHT] * 6)]
+    model = TrajectoryEncoder(EncoderConfig(arch="gru", hidden_size=8, head_hidden=8, embed_dim=4))
+    x, lengths = model.featurize(trajs)
+    want = np.array([loop_heading_class(list(t)) for t in trajs])
+    assert want[-4:].tolist() == [0, 12, 23, 0]
+    np.testing.assert_array_equal(heading_classes(x, lengths).numpy(), want)
+    assert readout_width("heading_class") == HEADING_CLASSES == 24 and readout_width("end_pose") == 4
+    readout = torch.nn.Linear(4, 24)
+    z = torch.randn(len(trajs), 4)
+    logits = HEADING_LOGIT_SCALE * readout(z).detach().numpy()
+    logp = logits - np.log(np.exp(logits).sum(1, keepdims=True))
+    expected = -float(np.mean(logp[np.arange(len(trajs)), want]))
+    assert abs(summary_readout_loss("heading_class", readout, z, x, lengths).item() - expected) < 1e-5

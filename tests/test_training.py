@@ -68,14 +68,16 @@ def test_resume_reaches_the_same_weights(groups, tmp_path):
     assert _max_diff(_weights(tmp_path / "a"), _weights(tmp_path / "b")) == 0.0
 
 
-def test_summary_readout_learns_resumes_and_is_not_shipped(groups, tmp_path):
-    """The auxiliary read-out (losses/summary.py): its error falls, resume is exact with it in
-    the checkpoint, and best/ holds the encoder alone."""
-    kw = dict(epochs=6, summary_weight=1.0, lr=3e-3)
+@pytest.mark.parametrize("targets", ["all", "heading_class"])
+def test_summary_readout_learns_resumes_and_is_not_shipped(groups, tmp_path, targets):
+    """The auxiliary read-out (losses/summary.py), regression or heading classes: its error
+    falls, resume is exact with it in the checkpoint, and best/ holds the encoder alone."""
+    kw = dict(epochs=6, summary_weight=1.0, lr=3e-3, summary_targets=targets)
     full = train(_cfg(groups, tmp_path / "a", **kw))
     rows = [json.loads(x) for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
-    mse = [r["summary_mse"] for r in rows if r["split"] == "train"]
-    assert len(mse) >= 2 and mse[-1] < 0.7 * mse[0]
+    err = [r["summary_mse" if targets == "all" else "summary_ce"] for r in rows if r["split"] == "train"]
+    # (24 heading classes from the tiny 8-D z fall more slowly and noisily than the regression)
+    assert len(err) >= 2 and err[-1] < (0.7 if targets == "all" else 0.95) * err[0]
     train(_cfg(groups, tmp_path / "b", **kw), interrupt_after=7)
     resumed = train(_cfg(groups, tmp_path / "b", **kw), resume=True)
     assert resumed["global_step"] == full["global_step"]

@@ -31,6 +31,13 @@ def register(sub) -> None:
 def cmd_bench(args) -> dict:
     if args.json:
         check_output_path(args.json, "--json")  # before minutes of benchmarks
+    if "data" in args.only and not args.quick:
+        from ..data.vlnce import split_files
+        split_files(args.vlnce, "train")  # a missing data folder fails here, not after the other parts
+    elif args.vlnce is not None and "data" in args.only:
+        from ..errors import InputError
+        raise InputError("--vlnce: --quick benchmarks the data build on procedural paths, not on a data folder "
+                         "(drop --quick to time the real build)")
     from ..bench.common import environment
 
     res = {"environment": environment(), "quick": args.quick}

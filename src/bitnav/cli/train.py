@@ -66,8 +66,9 @@ def register(sub) -> None:
     p.add_argument("--summary-weight", type=nonnegative_float, metavar="W",
                    help="add W x the error of a linear read-out of z's path summary (end pose, action "
                         "shares; 7d only; default 0: InfoNCE alone)")
-    p.add_argument("--summary-targets", choices=("all", "end_pose"),
-                   help="what that read-out is asked for (default all; end_pose: x, y, sin, cos of the end)")
+    p.add_argument("--summary-targets", choices=("all", "end_pose", "heading_class"),
+                   help="what that read-out is asked for (default all; end_pose: x, y, sin, cos of the end; "
+                        "heading_class: the end heading as one of 24 classes, cross-entropy)")
     p.add_argument("--init-from", metavar="ENCODER", help="start from this encoder's weights (same architecture)")
     p.add_argument("--bf16", action="store_true", default=None, help="bfloat16 autocast in the forward pass")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -10,6 +10,11 @@ and adds ``w * mean squared error`` to the loss. The read-out is trained with th
 and thrown away after training; z stays L2-normalised. The targets come from the 7-D
 features themselves (last valid row, and the means of the step flags over valid steps), so
 the data needs nothing new.
+
+A third target set, ``heading_class``, asks a 24-way linear read-out for the end heading as
+a class (the net number of 15-degree turns, modulo a full circle) under cross-entropy. Q1's
+``same`` and ``behind`` are single classes of it, which a regression on sin and cos blurs
+into their neighbours.
 """
 
 from __future__ import annotations
@@ -20,7 +25,17 @@ POSITION_SCALE_M = 4.0  # R2R paths end within about 10 m of the start; this kee
 SUMMARY_TARGETS = ("end_x", "end_y", "sin_theta", "cos_theta", "share_forward", "share_left", "share_right")
 # what a read-out may be asked for: everything, or the end pose alone (which every execution
 # of a path shares, unlike the action shares; TrainConfig.summary_targets)
-SUMMARY_TARGET_SETS = {"all": SUMMARY_TARGETS, "end_pose": SUMMARY_TARGETS[:4]}
+SUMMARY_TARGET_SETS = {"all": SUMMARY_TARGETS, "end_pose": SUMMARY_TARGETS[:4], "heading_class": ("heading",)}
+HEADING_CLASSES = 24  # 360 / 15: R2R's turn actions make a circle in 24
+# z is a unit vector, so a plain linear read-out gives logits of about its weights' size, which
+# grow at the encoder's small learning rate (cross-entropy sat at log 24 for 360 steps at lr
+# 3e-4); the logits are scaled as a cosine classifier's are
+HEADING_LOGIT_SCALE = 16.0
+
+
+def readout_width(targets: str) -> int:
+    """Output size of the read-out for a target set (``TrainConfig.summary_targets``)."""
+    return HEADING_CLASSES if targets == "heading_class" else len(SUMMARY_TARGET_SETS[targets])
 
 
 def summary_targets(x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
@@ -44,3 +59,23 @@ def summary_regression_loss(readout: torch.nn.Module, z: torch.Tensor, x: torch.
     against their first ``readout.out_features`` columns (the end pose, for a 4-wide one)."""
     target = summary_targets(x.float(), lengths)
     return torch.nn.functional.mse_loss(readout(z), target[:, : readout.out_features])
+
+
+def heading_classes(x: torch.Tensor, lengths: torch.Tensor, n: int = HEADING_CLASSES) -> torch.Tensor:
+    """The end heading of each trajectory as a class in 0..n-1 (B,): the angle of the last
+    valid row's (sin, cos), in units of 360/n degrees, rounded (0 = the start heading)."""
+    lengths = lengths.to(x.device)
+    last = x[torch.arange(x.shape[0], device=x.device), lengths - 1]
+    theta = torch.atan2(last[:, 2], last[:, 3])
+    return torch.round(theta / (2 * torch.pi / n)).long() % n
+
+
+def summary_readout_loss(targets: str, readout: torch.nn.Module, z: torch.Tensor, x: torch.Tensor,
+                         lengths: torch.Tensor) -> torch.Tensor:
+    """The read-out's loss for a target set: cross-entropy over the end-heading classes for
+    ``heading_class`` (logits ``HEADING_LOGIT_SCALE * (A z + b)``), else
+    :func:`summary_regression_loss`."""
+    if targets == "heading_class":
+        return torch.nn.functional.cross_entropy(HEADING_LOGIT_SCALE * readout(z),
+                                                 heading_classes(x.float(), lengths, readout.out_features))
+    return summary_regression_loss(readout, z, x, lengths)

@@ -36,7 +36,7 @@ class TrainConfig:
     length_buckets: int = 1  # >1: batch groups of similar length (see GroupBatchSampler)
     hard_negative_ratio: float = 0.0  # share of batches built around the nearest end poses
     summary_weight: float = 0.0  # >0: add this times the summary read-out MSE (losses/summary.py; 7d only)
-    summary_targets: str = "all"  # what the read-out is asked for: "all" (SUMMARY_TARGETS) or "end_pose" (first 4)
+    summary_targets: str = "all"  # the read-out's targets: "all" (SUMMARY_TARGETS), "end_pose" (first 4), "heading_class"
     init_from: str | None = None  # start from this encoder's weights (fine-tuning); same architecture
     threads: int | None = None  # torch threads per process (default: torch's choice)
     checkpoint_every: int = 200  # optimiser steps between resumable checkpoints
@@ -60,7 +60,7 @@ class TrainConfig:
         if self.schedule not in ("cosine", "constant"):
             raise InputError(f"unknown schedule {self.schedule!r} (choose cosine or constant)")
         if self.summary_targets not in SUMMARY_TARGET_SETS:
-            raise InputError(f"unknown summary_targets {self.summary_targets!r} (choose {' or '.join(SUMMARY_TARGET_SETS)})")
+            raise InputError(f"unknown summary_targets {self.summary_targets!r} (choose {', '.join(SUMMARY_TARGET_SETS)})")
         if self.summary_weight and self.encoder.feature_set != "7d":
             raise InputError("summary_weight needs the 7d feature set (its targets are read from the 7-D features)")
         if self.groups_per_batch < 2:

@@ -15,7 +15,7 @@ from ..evaluation.encoder_eval import evaluate_encoder
 from ..features.motion import end_pose
 from ..io import write_json
 from ..losses.infonce import multi_positive_infonce
-from ..losses.summary import SUMMARY_TARGET_SETS, summary_regression_loss
+from ..losses.summary import readout_width, summary_readout_loss
 from ..models.encoder import TrajectoryEncoder, count_parameters
 from .config import TrainConfig
 from .distributed import average_gradients, barrier, mean_scalar
@@ -65,8 +65,7 @@ def _train(cfg: TrainConfig, resume: bool, interrupt_after, rank: int, world: in
                              f"run's {cfg.encoder.to_dict()}")
         model.load_state_dict(start.state_dict())
     # the summary read-out trains with the encoder and is checkpointed with it, never shipped
-    readout = torch.nn.Linear(cfg.encoder.embed_dim, len(SUMMARY_TARGET_SETS[cfg.summary_targets])) \
-        if cfg.summary_weight else None
+    readout = torch.nn.Linear(cfg.encoder.embed_dim, readout_width(cfg.summary_targets)) if cfg.summary_weight else None
     trained = model if readout is None else torch.nn.ModuleDict({"encoder": model, "readout": readout})
     opt = build_optimizer(cfg, trained.parameters())
     kin = model.kinematics
@@ -101,7 +100,7 @@ def _train(cfg: TrainConfig, resume: bool, interrupt_after, rank: int, world: in
         epoch, s = divmod(global_step, spe)
         micro = batches_of(epoch)[s * cfg.accum_steps:(s + 1) * cfg.accum_steps]
         return train_step(model, opt, [train_ft.batch(m) for m in micro], cfg.tau, cfg.grad_clip, cfg.bf16,
-                          readout, cfg.summary_weight)
+                          readout, cfg.summary_weight, cfg.summary_targets)
 
     def validate() -> dict:
         m = evaluate_encoder(model, val_table, cfg.tau, cfg.groups_per_batch)
@@ -134,12 +133,13 @@ def _train(cfg: TrainConfig, resume: bool, interrupt_after, rank: int, world: in
 
 def train_step(model: TrajectoryEncoder, opt: torch.optim.Optimizer, micro_batches, tau: float,
                grad_clip: float = 1.0, bf16: bool = False, readout: torch.nn.Module | None = None,
-               summary_weight: float = 0.0) -> dict:
+               summary_weight: float = 0.0, summary_targets: str = "all") -> dict:
     """One optimiser step over one or more micro-batches ``(x, lengths, group_id)``.
 
     The loss is Eq. (15), plus ``summary_weight`` times the summary read-out's error when a
-    ``readout`` is given (losses/summary.py). Gradients are averaged over the micro-batches
-    and, under torchrun, over ranks before clipping. Returns the loss (averaged over ranks),
+    ``readout`` is given (losses/summary.py; ``summary_targets`` names its target set).
+    Gradients are averaged over the micro-batches and, under torchrun, over ranks before
+    clipping. Returns the loss (averaged over ranks),
     its summary part and the gradient norm.
     """
     params = list(model.parameters()) + (list(readout.parameters()) if readout is not None else [])
@@ -150,7 +150,7 @@ def train_step(model: TrajectoryEncoder, opt: torch.optim.Optimizer, micro_batch
             z = model(x, lengths).z
         loss = multi_positive_infonce(z.float(), y, tau)["loss"]
         if readout is not None:
-            summary = summary_regression_loss(readout, z.float(), x, lengths)
+            summary = summary_readout_loss(summary_targets, readout, z.float(), x, lengths)
             loss = loss + summary_weight * summary
             summary_sum += float(summary.detach()) / len(micro_batches)
         loss = loss / len(micro_batches)
@@ -162,5 +162,5 @@ def train_step(model: TrajectoryEncoder, opt: torch.optim.Optimizer, micro_batch
         opt.step()  # a non-finite loss stops the run before these weights are kept
     out = {"loss": mean_scalar(loss_sum), "grad_norm": grad_norm}
     if readout is not None:
-        out["summary_mse"] = mean_scalar(summary_sum)
+        out["summary_ce" if summary_targets == "heading_class" else "summary_mse"] = mean_scalar(summary_sum)
     return out
