@@ -351,6 +351,9 @@ PROBES: dict[str, Callable[[Path, Path], Probe]] = {
         ["ablate", "--data", w / "none.parquet", "--val", i / "g.parquet", "--out", w / "grid"], "file not found"),
     "build --procedural with --executions": lambda i, w: Probe(_build(w, "--executions", "--out", w / "o.parquet"),
                                                                "--executions"),
+    "build --same-end-heading without --executions": lambda i, w: Probe(
+        ["data", "build", "--split", "val_unseen", "--same-end-heading", "--out", w / "o.parquet"],
+        "give --executions too"),
     "unknown subcommand": lambda i, w: Probe(["data", "fly"], "invalid choice"),
     "unknown option": lambda i, w: Probe(["data", "eval-set", "--out", w / "e.jsonl", "--fast"], "unrecognized"),
 }

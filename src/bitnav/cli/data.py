@@ -62,6 +62,9 @@ def register(sub) -> None:
                    help="at most this many real executions per group (default %(default)s)")
     b.add_argument("--max-execution-ratio", type=finite_positive_float, default=1.3,
                    help="drop executions longer than this times the source (default %(default)s)")
+    b.add_argument("--same-end-heading", action="store_true",
+                   help="turn each real execution on the spot at its end to face the way the source ends "
+                        "(they end one turn apart about half the time), so a group shares its end pose")
     b.add_argument("--json", action="store_true", help="print the manifest as JSON")
     b.set_defaults(func=cmd_build)
 
@@ -118,6 +121,8 @@ def cmd_build(args) -> dict:
     aug = AugmentConfig(variants=args.variants, max_length_ratio=args.max_length_ratio,
                         max_length=args.max_length, keep_end_heading=not args.free_end_heading)
     follower = FollowerConfig()
+    if args.same_end_heading and args.executions is None:
+        raise InputError("--same-end-heading aligns the real executions of --executions; give --executions too")
     if args.procedural and args.executions is not None:
         raise InputError("--executions runs the follower on real R2R paths; procedural groups (--procedural) have "
                          "none: give one or the other")
@@ -129,9 +134,10 @@ def cmd_build(args) -> dict:
         executions = () if args.executions is None else (tuple(args.executions) or TRAIN_EXECUTIONS)
         sources, used, inputs = vlnce_sources(args.vlnce, args.split, args.source, follower, executions=executions,
                                               max_executions=args.max_executions,
-                                              max_execution_ratio=args.max_execution_ratio)
+                                              max_execution_ratio=args.max_execution_ratio,
+                                              same_end_heading=args.same_end_heading)
         inputs = {**inputs, "executions": list(executions), "max_executions": args.max_executions,
-                  "max_execution_ratio": args.max_execution_ratio}
+                  "max_execution_ratio": args.max_execution_ratio, "same_end_heading": args.same_end_heading}
         header = manifest_header(args.split, used, args.seed, aug, follower if used == "reference" else None, inputs)
     table, stats = build_groups(sources, aug, seed=args.seed, progress=sys.stderr.isatty(),  # no bars in logs
                                 kin=Kinematics(follower.step_length, follower.turn_angle_deg))

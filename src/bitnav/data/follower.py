@@ -189,14 +189,38 @@ def follow_episode(ep: Episode, cfg: FollowerConfig = FollowerConfig()) -> np.nd
                             habitat_to_planar(ep.reference_path), cfg)
 
 
+def net_turns(actions) -> int:
+    """Left turns minus right turns: the end heading in turn units (before any modulo)."""
+    a = np.asarray(actions)
+    return int((a == TURN_LEFT).sum() - (a == TURN_RIGHT).sum())
+
+
+def align_end_heading(actions: np.ndarray, reference: np.ndarray, kin: Kinematics = Kinematics()) -> np.ndarray:
+    """``actions`` with the fewest turns added before its STOP so that it ends facing the
+    way ``reference`` ends (the turns of a robot that faces the goal's direction on arrival).
+
+    Follower settings reach the same end within centimetres but end one turn (15 degrees)
+    to either side about half the time; as positives of one group that teaches the encoder
+    that the end heading does not matter, which is what Q1 asks."""
+    n = kin.turns_per_circle
+    if n is None:
+        raise InputError(f"aligning end headings needs a turn angle that divides 360 (got {kin.turn_angle_deg})")
+    d = (net_turns(reference) - net_turns(actions)) % n
+    turns = [TURN_LEFT] * d if d <= n // 2 else [TURN_RIGHT] * (n - d)
+    body = actions[:-1] if len(actions) and actions[-1] == STOP else actions
+    return np.concatenate([body, np.asarray(turns, dtype=actions.dtype), np.asarray([STOP], dtype=actions.dtype)])
+
+
 def follower_executions(ep: Episode, specs, reference: np.ndarray, max_length_ratio: float = 1.3,
-                        max_count: int | None = None) -> list[tuple[str, np.ndarray]]:
+                        max_count: int | None = None, same_end_heading: bool = False) -> list[tuple[str, np.ndarray]]:
     """Distinct executions of one path by several follower settings.
 
     Args:
         specs: policy names (:func:`parse_policy`).
         reference: the path's source actions; executions equal to it, or longer than
             ``max_length_ratio`` times it (a follower that looped), are left out.
+        same_end_heading: turn each execution on the spot at its end to face the way the
+            reference ends (:func:`align_end_heading`), so that the group shares its end pose.
     Returns:
         ``[(spec, actions)]`` in ``specs`` order, at most ``max_count``.
     """
@@ -205,6 +229,8 @@ def follower_executions(ep: Episode, specs, reference: np.ndarray, max_length_ra
         if max_count is not None and len(out) >= max_count:
             break
         acts = follow_episode(ep, parse_policy(spec))
+        if same_end_heading:
+            acts = align_end_heading(acts, reference)
         key = tuple(int(a) for a in acts)
         if key in seen or len(acts) > max_length_ratio * len(reference):
             continue

@@ -19,7 +19,8 @@ SOURCES = ("auto", "gt", "reference")
 def vlnce_sources(root: str | os.PathLike | None, split: str, source: str = "auto",
                   follower: FollowerConfig = FollowerConfig(), role: str = "guide",
                   progress: bool = True, executions: Sequence[str] = (), max_executions: int = 6,
-                  max_execution_ratio: float = 1.3) -> tuple[list[SourcePath], str, dict]:
+                  max_execution_ratio: float = 1.3, same_end_heading: bool = False
+                  ) -> tuple[list[SourcePath], str, dict]:
     """One source trajectory per path (``trajectory_id``) of a split.
 
     Args:
@@ -29,6 +30,8 @@ def vlnce_sources(root: str | os.PathLike | None, split: str, source: str = "aut
         executions: follower settings (:func:`~bitnav.data.follower.parse_policy` names) whose
             distinct executions of each path join its group as real positives, at most
             ``max_executions`` of them, none longer than ``max_execution_ratio`` times the source.
+        same_end_heading: each execution ends turned to face the way the source ends
+            (:func:`~bitnav.data.follower.align_end_heading`).
     Returns:
         ``(sources, source_used, inputs)`` where ``inputs`` describes the files read.
     """
@@ -53,7 +56,8 @@ def vlnce_sources(root: str | os.PathLike | None, split: str, source: str = "aut
         else:
             actions = follow_episode(ep, follower)
         actions = np.asarray(actions, np.int8)
-        real = follower_executions(ep, executions, actions, max_execution_ratio, max_executions) if executions else []
+        real = (follower_executions(ep, executions, actions, max_execution_ratio, max_executions, same_end_heading)
+                if executions else [])
         out.append(SourcePath(source_id=tid, actions=actions, scene_id=ep.scene_id, executions=real))
     inputs = {"format": fmt, "episodes_file": str(ep_file), "episodes": len(episodes),
               "paths": len(out), "gt_file": str(gt_file) if source == "gt" else None}
