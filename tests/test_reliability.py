@@ -68,6 +68,8 @@ def _groups(d: Path) -> None:
         [["forward", "stop"]] * 4, pa.list_(pa.string()))}), d / "string_actions.parquet")
     pq.write_table(pa.table({"group_id": pa.array(["a", "a", "b", "b"]), "variant": var, "actions": ints}),
                    d / "string_group_id.parquet")
+    pq.write_table(pa.table({"group_id": pa.array([0, 1, 2, 3], pa.int32()), "variant": pa.array([0] * 4, pa.int16()),
+                             "actions": ints}), d / "singletons.parquet")
 
 
 def _encoders(d: Path) -> None:
@@ -284,6 +286,9 @@ PROBES: dict[str, Callable[[Path, Path], Probe]] = {
     "eval retrieval --json DIR/": lambda i, w: Probe(
         ["eval", "retrieval", "--checkpoint", i / "enc", "--data", i / "g.parquet", "--json", _dir(w / "r")],
         "directory"),
+    "eval retrieval: every group one member": lambda i, w: Probe(
+        ["eval", "retrieval", "--checkpoint", i / "enc", "--data", i / "singletons.parquet"],
+        "singletons.parquet: no query has a positive"),
     "eval probe --json DIR/": lambda i, w: Probe(
         ["eval", "probe", "--checkpoint", i / "enc", "--json", _dir(w / "p")], "directory"),
     "eval curve --out DIR/": lambda i, w: Probe(["eval", "curve", w / "norun", "--out", _dir(w / "c.png")],

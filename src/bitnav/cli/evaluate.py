@@ -120,8 +120,11 @@ def cmd_retrieval(args) -> dict:
     table = read_groups(args.data)
     if args.max_groups:
         table = table.subset(np.flatnonzero(np.isin(table.group_id, np.unique(table.group_id)[:args.max_groups])))
-    bite = evaluate_encoder(model, table, groups_per_batch=args.groups_per_batch)
-    base = end_pose_baseline(table)
+    try:
+        bite = evaluate_encoder(model, table, groups_per_batch=args.groups_per_batch)
+        base = end_pose_baseline(table)
+    except InputError as e:  # the pool's problem is the file's: name it
+        raise InputError(f"{args.data}: {e}") from None
     result = {"checkpoint": str(resolve_checkpoint(args.checkpoint)), "data": str(args.data),
               "data_manifest_sha256": (load_manifest(args.data) or {}).get("content_sha256"),
               "encoder": model.config.to_dict(), **bite, "end_pose_baseline": base}
