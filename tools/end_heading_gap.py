@@ -19,9 +19,9 @@ from __future__ import annotations
 import argparse
 from collections import Counter
 
-from bitnav.data.follower import net_turns
 from bitnav.data.groups import read_groups
 from bitnav.evaluation.cross_source import DEFAULT_POLICIES, real_executions
+from bitnav.features.actions import turn_units
 from bitnav.io import write_json
 
 N = 24
@@ -29,7 +29,7 @@ N = 24
 
 def gap(a, b) -> int:
     """Signed end-heading difference of ``a`` from ``b`` in turns, in -11..12."""
-    d = (net_turns(a) - net_turns(b)) % N
+    d = int(turn_units(a).sum() - turn_units(b).sum()) % N
     return d - N if d > N // 2 else d
 
 

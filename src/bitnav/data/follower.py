@@ -28,7 +28,7 @@ import numpy as np
 
 from ..configs import check_float, check_int, check_type
 from ..errors import InputError
-from ..features.actions import FORWARD, STOP, TURN_LEFT, TURN_RIGHT, Kinematics
+from ..features.actions import FORWARD, STOP, TURN_LEFT, TURN_RIGHT, Kinematics, turn_units
 from ..features.motion import integrate_actions
 from .vlnce import Episode, habitat_to_planar, heading_from_quaternion
 
@@ -189,12 +189,6 @@ def follow_episode(ep: Episode, cfg: FollowerConfig = FollowerConfig()) -> np.nd
                             habitat_to_planar(ep.reference_path), cfg)
 
 
-def net_turns(actions) -> int:
-    """Left turns minus right turns: the end heading in turn units (before any modulo)."""
-    a = np.asarray(actions)
-    return int((a == TURN_LEFT).sum() - (a == TURN_RIGHT).sum())
-
-
 def align_end_heading(actions: np.ndarray, reference: np.ndarray, kin: Kinematics = Kinematics()) -> np.ndarray:
     """``actions`` with the fewest turns added before its STOP so that it ends facing the
     way ``reference`` ends (the turns of a robot that faces the goal's direction on arrival).
@@ -205,7 +199,7 @@ def align_end_heading(actions: np.ndarray, reference: np.ndarray, kin: Kinematic
     n = kin.turns_per_circle
     if n is None:
         raise InputError(f"aligning end headings needs a turn angle that divides 360 (got {kin.turn_angle_deg})")
-    d = (net_turns(reference) - net_turns(actions)) % n
+    d = int(turn_units(reference).sum() - turn_units(actions).sum()) % n  # end headings in turns
     turns = [TURN_LEFT] * d if d <= n // 2 else [TURN_RIGHT] * (n - d)
     body = actions[:-1] if len(actions) and actions[-1] == STOP else actions
     return np.concatenate([body, np.asarray(turns, dtype=actions.dtype), np.asarray([STOP], dtype=actions.dtype)])
