@@ -13,6 +13,8 @@ import argparse
 import json
 from pathlib import Path
 
+from bitnav.evaluation.probes import linear_probe
+from bitnav.features.motion import end_pose
 from bitnav.io import write_json
 from bitnav.plotting import pyplot, save_figure
 
@@ -45,12 +47,30 @@ def points() -> list[dict]:
     return out
 
 
+class EndPose:
+    """The dead-reckoned end pose (x, y, sin, cos) in place of an encoder, for the probe."""
+
+    def embed_actions(self, trajectories, output: str = "z"):
+        return end_pose(trajectories)
+
+
+def end_pose_point() -> dict:
+    """The baseline's own point: the same probe on the four numbers, and its worst
+    cross-source top-1 (read from the default's cross-source result, which holds it)."""
+    probe = linear_probe(EndPose(), queries=("q1",), outputs=("z",))
+    policies = json.loads((ROOT / "models" / "bite_r2r_7d_gru" / "cross_source.json").read_text())["policies"]
+    top1 = {p: res["end_pose"]["top1"] for p, res in policies.items()}
+    worst = min(top1, key=top1.get)
+    return {"name": "end_pose", "label": "end-pose nearest neighbour (x, y, sin, cos)",
+            "probe_q1_z": probe["z"]["q1"], "worst_policy": worst, "worst_top1_z": top1[worst], "top1_z": top1}
+
+
 def main(argv=None) -> list[dict]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="docs/encoder/heading_tradeoff.png")
     ap.add_argument("--json", metavar="OUT.json")
     args = ap.parse_args(argv)
-    pts = points()
+    pts = points() + [end_pose_point()]
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     markers = "os^vDPX*"
