@@ -130,3 +130,62 @@ def test_mean_last_pooling_is_the_mean_and_the_last_valid_output():
 def test_mean_last_pooling_is_refused_for_the_bidirectional_encoder():
     with pytest.raises(InputError, match="causal encoders"):
         EncoderConfig(arch="bigru", pooling="mean_last")
+
+
+def test_heading_slot_is_a_second_sphere_of_radius_s_inside_the_unit_z():
+    """With ``heading_dims`` z = [sqrt(1 - s^2) u/|u|, s v/|v|], v from h-bar by its own
+    two layers: checked against the head's weights applied by hand, and the cosine of two z
+    is (1 - s^2) cos(u) + s^2 cos(v)."""
+    torch.manual_seed(3)
+    s = 0.2
+    m = TrajectoryEncoder(EncoderConfig(arch="gru", hidden_size=16, head_hidden=16, embed_dim=8,
+                                        heading_dims=4, heading_scale=s)).eval()
+    acts = [[1, 2, 1, 3, 0], [3, 3, 1, 1, 1, 2, 0]]
+    z = m.embed_actions(acts)
+    pooled = torch.as_tensor(m.embed_actions(acts, output="pooled"))
+    with torch.no_grad():
+        hidden = torch.relu(pooled @ m.head.fc1.weight.T + m.head.fc1.bias)
+        u = (hidden @ m.head.fc2.weight.T + m.head.fc2.bias).numpy()
+        slot_hidden = torch.relu(pooled @ m.head.fc3.weight.T + m.head.fc3.bias)
+        v = (slot_hidden @ m.head.fc4.weight.T + m.head.fc4.bias).numpy()
+    unit = lambda a: a / np.linalg.norm(a, axis=1, keepdims=True)  # noqa: E731
+    np.testing.assert_allclose(z, np.hstack([np.sqrt(1 - s * s) * unit(u), s * unit(v)]), atol=1e-6)
+    assert z.shape == (2, 12) and np.allclose(np.linalg.norm(z, axis=1), 1, atol=1e-6)
+    want = (1 - s * s) * (unit(u)[0] @ unit(u)[1]) + s * s * (unit(v)[0] @ unit(v)[1])
+    assert abs(float(z[0] @ z[1]) - want) < 1e-6
+    np.testing.assert_allclose(m.heading_slot(torch.as_tensor(z)).numpy(), unit(v), atol=1e-6)
+    assert m.embed_actions(acts, output="u").shape == (2, 12)
+
+
+def test_heading_slot_never_sends_gradient_into_the_memory():
+    """A loss on the slot alone trains W_3, W_4 and nothing under them (the stop-gradient)."""
+    torch.manual_seed(0)
+    m = TrajectoryEncoder(EncoderConfig(arch="gru", hidden_size=16, head_hidden=16, embed_dim=8, heading_dims=4))
+    x, lengths = m.featurize([[1, 2, 1, 3, 0], [3, 1, 0]])
+    m.heading_slot(m(x, lengths).z).sum().backward()
+    trained = {n for n, p in m.named_parameters() if p.grad is not None and p.grad.abs().sum() > 0}
+    assert trained == {"head.fc3.weight", "head.fc3.bias", "head.fc4.weight", "head.fc4.bias"}
+
+
+@pytest.mark.parametrize("field,value", [("heading_dims", -1), ("heading_scale", 0.0), ("heading_scale", 1.0),
+                                         ("heading_dims", 2.5)])
+def test_bad_heading_slot_options_are_refused_by_name(field, value):
+    with pytest.raises(InputError, match=field):
+        EncoderConfig(**{field: value})
+
+
+def test_slot_grad_lets_that_share_of_the_slots_gradient_reach_the_memory():
+    """``slot_grad = g``: the same z, and g times the gradient h-bar gets from the slot."""
+    torch.manual_seed(0)
+    m = TrajectoryEncoder(EncoderConfig(arch="gru", hidden_size=16, head_hidden=16, embed_dim=8, heading_dims=4))
+    pooled = torch.randn(3, 16, requires_grad=True)
+    grads = {}
+    for g in (1.0, 0.25):
+        m.head.slot_grad = g
+        pooled.grad = None
+        out = m.head_outputs(pooled)
+        m.heading_slot(out.z).pow(2).mul(torch.arange(4.0)).sum().backward()
+        grads[g] = pooled.grad.clone()
+        assert torch.equal(out.z, TrajectoryEncoder.head_outputs(m, pooled).z)
+    assert grads[1.0].abs().sum() > 0
+    torch.testing.assert_close(grads[0.25], 0.25 * grads[1.0])

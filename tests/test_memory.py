@@ -31,6 +31,26 @@ def test_streaming_equals_batch_encoding_of_every_prefix(arch, mode, pooling):
         mem.embedding()
 
 
+@pytest.mark.parametrize("arch,mode,pooling", [("gru", "incremental", "mean_last"), ("bigru", "exact", "mean"),
+                                               ("lstm", "incremental", "mean")])
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_streaming_equals_batch_encoding_with_a_heading_slot(arch, mode, pooling, backend):
+    torch.manual_seed(2)
+    enc = TrajectoryEncoder(EncoderConfig(arch=arch, hidden_size=32, head_hidden=32, embed_dim=16, pooling=pooling,
+                                          heading_dims=4, heading_scale=0.1)).eval()
+    mem = TrajectoryMemory(enc, mode, backend=backend)
+    acts = np.random.default_rng(5).integers(0, 4, size=40)
+    ref = enc.prefix_embeddings(list(acts)) if arch != "bigru" else None
+    for t, a in enumerate(acts, 1):
+        mem.step(int(a))
+        z = mem.embedding().numpy()
+        want = enc.embed_actions([acts[:t]])[0]
+        assert z.shape == (20,) and np.abs(z - want).max() < 1e-5
+        assert abs(float(np.linalg.norm(z[16:])) - 0.1) < 1e-6
+        if ref is not None:
+            assert np.abs(ref[t - 1] - want).max() < 1e-5
+
+
 def test_pose_steps_equal_batch_features_from_poses():
     torch.manual_seed(0)
     enc = TrajectoryEncoder(EncoderConfig(hidden_size=16, head_hidden=16, embed_dim=8)).eval()

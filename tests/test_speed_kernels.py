@@ -149,19 +149,24 @@ def test_gru_stack_equals_nn_gru_and_the_numpy_cells(I, H, weights):
 
 @needs_numba
 @pytest.mark.parametrize("weights", ["float32", "float16"])
-def test_head_kernel_equals_the_encoder_head(weights):
+@pytest.mark.parametrize("heading_dims", [0, 4])
+def test_head_kernel_equals_the_encoder_head(weights, heading_dims):
     torch.manual_seed(4)
-    enc = TrajectoryEncoder(EncoderConfig(arch="gru", hidden_size=32, head_hidden=48, embed_dim=16)).eval()
+    cfg = EncoderConfig(arch="gru", hidden_size=32, head_hidden=48, embed_dim=16, heading_dims=heading_dims,
+                        heading_scale=0.3)
+    enc = TrajectoryEncoder(cfg).eval()
     pooled = torch.randn(5, 32)
     with torch.no_grad():
         if weights == "float16":
-            for m in (enc.head.fc1, enc.head.fc2):
-                m.weight.copy_(m.weight.half().float())
+            for m in (enc.head.fc1, enc.head.fc2, enc.head.fc3, enc.head.fc4):
+                if m is not None:
+                    m.weight.copy_(m.weight.half().float())
         ref = enc.head_outputs(pooled)
     for backend in ("numba", "numpy"):
-        head = Head(enc.head, backend, weights)
+        head = Head(enc.head, backend, weights, cfg.z_scales)
         for i in range(5):
             z, u, hidden = head(pooled[i].numpy())
+            assert z.shape == (16 + heading_dims,) and z.dtype == np.float32
             assert np.abs(z - ref.z[i].numpy()).max() < 1e-6
             assert np.abs(u - ref.u[i].numpy()).max() < 1e-5
             assert np.abs(hidden - ref.hidden[i].numpy()).max() < 1e-5

@@ -4,6 +4,7 @@ import subprocess
 import sys
 
 import pytest
+import torch
 import yaml
 from conftest import free_port
 from safetensors.torch import load_file
@@ -12,7 +13,7 @@ from bitnav.cli.main import main
 from bitnav.errors import InputError
 from bitnav.models import TrajectoryEncoder
 from bitnav.training.config import TrainConfig
-from bitnav.training.loop import train
+from bitnav.training.loop import init_weights, train
 
 TINY = {"hidden_size": 16, "head_hidden": 16, "embed_dim": 8}
 
@@ -84,6 +85,46 @@ def test_summary_readout_learns_resumes_and_is_not_shipped(groups, tmp_path, tar
     assert _max_diff(_weights(tmp_path / "a"), _weights(tmp_path / "b")) == 0.0
     assert not any(k.startswith(("readout", "encoder.")) for k in _weights(tmp_path / "a"))
     TrajectoryEncoder.from_pretrained(tmp_path / "a")
+
+
+def test_a_heading_slot_fine_tunes_from_an_encoder_without_one(groups, tmp_path):
+    """``init_from`` a slotless encoder into a run that adds the slot: every shared weight
+    starts as the source's, the slot's read-out trains (its cross-entropy falls), ``freeze``
+    keeps the rest exactly as it was, and the result loads with the slot; a run whose other
+    options differ is still refused."""
+    train(_cfg(groups, tmp_path / "base", epochs=1))
+    start = TrajectoryEncoder.from_pretrained(tmp_path / "base")
+    slot = {**TINY, "heading_dims": 24, "heading_hidden": 8, "heading_scale": 0.1}
+    kw = dict(encoder=slot, init_from=str(tmp_path / "base"), summary_weight=1.0, summary_targets="heading_class",
+              lr=1e-2, epochs=6, log_every=1)
+    model = TrajectoryEncoder(TrainConfig(**{**_cfg(groups, tmp_path / "x").to_dict(), **kw}).encoder)
+    init_weights(model, start, "base")
+    got, ref = model.state_dict(), start.state_dict()
+    assert set(got) - set(ref) == {f"head.fc{i}.{w}" for i in (3, 4) for w in ("weight", "bias")}
+    assert all(torch.equal(got[k], ref[k]) for k in ref)
+    train(_cfg(groups, tmp_path / "slot", **kw, freeze=["backbone", "head.fc1", "head.fc2"]))
+    rows = [json.loads(x) for x in (tmp_path / "slot" / "metrics.jsonl").read_text().splitlines()]
+    ce = [r["summary_ce"] for r in rows if r["split"] == "train"]
+    assert len(ce) == 72 and sum(ce[-12:]) < 0.8 * sum(ce[:12])  # the last epoch's mean against the first's
+    tuned = TrajectoryEncoder.from_pretrained(tmp_path / "slot")
+    assert tuned.config.heading_dims == 24 and tuned.embed_actions([[1, 2, 0]]).shape == (1, TINY["embed_dim"] + 24)
+    assert all(torch.equal(tuned.state_dict()[k], ref[k]) for k in ref)
+    with pytest.raises(InputError, match="'head.fc9' names no parameter"):
+        train(_cfg(groups, tmp_path / "bad", **kw, freeze=["head.fc9"]))
+    with pytest.raises(InputError, match="nothing would train"):
+        train(_cfg(groups, tmp_path / "bad", **kw, freeze=["backbone", "head"]))
+    with pytest.raises(InputError, match="differs"):
+        train(_cfg(groups, tmp_path / "bad", **{**kw, "encoder": {**slot, "hidden_size": 8}}))
+
+
+def test_a_heading_slot_without_its_read_out_is_refused(groups, tmp_path):
+    with pytest.raises(InputError, match="heading_dims needs summary_targets heading_class"):
+        _cfg(groups, tmp_path / "r", encoder={**TINY, "heading_dims": 24})
+    with pytest.raises(InputError, match="heading_dims is 4; training needs 24"):
+        _cfg(groups, tmp_path / "r", encoder={**TINY, "heading_dims": 4}, summary_weight=1.0,
+             summary_targets="heading_class")
+    with pytest.raises(InputError, match="heading_grad is for an encoder with a heading slot"):
+        _cfg(groups, tmp_path / "r", heading_grad=0.5)
 
 
 def test_resume_a_run_from_before_an_option_existed(groups, tmp_path):

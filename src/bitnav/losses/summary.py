@@ -33,6 +33,17 @@ HEADING_CLASSES = 24  # 360 / 15: R2R's turn actions make a circle in 24
 HEADING_LOGIT_SCALE = 16.0
 
 
+class SlotScores(torch.nn.Module):
+    """The read-out of an encoder's heading slot: the slot's unit vector is itself the 24
+    class scores (logits ``HEADING_LOGIT_SCALE * v / |v|``), so nothing is learnt here and a
+    fine-tune that continues from a slot needs no read-out of its own."""
+
+    out_features = HEADING_CLASSES
+
+    def forward(self, v: torch.Tensor) -> torch.Tensor:
+        return v
+
+
 def readout_width(targets: str) -> int:
     """Output size of the read-out for a target set (``TrainConfig.summary_targets``)."""
     return HEADING_CLASSES if targets == "heading_class" else len(SUMMARY_TARGET_SETS[targets])

@@ -165,9 +165,10 @@ def _pooled(total, t, last, mean_last, out):
             out[H + j] = last[j]
 
 
-def _head(pooled, W1, b1, W2, b2, hidden, u, z):
-    """Eq. (11)-(12) on h-bar: hidden = relu(W1 h-bar + b1), u = W2 hidden + b2, z = u / |u|
-    (F.normalize's eps). W1, W2 are the ``nn.Linear`` weights, (out, in)."""
+def _head(pooled, W1, b1, W2, b2, scale, hidden, u, z):
+    """Eq. (11)-(12) on h-bar: hidden = relu(W1 h-bar + b1), u = W2 hidden + b2, z = scale u / |u|
+    (F.normalize's eps; ``scale`` is 1 without a heading slot). W1, W2 are the ``nn.Linear``
+    weights, (out, in)."""
     _matvec(W1, pooled, hidden)
     for j in range(hidden.shape[0]):
         hidden[j] = max(hidden[j] + b1[j], np.float32(0.0))
@@ -176,15 +177,15 @@ def _head(pooled, W1, b1, W2, b2, hidden, u, z):
     for j in range(u.shape[0]):
         u[j] += b2[j]
         n2 += u[j] * u[j]
-    inv = 1.0 / max(np.sqrt(n2), 1e-12)
+    inv = scale / max(np.sqrt(n2), 1e-12)
     for j in range(u.shape[0]):
         z[j] = u[j] * inv
 
 
-def _pooled_head(total, t, last, mean_last, W1, b1, W2, b2, pooled, hidden, u, z):
+def _pooled_head(total, t, last, mean_last, W1, b1, W2, b2, scale, pooled, hidden, u, z):
     """:func:`_pooled` then :func:`_head`, in one call."""
     _pooled(total, t, last, mean_last, pooled)
-    _head(pooled, W1, b1, W2, b2, hidden, u, z)
+    _head(pooled, W1, b1, W2, b2, scale, hidden, u, z)
 
 
 if numba is not None:
@@ -211,8 +212,8 @@ if numba is not None:
     _gru_layer_step = _jit(_gru_layer_step)
     _gru_stack_step = _jit(_gru_stack_step)
     _pooled = _jit(_pooled)
-    _pooled_head = _jit(_pooled_head)
     _head = _jit(_head)
+    _pooled_head = _jit(_pooled_head)
 
 WEIGHTS = ("float32", "float16")
 NARROW_INPUT = 32  # inputs narrower than this are kept as W_ih^T (in, 3H) for the kernels
@@ -379,26 +380,34 @@ class GRUStack:
 
 class Head:
     """The projection head (Eq. 11-12) for batch-1 reads, with the weights of an encoder's
-    ``ProjectionHead``: h-bar (pooled_dim,) -> (z, u, hidden), NumPy or one numba call."""
+    ``ProjectionHead``: h-bar (pooled_dim,) -> (z, u, hidden), NumPy or one numba call.
 
-    def __init__(self, head: nn.Module, backend: str | None = None, weights: str = "float32"):
+    ``scales`` are the encoder config's ``z_scales``: the norms of z's two parts. A heading
+    slot (``fc3``, ``fc4``: 8 outputs from 64 units) is read with NumPy after the main head."""
+
+    def __init__(self, head: nn.Module, backend: str | None = None, weights: str = "float32",
+                 scales: tuple[float, float] = (1.0, 0.0)):
         backend = backend or DEFAULT_BACKEND
         check_weights(weights)
         self.backend = backend
         get = lambda m: _stored(m.weight.detach().cpu().numpy().astype(np.float32), weights)  # noqa: E731
+        bias = lambda m: m.bias.detach().cpu().numpy().astype(np.float32)  # noqa: E731
         W1, W2 = get(head.fc1), get(head.fc2)
-        self.b1 = head.fc1.bias.detach().cpu().numpy().astype(np.float32)
-        self.b2 = head.fc2.bias.detach().cpu().numpy().astype(np.float32)
+        self.b1, self.b2 = bias(head.fc1), bias(head.fc2)
         self.W1_T, self.W2_T = W1.T.copy(), W2.T.copy()  # (in, out): NumPy's operands
         self._k_W1, self._k_W2 = _kernel_operand(W1, weights), _kernel_operand(W2, weights)
+        self.scale, self.slot_scale = np.float32(scales[0]), float(scales[1])
+        fc3 = getattr(head, "fc3", None)
+        self._slot = None if fc3 is None else (get(fc3).T.copy(), bias(fc3), get(head.fc4).T.copy(), bias(head.fc4))
 
     def __call__(self, pooled: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         pooled = np.ascontiguousarray(pooled, np.float32)
         if self.backend == "numba":
             hidden, u, z = self._outputs()
-            _head(pooled, self._k_W1, self.b1, self._k_W2, self.b2, hidden, u, z)
-            return z, u, hidden
-        return self._numpy(pooled)
+            _head(pooled, self._k_W1, self.b1, self._k_W2, self.b2, self.scale, hidden, u, z)
+        else:
+            z, u, hidden = self._numpy(pooled)
+        return (*self._with_slot(pooled, z, u), hidden)
 
     def of_stack(self, stack: GRUStack, t: int, mean_last: bool) -> dict[str, np.ndarray]:
         """The outputs of an incremental memory after ``t`` steps, h-bar included: with
@@ -410,8 +419,18 @@ class Head:
             pooled = np.empty(2 * stack.H if mean_last else stack.H, np.float32)
             hidden, u, z = self._outputs()
             _pooled_head(stack.total, t, stack.last, mean_last, self._k_W1, self.b1, self._k_W2, self.b2,
-                         pooled, hidden, u, z)
+                         self.scale, pooled, hidden, u, z)
+            z, u = self._with_slot(pooled, z, u)
         return {"z": z, "u": u, "hidden": hidden, "pooled": pooled}
+
+    def _with_slot(self, pooled: np.ndarray, z: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(z, u) with the heading slot's part appended, if the head has one."""
+        if self._slot is None:
+            return z, u
+        W3_T, b3, W4_T, b4 = self._slot
+        v = np.maximum(pooled @ W3_T + b3, 0.0) @ W4_T + b4
+        unit = v / (max(float(np.sqrt(v @ v)), 1e-12) / self.slot_scale)  # F.normalize's eps
+        return np.concatenate([z, unit.astype(np.float32)]), np.concatenate([u, v])
 
     def _outputs(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Fresh (hidden, u, z) arrays for the kernels to fill (a read's results outlive the next step)."""
@@ -420,7 +439,8 @@ class Head:
     def _numpy(self, pooled: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         hidden = np.maximum(pooled @ self.W1_T + self.b1, 0.0)
         u = hidden @ self.W2_T + self.b2
-        return u / max(float(np.sqrt(u @ u)), 1e-12), u, hidden  # F.normalize's eps
+        z = u / (max(float(np.sqrt(u @ u)), 1e-12) / self.scale) if self.scale != 1 else u / max(float(np.sqrt(u @ u)), 1e-12)
+        return z.astype(np.float32), u, hidden  # F.normalize's eps
 
 
 class Rows:

@@ -118,7 +118,7 @@ class TrajectoryMemory:
         # only the torch read-out (exact mode without NumPy cells) re-reads the feature
         # rows; the incremental mode keeps O(1) state, the exact Bi-GRU its own caches
         self._keep_rows = mode == "exact" and self._cells is None
-        self._head = Head(encoder.head, backend, weights)
+        self._head = Head(encoder.head, backend, weights, encoder.config.z_scales)
         self.reset()
 
     def _head_outputs(self, pooled: np.ndarray) -> dict[str, np.ndarray]:

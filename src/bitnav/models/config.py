@@ -36,6 +36,15 @@ class EncoderConfig:
     pooling: str = "mean"  # mean: Eq. (10); mean_last: [Eq. (10); output at the last step] (causal encoders)
     step_length: float = 0.25  # the kinematics the features were computed with
     turn_angle_deg: float = 15.0
+    # a low-weight slot of z for the end heading (issue 10): with heading_dims = k > 0, z is
+    # [sqrt(1 - s^2) u / |u|, s v / |v|], v = W_4 sigma(W_3 sg(h-bar) + b_3) + b_4 of size k
+    # (sg: stop-gradient, so the slot never reshapes the memory) and s = heading_scale. Cosine
+    # similarity sees the slot at weight s^2; a standardised linear read-out sees it fully.
+    # Training asks v / |v| for the 24 end-heading classes' scores (summary_targets
+    # heading_class), so k is 24 there
+    heading_dims: int = 0
+    heading_hidden: int = 64
+    heading_scale: float = 0.1
 
     def __post_init__(self):
         check_type("encoder", "arch", self.arch, str)
@@ -55,9 +64,11 @@ class EncoderConfig:
     def _check_numbers(self) -> None:
         """Sizes and kinematics by type and range: a checkpoint's config.json with
         ``hidden_size: "256"`` or ``-5`` is refused by name, not by a torch traceback."""
-        for name in ("hidden_size", "num_layers", "head_hidden", "embed_dim", "d_model", "nhead",
+        for name in ("hidden_size", "num_layers", "head_hidden", "heading_hidden", "embed_dim", "d_model", "nhead",
                      "dim_feedforward", "max_len"):
             check_int("encoder", name, getattr(self, name), low=1)
+        check_int("encoder", "heading_dims", self.heading_dims, low=0)
+        check_float("encoder", "heading_scale", self.heading_scale, low=0, high=1, low_open=True, high_open=True)
         check_float("encoder", "dropout", self.dropout, low=0, high=1, high_open=True)
         check_float("encoder", "step_length", self.step_length, low=0, low_open=True)
         check_float("encoder", "turn_angle_deg", self.turn_angle_deg, low=0, high=180, low_open=True)
@@ -82,9 +93,22 @@ class EncoderConfig:
 
     OUTPUTS = ("z", "u", "hidden", "pooled")
 
+    @property
+    def z_dim(self) -> int:
+        """Size of z: ``embed_dim`` plus the heading slot's ``heading_dims``."""
+        return self.embed_dim + self.heading_dims
+
+    @property
+    def z_scales(self) -> tuple[float, float]:
+        """Norms of z's two parts, (sqrt(1 - s^2), s); (1, 0) without a heading slot."""
+        if not self.heading_dims:
+            return 1.0, 0.0
+        s = self.heading_scale
+        return float((1.0 - s * s) ** 0.5), float(s)
+
     def output_dim(self, name: str) -> int:
         """Size of one of the encoder's outputs: ``z``/``u`` (Eq. 11-12), ``hidden``, ``pooled`` (Eq. 10)."""
-        dims = {"z": self.embed_dim, "u": self.embed_dim, "hidden": self.head_hidden, "pooled": self.pooled_dim}
+        dims = {"z": self.z_dim, "u": self.z_dim, "hidden": self.head_hidden, "pooled": self.pooled_dim}
         if name not in dims:
             raise InputError(f"unknown encoder output {name!r} (choose from {', '.join(dims)})")
         return dims[name]

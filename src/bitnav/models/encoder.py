@@ -30,8 +30,8 @@ MODEL_TYPE = "bitnav-trajectory-encoder"
 
 @dataclass
 class EncoderOutput:
-    z: torch.Tensor  # (B, embed_dim) L2-normalised embedding, Eq. (12)
-    u: torch.Tensor  # (B, embed_dim) before normalisation, Eq. (11)
+    z: torch.Tensor  # (B, z_dim) unit embedding, Eq. (12) (with the heading slot, if any, at the end)
+    u: torch.Tensor  # (B, z_dim) before normalisation, Eq. (11) (and v beside it)
     hidden: torch.Tensor  # (B, head_hidden) sigma(W_1 h-bar + b_1)
     pooled: torch.Tensor  # (B, pooled_dim) masked mean-pool h-bar, Eq. (10)
 
@@ -59,17 +59,30 @@ def pad_features(features: Sequence[np.ndarray] | np.ndarray, offsets: np.ndarra
 
 
 class ProjectionHead(nn.Module):
-    """Eq. (11): u = W_2 sigma(W_1 h-bar + b_1) + b_2, with sigma = ReLU."""
+    """Eq. (11): u = W_2 sigma(W_1 h-bar + b_1) + b_2, with sigma = ReLU; with a heading
+    slot also v = W_4 sigma(W_3 sg(h-bar) + b_3) + b_4, returned after u. The slot reads
+    h-bar through a stop-gradient: what trains it never changes the rest of the encoder,
+    unless training sets ``slot_grad`` (the share of the slot's gradient let through to h-bar)."""
 
-    def __init__(self, in_dim: int, hidden_dim: int, out_dim: int):
+    slot_grad: float = 0.0
+
+    def __init__(self, in_dim: int, hidden_dim: int, out_dim: int, slot_dim: int = 0, slot_hidden: int = 64):
         super().__init__()
         self.fc1 = nn.Linear(in_dim, hidden_dim)  # W_1
         self.fc2 = nn.Linear(hidden_dim, out_dim)  # W_2
+        self.fc3 = nn.Linear(in_dim, slot_hidden) if slot_dim else None  # W_3: the heading slot
+        self.fc4 = nn.Linear(slot_hidden, slot_dim) if slot_dim else None  # W_4
 
     def forward(self, pooled: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """h-bar (B, in_dim) -> (hidden (B, hidden_dim), u (B, out_dim))."""
+        """h-bar (B, in_dim) -> (hidden (B, hidden_dim), [u, v] (B, out_dim + slot_dim))."""
         hidden = torch.relu(self.fc1(pooled))
-        return hidden, self.fc2(hidden)
+        u = self.fc2(hidden)
+        if self.fc3 is None:
+            return hidden, u
+        into = pooled.detach()
+        if self.slot_grad:  # the value of h-bar, slot_grad times its gradient
+            into = self.slot_grad * pooled + (1.0 - self.slot_grad) * into
+        return hidden, torch.cat([u, self.fc4(torch.relu(self.fc3(into)))], dim=-1)
 
 
 # checkpoints written before the head had named layers (an nn.Sequential)
@@ -90,7 +103,8 @@ class TrajectoryEncoder(nn.Module):
         super().__init__()
         self.config = cfg
         self.backbone = build_backbone(cfg)
-        self.head = ProjectionHead(cfg.pooled_dim, cfg.head_hidden, cfg.embed_dim)
+        self.head = ProjectionHead(cfg.pooled_dim, cfg.head_hidden, cfg.embed_dim, cfg.heading_dims,
+                                   cfg.heading_hidden)
         self._register_load_state_dict_pre_hook(_rename_legacy_head)
 
     # ------------------------------------------------------------------ forward
@@ -120,9 +134,24 @@ class TrajectoryEncoder(nn.Module):
 
     def head_outputs(self, pooled: torch.Tensor) -> EncoderOutput:
         """Eq. (11)-(12) on an already pooled h-bar (B, pooled_dim)."""
-        hidden, u = self.head(pooled)  # (B, head_hidden), (B, embed_dim)
+        hidden, u = self.head(pooled)  # (B, head_hidden), (B, z_dim)
         u = u.float()
-        return EncoderOutput(z=F.normalize(u, dim=-1), u=u, hidden=hidden.float(), pooled=pooled)
+        return EncoderOutput(z=self.normalize(u), u=u, hidden=hidden.float(), pooled=pooled)
+
+    def normalize(self, u: torch.Tensor) -> torch.Tensor:
+        """Eq. (12): z = u / |u|; with a heading slot each part on its own sphere, the slot at
+        norm s and the rest at sqrt(1 - s^2), so that |z| = 1 still."""
+        E = self.config.embed_dim
+        if not self.config.heading_dims:
+            return F.normalize(u, dim=-1)
+        a, b = self.config.z_scales
+        return torch.cat([a * F.normalize(u[..., :E], dim=-1), b * F.normalize(u[..., E:], dim=-1)], dim=-1)
+
+    def heading_slot(self, z: torch.Tensor) -> torch.Tensor:
+        """The unit vector v / |v| of z's heading slot (B, heading_dims); z itself without one."""
+        if not self.config.heading_dims:
+            return z
+        return z[..., self.config.embed_dim:] / self.config.heading_scale
 
     @property
     def kinematics(self) -> Kinematics:

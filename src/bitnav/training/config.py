@@ -9,7 +9,7 @@ import yaml
 
 from ..configs import check_float, check_int, check_type, from_known_keys
 from ..errors import InputError
-from ..losses.summary import SUMMARY_TARGET_SETS
+from ..losses.summary import HEADING_CLASSES, SUMMARY_TARGET_SETS
 from ..models.config import EncoderConfig
 
 
@@ -38,6 +38,8 @@ class TrainConfig:
     summary_weight: float = 0.0  # >0: add this times the summary read-out MSE (losses/summary.py; 7d only)
     summary_targets: str = "all"  # the read-out's targets: "all" (SUMMARY_TARGETS), "end_pose" (first 4), "heading_class"
     init_from: str | None = None  # start from this encoder's weights (fine-tuning); same architecture
+    freeze: list[str] = field(default_factory=list)  # parameter-name prefixes kept fixed (e.g. backbone, head.fc1)
+    heading_grad: float = 0.0  # share of the heading slot's gradient let through to h-bar (0: stop-gradient)
     threads: int | None = None  # torch threads per process (default: torch's choice)
     checkpoint_every: int = 200  # optimiser steps between resumable checkpoints
     keep_checkpoints: int = 2
@@ -63,6 +65,14 @@ class TrainConfig:
             raise InputError(f"unknown summary_targets {self.summary_targets!r} (choose {', '.join(SUMMARY_TARGET_SETS)})")
         if self.summary_weight and self.encoder.feature_set != "7d":
             raise InputError("summary_weight needs the 7d feature set (its targets are read from the 7-D features)")
+        if self.heading_grad and not self.encoder.heading_dims:
+            raise InputError("training option heading_grad is for an encoder with a heading slot (encoder option heading_dims)")
+        if self.encoder.heading_dims and not (self.summary_weight and self.summary_targets == "heading_class"):
+            raise InputError("encoder option heading_dims needs summary_targets heading_class and summary_weight > 0: "
+                             "the end-heading read-out is what trains the slot")
+        if self.encoder.heading_dims not in (0, HEADING_CLASSES):
+            raise InputError(f"encoder option heading_dims is {self.encoder.heading_dims}; training needs "
+                             f"{HEADING_CLASSES}, one dimension per end-heading class (the slot holds their scores)")
         if self.groups_per_batch < 2:
             raise InputError("groups_per_batch must be at least 2: negatives come from other groups")
 
@@ -74,6 +84,8 @@ class TrainConfig:
             check_type("training", name, getattr(self, name), str, optional=True)
         for name in ("bf16", "progress"):
             check_type("training", name, getattr(self, name), bool)
+        if not isinstance(self.freeze, list) or not all(isinstance(p, str) and p for p in self.freeze):
+            raise InputError(f"training option freeze: expected a list of parameter-name prefixes, got {self.freeze!r}")
 
     def _check_numbers(self) -> None:
         """Every count and rate by type and range, so a bad value fails here by name and
@@ -89,7 +101,7 @@ class TrainConfig:
             check_float("training", name, getattr(self, name), low=0, low_open=True)
         for name in ("weight_decay", "grad_clip", "summary_weight"):
             check_float("training", name, getattr(self, name), low=0)
-        for name in ("momentum", "min_lr_ratio", "hard_negative_ratio"):
+        for name in ("momentum", "min_lr_ratio", "hard_negative_ratio", "heading_grad"):
             check_float("training", name, getattr(self, name), low=0, high=1)
 
     def to_dict(self) -> dict:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 
 import numpy as np
@@ -15,7 +16,7 @@ from ..evaluation.encoder_eval import evaluate_encoder
 from ..features.motion import end_pose
 from ..io import write_json
 from ..losses.infonce import multi_positive_infonce
-from ..losses.summary import readout_width, summary_readout_loss
+from ..losses.summary import SlotScores, readout_width, summary_readout_loss
 from ..models.encoder import TrajectoryEncoder, count_parameters
 from .config import TrainConfig
 from .distributed import average_gradients, barrier, mean_scalar
@@ -32,6 +33,39 @@ def build_optimizer(cfg: TrainConfig, params) -> torch.optim.Optimizer:
     if cfg.optimizer == "adam":
         return torch.optim.Adam(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
     return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
+
+
+def init_weights(model: TrajectoryEncoder, start: TrajectoryEncoder, name: str) -> None:
+    """Fine-tuning's start: ``start``'s weights into ``model``. The configs must be equal,
+    except that the run may add a heading slot the start lacks (its W_3 keeps its random init)."""
+    bare = dataclasses.replace(model.config, heading_dims=0, heading_hidden=start.config.heading_hidden,
+                               heading_scale=start.config.heading_scale)
+    if start.config == model.config:
+        model.load_state_dict(start.state_dict())
+    elif start.config == bare and model.config.heading_dims:
+        missing, unexpected = model.load_state_dict(start.state_dict(), strict=False)
+        assert not unexpected and all(k.startswith(("head.fc3.", "head.fc4.")) for k in missing), (missing, unexpected)
+        log.info("%s has no heading slot: the slot's %d weights start at random", name,
+                 sum(model.state_dict()[k].numel() for k in missing))
+    else:
+        raise InputError(f"{name}: encoder config {start.config.to_dict()} differs from the "
+                         f"run's {model.config.to_dict()}")
+
+
+def freeze(model: TrajectoryEncoder, prefixes: list[str]) -> None:
+    """Keep the parameters whose names start with one of ``prefixes`` fixed (``freeze`` in
+    the training config); a prefix that names no parameter, or one that leaves nothing to
+    train, is refused."""
+    names = [n for n, _ in model.named_parameters()]
+    for prefix in prefixes:
+        if not any(n.startswith(prefix) for n in names):
+            raise InputError(f"training option freeze: {prefix!r} names no parameter of the encoder "
+                             f"(its parameters start with {', '.join(sorted({n.split('.')[0] for n in names}))})")
+    for n, p in model.named_parameters():
+        if n.startswith(tuple(prefixes)):
+            p.requires_grad_(False)
+    if prefixes and not any(p.requires_grad for p in model.parameters()):
+        raise InputError(f"training option freeze: {prefixes} keeps every parameter fixed; nothing would train")
 
 
 def _seed_everything(seed: int) -> None:
@@ -59,15 +93,17 @@ def _train(cfg: TrainConfig, resume: bool, interrupt_after, rank: int, world: in
     _seed_everything(cfg.seed)
     model = TrajectoryEncoder(cfg.encoder)
     if cfg.init_from and not resume:
-        start = TrajectoryEncoder.from_pretrained(cfg.init_from)
-        if start.config != cfg.encoder:
-            raise InputError(f"{cfg.init_from}: encoder config {start.config.to_dict()} differs from the "
-                             f"run's {cfg.encoder.to_dict()}")
-        model.load_state_dict(start.state_dict())
-    # the summary read-out trains with the encoder and is checkpointed with it, never shipped
-    readout = torch.nn.Linear(cfg.encoder.embed_dim, readout_width(cfg.summary_targets)) if cfg.summary_weight else None
+        init_weights(model, TrajectoryEncoder.from_pretrained(cfg.init_from), cfg.init_from)
+    freeze(model, cfg.freeze)
+    model.head.slot_grad = cfg.heading_grad
+    # the summary read-out trains with the encoder and is checkpointed with it, never shipped;
+    # a heading slot is its own read-out (its unit vector holds the class scores)
+    readout = None
+    if cfg.summary_weight:
+        readout = (SlotScores() if cfg.encoder.heading_dims else
+                   torch.nn.Linear(cfg.encoder.z_dim, readout_width(cfg.summary_targets)))
     trained = model if readout is None else torch.nn.ModuleDict({"encoder": model, "readout": readout})
-    opt = build_optimizer(cfg, trained.parameters())
+    opt = build_optimizer(cfg, [p for p in trained.parameters() if p.requires_grad])
     kin = model.kinematics
     train_ft = FeatureTable.from_file(cfg.data, cfg.encoder.feature_set, kin)
     val_table = (FeatureTable.from_file(cfg.val, cfg.encoder.feature_set, kin, cfg.val_max_groups).table
@@ -142,7 +178,8 @@ def train_step(model: TrajectoryEncoder, opt: torch.optim.Optimizer, micro_batch
     clipping. Returns the loss (averaged over ranks),
     its summary part and the gradient norm.
     """
-    params = list(model.parameters()) + (list(readout.parameters()) if readout is not None else [])
+    params = [p for p in list(model.parameters()) + (list(readout.parameters()) if readout is not None else [])
+              if p.requires_grad]
     opt.zero_grad(set_to_none=True)
     loss_sum, summary_sum = 0.0, 0.0
     for x, lengths, y in micro_batches:
@@ -150,7 +187,7 @@ def train_step(model: TrajectoryEncoder, opt: torch.optim.Optimizer, micro_batch
             z = model(x, lengths).z
         loss = multi_positive_infonce(z.float(), y, tau)["loss"]
         if readout is not None:
-            summary = summary_readout_loss(summary_targets, readout, z.float(), x, lengths)
+            summary = summary_readout_loss(summary_targets, readout, model.heading_slot(z.float()), x, lengths)
             loss = loss + summary_weight * summary
             summary_sum += float(summary.detach()) / len(micro_batches)
         loss = loss / len(micro_batches)
