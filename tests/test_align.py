@@ -10,6 +10,7 @@ from conftest import free_port
 from lm_helpers import tiny_llama
 
 from bitnav.cli.main import main
+from bitnav.errors import InputError
 from bitnav.evaluation.qa import length_bin, parse_answer, score
 from bitnav.models import EncoderConfig, TrajectoryEncoder
 
@@ -267,6 +268,35 @@ def test_align_init_from_starts_at_the_given_projector(parts, tmp_path):
     r = subprocess.run([sys.executable, "-m", "bitnav", *_align_args(parts, tmp_path / "bad2", "--query-weights", "q9=1")],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "q9=1" in r.stderr
+
+
+def test_align_init_from_a_projector_of_another_encoder_realigns_it(parts, tmp_path):
+    """A projector aligned to one encoder starts a run on a fine-tune of it: the weights come
+    from --init-from, mu and sigma are recomputed on the new encoder's outputs, and the result
+    is paired with the new encoder (and refused with the old one)."""
+    from safetensors.torch import load_file
+
+    from bitnav.bridge.alignment import check_projector_encoder
+    from bitnav.bridge.projector import TrajectoryProjector
+
+    first = _projector(parts, tmp_path)
+    enc = TrajectoryEncoder.from_pretrained(parts / "enc")
+    with torch.no_grad():
+        for p in enc.parameters():
+            p.mul_(1.5)  # another encoder of the same shape
+    enc.save_pretrained(tmp_path / "enc2")
+    args = _align_args(parts, tmp_path / "re", "--init-from", str(first), "--steps", "1", "--lr", "1e-12",
+                       "--warmup-steps", "0", "--val-trajectories", "0")
+    args[args.index("--checkpoint") + 1] = str(tmp_path / "enc2")
+    main(args)
+    a, b = (load_file(str(d / "best" / "projector.safetensors")) for d in (first, tmp_path / "re"))
+    weights = [k for k in a if k.startswith("mlp.")]
+    assert weights and _max_diff({k: a[k] for k in weights}, {k: b[k] for k in weights}) < 1e-6
+    assert float((a["input_std"] - b["input_std"]).abs().max()) > 1e-3  # re-standardised on enc2
+    moved = TrajectoryProjector.from_pretrained(tmp_path / "re")
+    check_projector_encoder(tmp_path / "enc2", moved)
+    with pytest.raises(InputError, match="different encoder"):
+        check_projector_encoder(parts / "enc", moved)
 
 
 def test_parse_answer_and_scoring():

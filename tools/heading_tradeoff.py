@@ -28,6 +28,9 @@ LABELS = {  # experiment name -> what it was (each a fine-tune of the one it nam
     "heading005": "tau 0.03, + heading classes 0.05",
     "heading": "tau 0.03, + heading classes 0.5",
     "samehead": "tau 0.03, + executions turned to the source's heading",
+    "slotshared": "tau 0.03, + heading slot on W_1's layer (no stop-gradient)",
+    "slotfrozen": "tau 0.03 frozen, + heading slot (24-D, stop-gradient)",
+    "slotgrad": "+ heading slot, then all trained, heading_grad 0.2",
 }
 
 
@@ -73,7 +76,7 @@ def main(argv=None) -> list[dict]:
     pts = points() + [end_pose_point()]
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
-    markers = "os^vDPX*"
+    markers = "os^vDPX*<>h"
     for i, p in enumerate(pts):
         ax.scatter(p["probe_q1_z"], p["worst_top1_z"], s=40, marker=markers[i % len(markers)], label=p["label"])
     ax.axvline(0.97, ls="--", lw=0.8, color="grey")

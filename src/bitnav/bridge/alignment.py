@@ -399,10 +399,11 @@ def file_sha256(path) -> str:
 def check_projector_encoder(checkpoint, projector: TrajectoryProjector) -> None:
     """Refuse a projector trained on another encoder (weights digest) or for another output size."""
     encoder = TrajectoryEncoder.from_pretrained(checkpoint)
-    _check_pair(checkpoint, encoder, _encoder_sha(checkpoint), projector)
+    _check_pair(checkpoint, encoder, encoder_sha(checkpoint), projector)
 
 
-def _encoder_sha(checkpoint) -> str:
+def encoder_sha(checkpoint) -> str:
+    """Digest of an encoder checkpoint's weights file: what a projector records as its pair."""
     return file_sha256(resolve_checkpoint(checkpoint) / WEIGHTS_NAME)
 
 
@@ -425,7 +426,7 @@ def load_trajectory_lm(checkpoint, lm: str | LanguageModel, projector: Trajector
     loaded, so a mismatch costs no model load.
     """
     encoder = TrajectoryEncoder.from_pretrained(checkpoint)
-    sha = _encoder_sha(checkpoint)
+    sha = encoder_sha(checkpoint)
     if projector is not None:
         _check_pair(checkpoint, encoder, sha, projector)
     model = load_language_model(lm) if isinstance(lm, str) else lm

@@ -9,6 +9,7 @@ up front; each step then runs projector -> language model -> loss on the answer 
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import asdict, dataclass
@@ -17,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..bridge.alignment import TrajectoryLM, load_trajectory_lm
+from ..bridge.alignment import TrajectoryLM, encoder_sha, load_trajectory_lm
 from ..bridge.projector import TrajectoryProjector
 from ..bridge.prompts import user_text
 from ..configs import field_defaults, from_known_keys
@@ -116,14 +117,30 @@ def trajectory_pool(cfg: AlignConfig) -> list[np.ndarray]:
     return pool
 
 
+def initial_projector(cfg: AlignConfig) -> tuple[TrajectoryProjector | None, bool]:
+    """The projector ``cfg.init_from`` names (None without one), and whether its input
+    statistics must be recomputed: a projector aligned to another encoder of the same shape
+    (a fine-tune of the one it was trained on) may start a realignment to this one."""
+    if not cfg.init_from:
+        return None, False
+    projector = TrajectoryProjector.from_pretrained(cfg.init_from)
+    if projector.config.input != cfg.projector_input or projector.config.hidden_dim != cfg.projector_hidden:
+        raise InputError(f"{cfg.init_from}: a {projector.config.input} projector with {projector.config.hidden_dim} "
+                         f"hidden units, not the {cfg.projector_input} / {cfg.projector_hidden} of this run")
+    sha = encoder_sha(cfg.checkpoint)
+    if not projector.config.encoder_sha256 or projector.config.encoder_sha256 == sha:
+        return projector, False
+    log.info("%s was aligned to another encoder: its weights start the run on %s, its input statistics are "
+             "recomputed", cfg.init_from, cfg.checkpoint)
+    projector.config = dataclasses.replace(projector.config, encoder_sha256=sha)
+    return projector, True
+
+
 def build_model(cfg: AlignConfig, projector=None) -> TrajectoryLM:
     """The frozen encoder and language model of ``cfg`` with ``projector`` (else the one
     ``cfg.init_from`` names, else a fresh one)."""
-    if projector is None and cfg.init_from:
-        projector = TrajectoryProjector.from_pretrained(cfg.init_from)
-        if projector.config.input != cfg.projector_input or projector.config.hidden_dim != cfg.projector_hidden:
-            raise InputError(f"{cfg.init_from}: a {projector.config.input} projector with {projector.config.hidden_dim} "
-                             f"hidden units, not the {cfg.projector_input} / {cfg.projector_hidden} of this run")
+    if projector is None:
+        projector, _ = initial_projector(cfg)
     return load_trajectory_lm(cfg.checkpoint, cfg.lm, projector, projector_input=cfg.projector_input,
                               projector_hidden=cfg.projector_hidden, seed=cfg.seed)
 
@@ -171,7 +188,8 @@ def align(cfg: AlignConfig, resume: bool = False, force: bool = False) -> dict:
 
 def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path) -> dict:
     main_proc = rank == 0
-    tlm = build_model(cfg)
+    projector, restandardise = initial_projector(cfg)
+    tlm = build_model(cfg, projector)
     proj = tlm.projector
     opt = torch.optim.AdamW(proj.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     write_config(run_dir, main_proc, {"align": cfg.to_dict(), "world_size": world,
@@ -180,8 +198,8 @@ def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path)
     t0 = time.perf_counter()
     pool = trajectory_pool(cfg)
     feats = tlm.encoder_inputs_batched(pool)  # (N, in_dim)
-    if not resume and not cfg.init_from:  # mu, sigma of the input standardisation; resumed/initialised runs have them
-        proj.set_input_statistics(feats)
+    if not resume and (not cfg.init_from or restandardise):
+        proj.set_input_statistics(feats)  # mu, sigma of the input standardisation; resumed/initialised runs have them
     targets = {q: answers(q, pool, tlm.encoder.kinematics)[0] for q in cfg.queries}
     sampler = BalancedQuerySampler(targets, cfg.class_balance, cfg.query_weights)
     val = random_trajectories(cfg.val_trajectories, cfg.random_seed + 1) if cfg.val_trajectories else []
