@@ -31,6 +31,7 @@ LABELS = {  # experiment name -> what it was (each a fine-tune of the one it nam
     "slotshared": "tau 0.03, + heading slot on W_1's layer (no stop-gradient)",
     "slotfrozen": "tau 0.03 frozen, + heading slot (24-D, stop-gradient)",
     "slotgrad": "+ heading slot, then all trained, heading_grad 0.2",
+    "slotg12": "+ 12 groups a batch (models/bite_r2r_7d_gru_slot)",
 }
 
 
@@ -81,7 +82,8 @@ def main(argv=None) -> list[dict]:
         ax.scatter(p["probe_q1_z"], p["worst_top1_z"], s=40, marker=markers[i % len(markers)], label=p["label"])
     ax.axvline(0.97, ls="--", lw=0.8, color="grey")
     ax.axhline(0.97, ls="--", lw=0.8, color="grey")
-    ax.text(0.971, 0.972, "both goals", fontsize=7, color="grey")
+    ax.text(0.971, 0.974, "both goals", fontsize=7, color="grey")
+    ax.set_ylim(top=0.985)  # room above the 0.97 line, where both goals lie
     ax.set_xlabel("linear probe Q1 on z (Sec. IV-C protocol)")
     ax.set_ylabel("cross-source top-1 on z, worst follower setting")
     ax.set_title("End heading: what Q1 needs against what real executions allow", fontsize=9)

@@ -13,11 +13,13 @@ linear probes, the training curve and the fixed-input regression record. The car
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+from safetensors.torch import load_file
 from shipping import start_model_folder
 
 from bitnav.io import write_json
@@ -29,6 +31,21 @@ def bitnav(*args: str) -> None:
     subprocess.run([sys.executable, "-m", "bitnav", *args], check=True)
 
 
+def export_step(run: Path, step: int) -> Path:
+    """The encoder of ``run``'s checkpoint at ``step`` as an encoder folder (``run/step-N``):
+    its ``encoder.`` weights (the summary read-out dropped) under best/'s config."""
+    ckpt = run / "checkpoints" / f"step-{step:07d}" / "model.safetensors"
+    if not ckpt.exists():
+        sys.exit(f"ship_encoder: {ckpt} not found (only the last checkpoints of a run are kept)")
+    model = TrajectoryEncoder.from_pretrained(run / "best")
+    state = load_file(str(ckpt))
+    if any(k.startswith("encoder.") for k in state):
+        state = {k.removeprefix("encoder."): v for k, v in state.items() if k.startswith("encoder.")}
+    model.load_state_dict(state)
+    train = json.loads((run / "best" / "config.json").read_text()).get("train")
+    return model.save_pretrained(run / f"step-{step}", extra={"train": train, "step": step})
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("run", type=Path, help="finished training run folder (holds best/ and results.json)")
@@ -36,11 +53,14 @@ def main() -> None:
     p.add_argument("--config", type=Path, required=True, help="the YAML the run was trained from (copied beside it)")
     p.add_argument("--train-command", required=True, help="the command(s) that trained it, for the card")
     p.add_argument("--val", default="data/r2r_val_unseen_groups.parquet", help="val_unseen group file")
+    p.add_argument("--step", type=int, help="ship the resumable checkpoint of this step instead of best/ "
+                   "(e.g. the end of a fine-tune whose validation figure stayed flat)")
     a = p.parse_args()
     best = a.run / "best"
     if not (best / "model.safetensors").exists() or not (a.run / "results.json").exists():
         sys.exit(f"ship_encoder: {a.run} is not a finished run (no best/model.safetensors or results.json)")
-    start_model_folder(a.run, a.dest, ("model.safetensors", "config.json"), "train_results.json")
+    source = None if a.step is None else export_step(a.run, a.step)
+    start_model_folder(a.run, a.dest, ("model.safetensors", "config.json"), "train_results.json", source)
     shutil.copy2(a.config, a.dest / a.config.name)
     d = str(a.dest)
     bitnav("eval", "retrieval", "--checkpoint", d, "--data", a.val, "--json", f"{d}/val_unseen_retrieval.json")

@@ -35,7 +35,8 @@ def register(sub) -> None:
                    help="queries to train on (default: all eleven, see bitnav.queries)")
     p.add_argument("--query-weights", nargs="+", metavar="QUERY=W", type=_query_weight,
                    help="relative chance of a query (others 1): q1=3 q2=3")
-    p.add_argument("--init-from", metavar="PROJECTOR", help="start from this projector's weights (same encoder)")
+    p.add_argument("--init-from", metavar="PROJECTOR", help="start from this projector's weights (another encoder's: "
+                   "re-standardised)")
     p.add_argument("--train-groups", help="R2R group file whose trajectories join the pool")
     p.add_argument("--config", metavar="YAML", help="options from a YAML file (AlignConfig fields)")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue from the latest checkpoint (--steps, --val-every "

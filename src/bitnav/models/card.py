@@ -43,16 +43,29 @@ def _read(folder: Path, name: str) -> dict | None:
     return json.loads(p.read_text()) if p.exists() else None
 
 
+def _z_words(cfg: dict) -> str:
+    """What z is, for a card: its size, and the heading slot if there is one."""
+    embed, slot = cfg.get("embed_dim", 128), cfg.get("heading_dims", 0)
+    if not slot:
+        return f"{embed}-D unit vector z"
+    return (f"{embed + slot}-D unit vector z ({embed} dimensions of u, then a {slot}-D end-heading slot at norm "
+            f"{cfg.get('heading_scale')}, so that cosine similarity sees it at weight {cfg.get('heading_scale') ** 2:g})")
+
+
 def encoder_card(folder: str | Path, train_command: str) -> Path:
     """The card of a shipped encoder folder, from the JSON results saved beside its weights:
     ``train_results.json``, ``val_unseen_retrieval.json``, ``cross_source.json``, ``probes.json``."""
     folder = Path(folder)
     cfg = (_read(folder, "config.json") or {}).get("encoder", {})
     train = _read(folder, "train_results.json") or {}
+    step = (_read(folder, "config.json") or {}).get("step")
+    which = (f"the checkpoint with the best validation Recall@9 (step {train.get('best_step', '?')})"
+             if step is None or step == train.get("best_step") else
+             f"the checkpoint of step {step}, the end of the run (best validation Recall@9 at step "
+             f"{train.get('best_step', '?')}: {train.get('best', {}).get('recall@9', float('nan')):.4f})")
     sections = {"Training": f"```bash\n{train_command.strip()}\n```\n\n"
                             f"{train.get('global_step', '?')} optimiser steps, {train.get('train_seconds', '?')} s "
-                            "of training steps on 2 CPU cores; the checkpoint with the best validation Recall@9 "
-                            f"(step {train.get('best_step', '?')})."}
+                            f"of training steps on 2 CPU cores; {which}."}
     ret = _read(folder, "val_unseen_retrieval.json")
     if ret:
         base = ret["end_pose_baseline"]
@@ -78,7 +91,7 @@ def encoder_card(folder: str | Path, train_command: str) -> Path:
     arch = cfg.get("arch", "?")
     summary = (f"BITE trajectory encoder ({arch}, {cfg.get('feature_set', '?')} motion features, "
                f"{cfg.get('num_layers', '?')} layers of {cfg.get('hidden_size', '?')}): action sequences on the "
-               "R2R lattice (forward 0.25 m, turns of 15 degrees) to a 128-D unit vector z; trained with "
+               f"R2R lattice (forward 0.25 m, turns of 15 degrees) to a {_z_words(cfg)}; trained with "
                "multi-positive InfoNCE on R2R train groups. Memory mode: "
                f"{'incremental (O(1) a step)' if arch in ('gru', 'lstm') else 'exact (re-reads the prefix)'}.")
     load = (f'from bitnav.models import TrajectoryEncoder\nfrom bitnav.memory import TrajectoryMemory\n\n'

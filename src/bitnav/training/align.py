@@ -43,7 +43,7 @@ class AlignConfig:
     projector_hidden: int = 1024
     queries: tuple[str, ...] = tuple(QUERIES)
     query_weights: dict[str, float] | None = None  # query -> relative chance of being asked (default: equal)
-    init_from: str | None = None  # a projector folder whose weights start the run (same encoder and shape)
+    init_from: str | None = None  # a projector folder whose weights start the run (same shape; see initial_projector)
     train_groups: str | None = None  # R2R group file for the trajectory pool
     group_prefix_prob: float = 0.5  # chance that a group trajectory is cut to a random prefix
     class_balance: float = 0.5  # answer classes drawn with p ~ frequency**class_balance (1: as they come, 0: uniform)
