@@ -96,6 +96,13 @@ def _texts(d: Path) -> None:
     tiny = "encoder: {hidden_size: 16, head_hidden: 16, embed_dim: 8}\n"
     for name, line in (("epochs_many", 'epochs: "many"'), ("lr_nan", "lr: .nan")):
         (d / f"{name}.yaml").write_text(f"data: {g}\n{tiny}{line}\n")
+    slot = "encoder: {hidden_size: 16, head_hidden: 16, embed_dim: 8, heading_dims: %s}\n"
+    for name, text in (("freeze_str", f"{tiny}freeze: backbone\n"),
+                       ("freeze_none", f"{tiny}freeze: [head.fc9]\n"),
+                       ("slot_alone", slot % 24),
+                       ("slot_8", slot % 8 + "summary_weight: 1.0\nsummary_targets: heading_class\n"),
+                       ("slot_scale", "encoder: {hidden_size: 16, heading_dims: 24, heading_scale: 1.5}\n")):
+        (d / f"{name}.yaml").write_text(f"data: {g}\n{text}")
 
 
 @pytest.fixture(scope="module")
@@ -301,6 +308,14 @@ PROBES: dict[str, Callable[[Path, Path], Probe]] = {
     'train YAML epochs: "many"': lambda i, w: Probe(_yaml(i, w, "epochs_many"),
                                                     "epochs_many.yaml: training option epochs"),
     "train YAML lr: .nan": lambda i, w: Probe(_yaml(i, w, "lr_nan"), "lr_nan.yaml: training option lr"),
+    # train: the heading slot and freeze options of session 11
+    "train YAML freeze: a string": lambda i, w: Probe(_yaml(i, w, "freeze_str"), "training option freeze"),
+    "train YAML freeze: no such parameter": lambda i, w: Probe(_yaml(i, w, "freeze_none"),
+                                                               "'head.fc9' names no parameter"),
+    "train YAML heading slot without its read-out": lambda i, w: Probe(
+        _yaml(i, w, "slot_alone"), "heading_dims needs summary_targets heading_class"),
+    "train YAML heading slot of 8": lambda i, w: Probe(_yaml(i, w, "slot_8"), "heading_dims is 8; training needs 24"),
+    "train YAML heading_scale 1.5": lambda i, w: Probe(_yaml(i, w, "slot_scale"), "heading_scale"),
     # train: run folders (issue: a file as --out gave a traceback; failed starts left empty folders)
     "train --out FILE": lambda i, w: Probe(_train(i, w, "--out", _file(w / "afile")), "is a file"),
     "train --out holds another run": lambda i, w: Probe(_train(i, w, "--out", _old_run(w)), "holds another run"),
