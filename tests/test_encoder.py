@@ -177,15 +177,17 @@ def test_bad_heading_slot_options_are_refused_by_name(field, value):
 def test_slot_grad_lets_that_share_of_the_slots_gradient_reach_the_memory():
     """``slot_grad = g``: the same z, and g times the gradient h-bar gets from the slot."""
     torch.manual_seed(0)
-    m = TrajectoryEncoder(EncoderConfig(arch="gru", hidden_size=16, head_hidden=16, embed_dim=8, heading_dims=4))
+    m = TrajectoryEncoder(EncoderConfig(arch="gru", hidden_size=16, head_hidden=16, embed_dim=8, heading_dims=24))
     pooled = torch.randn(3, 16, requires_grad=True)
+    with torch.no_grad():
+        z0 = m.head_outputs(pooled).z  # slot_grad 0: the stop-gradient
     grads = {}
     for g in (1.0, 0.25):
         m.head.slot_grad = g
         pooled.grad = None
         out = m.head_outputs(pooled)
-        m.heading_slot(out.z).pow(2).mul(torch.arange(4.0)).sum().backward()
+        m.heading_slot(out.z).pow(2).mul(torch.arange(24.0)).sum().backward()
         grads[g] = pooled.grad.clone()
-        assert torch.equal(out.z, TrajectoryEncoder.head_outputs(m, pooled).z)
+        torch.testing.assert_close(out.z, z0, rtol=0, atol=1e-6)
     assert grads[1.0].abs().sum() > 0
     torch.testing.assert_close(grads[0.25], 0.25 * grads[1.0])

@@ -383,7 +383,7 @@ class Head:
     ``ProjectionHead``: h-bar (pooled_dim,) -> (z, u, hidden), NumPy or one numba call.
 
     ``scales`` are the encoder config's ``z_scales``: the norms of z's two parts. A heading
-    slot (``fc3``, ``fc4``: 8 outputs from 64 units) is read with NumPy after the main head."""
+    slot (``fc3``, ``fc4``) is read with NumPy after the main head."""
 
     def __init__(self, head: nn.Module, backend: str | None = None, weights: str = "float32",
                  scales: tuple[float, float] = (1.0, 0.0)):
@@ -439,8 +439,8 @@ class Head:
     def _numpy(self, pooled: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         hidden = np.maximum(pooled @ self.W1_T + self.b1, 0.0)
         u = hidden @ self.W2_T + self.b2
-        z = u / (max(float(np.sqrt(u @ u)), 1e-12) / self.scale) if self.scale != 1 else u / max(float(np.sqrt(u @ u)), 1e-12)
-        return z.astype(np.float32), u, hidden  # F.normalize's eps
+        z = u / (max(float(np.sqrt(u @ u)), 1e-12) / float(self.scale))  # F.normalize's eps
+        return z.astype(np.float32), u, hidden
 
 
 class Rows:
