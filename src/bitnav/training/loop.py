@@ -37,7 +37,7 @@ def build_optimizer(cfg: TrainConfig, params) -> torch.optim.Optimizer:
 
 def init_weights(model: TrajectoryEncoder, start: TrajectoryEncoder, name: str) -> None:
     """Fine-tuning's start: ``start``'s weights into ``model``. The configs must be equal,
-    except that the run may add a heading slot the start lacks (its W_3 keeps its random init)."""
+    except that the run may add a heading slot the start lacks (its W_3, W_4 keep their random init)."""
     bare = dataclasses.replace(model.config, heading_dims=0, heading_hidden=start.config.heading_hidden,
                                heading_scale=start.config.heading_scale)
     if start.config == model.config:
