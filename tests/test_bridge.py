@@ -224,3 +224,35 @@ def test_micro_batches_give_the_same_step():
     for loss, g in zip(losses[1:], grads[1:]):
         assert abs(loss - losses[0]) < 1e-5
         assert torch.allclose(g, grads[0], atol=1e-6)
+
+
+def test_generation_with_the_cached_header_gives_the_same_replies():
+    lm = tiny_llama(seed=4)
+    tlm = _setup(lm, seed=4)
+    acts = [[1, 1, 2, 1], [3] * 9 + [1] * 5, [2, 1, 3], [1] * 30]
+    questions = ["Where?", "How far did the robot walk from its start?", "Left?", "Which way now, left or right?"]
+    prompts = [tlm.format_prompt(user_text("bite", q, actions=a)) for q, a in zip(questions, acts)]
+    assert tlm.shared_prefix_length(tlm._encode(prompts)[0]) == 3  # the header is cached
+    e = tlm.trajectory_vectors(acts)
+    plain = tlm.generate(prompts, e, max_new_tokens=6, prefix_cache=False)
+    # the reference: each prompt alone, no padding and no cache
+    alone = [tlm.generate([p], e[i:i + 1], max_new_tokens=6, prefix_cache=False)[0] for i, p in enumerate(prompts)]
+    assert plain == alone
+    for _ in range(2):  # the second call reuses the stored header
+        assert tlm.generate(prompts, e, max_new_tokens=6) == plain
+    assert any(r for r in plain)  # something was generated
+
+
+def test_bf16_autocast_on_a_cpu_without_bf16_instructions_is_warned_of(tmp_path, caplog):
+    from bitnav.bridge.backends import warn_if_bf16_is_emulated
+
+    plain, native = tmp_path / "plain", tmp_path / "native"
+    plain.write_text("flags\t\t: fpu sse avx512f avx512bw\n")
+    native.write_text("flags\t\t: fpu sse avx512f avx512_bf16 amx_tile\n")
+    with caplog.at_level("WARNING"):
+        assert warn_if_bf16_is_emulated(True, "cpu", plain)
+    assert "--fp32" in caplog.text
+    assert not warn_if_bf16_is_emulated(True, "cpu", native)
+    assert not warn_if_bf16_is_emulated(False, "cpu", plain)  # float32 asked for: nothing to say
+    assert not warn_if_bf16_is_emulated(True, "cuda", plain)
+    assert not warn_if_bf16_is_emulated(True, "cpu", tmp_path / "missing")

@@ -367,17 +367,28 @@ class TrajectoryLM:
     # ---------------------------------------------------------------- inference
     @torch.no_grad()
     def generate(self, prompts: Sequence[str], e_traj: torch.Tensor | None = None, images=None,
-                 max_new_tokens: int = 8, autocast_bf16: bool = False) -> list[str]:
+                 max_new_tokens: int = 8, autocast_bf16: bool = False, prefix_cache: bool = True) -> list[str]:
         """Greedy answers, batched with left padding; ``e_traj`` fills the placeholders.
 
         ``autocast_bf16`` runs the model under bfloat16 autocast, as alignment trains it.
+        ``prefix_cache`` (causal models without images): the chat header before ``<traj>``
+        that every prompt shares is not run again; its stored keys and values
+        (:meth:`_prefix_cache`) start the generation's cache, and each row's left padding
+        sits between the header and the rest of its prompt, masked. The replies are the
+        same (tested); the header is about a third of a QA prompt's tokens on SmolLM2.
         """
         self.projector.eval()
         prompt_ids, extra = self._encode(prompts, images)
-        ids, att = self._pad(prompt_ids, left=True)
+        n_pre = self.shared_prefix_length(prompt_ids) if prefix_cache and not images and self.lm.kind == "causal" else 0
+        ids, att = self._pad([p[n_pre:] for p in prompt_ids], left=True)
+        if n_pre:
+            header = torch.tensor(prompt_ids[0][:n_pre], device=self.device).expand(len(ids), n_pre)
+            ids, att = torch.cat([header, ids], dim=1), torch.cat([att.new_ones(len(ids), n_pre), att], dim=1)
         T = ids.shape[1]
         kwargs = dict(input_ids=ids, attention_mask=att, max_new_tokens=max_new_tokens, do_sample=False,
                       pad_token_id=self.pad_id, **extra, **self._mm_types(ids))
+        if n_pre:
+            kwargs["cache"] = self._prefix_cache(tuple(prompt_ids[0][:n_pre]), autocast_bf16, len(ids))
         with self._autocast(autocast_bf16):
             if e_traj is not None:
                 with self.injector.inject(e_traj):

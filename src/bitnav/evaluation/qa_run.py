@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from ..bridge.alignment import TrajectoryLM, check_projector_encoder, load_trajectory_lm
-from ..bridge.backends import load_language_model, qwen3_tokenizer
+from ..bridge.backends import load_language_model, qwen3_tokenizer, warn_if_bf16_is_emulated
 from ..bridge.projector import TrajectoryProjector
 from ..bridge.prompts import SETUPS, TOKEN_SETUPS, chat
 from ..configs import from_known_keys
@@ -143,6 +143,7 @@ def run_qa(cfg: QAConfig) -> dict:
     trajs, source, bins = protocol_trajectories(cfg)
     models = load_qa_models(cfg)
     any_model = next(iter(models.values()))
+    warn_if_bf16_is_emulated(cfg.bf16, any_model.device.type)
     subsets = ({"text_history": first_per_length(trajs, cfg.history_per_length)}
                if cfg.history_per_length and cfg.protocol != "r2r" else None)
     tokens = qa_token_counts(any_model, cfg.queries[0])

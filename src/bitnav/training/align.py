@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from ..bridge.alignment import TrajectoryLM, encoder_sha, load_trajectory_lm
+from ..bridge.backends import warn_if_bf16_is_emulated
 from ..bridge.projector import TrajectoryProjector
 from ..bridge.prompts import user_text
 from ..configs import field_defaults, from_known_keys
@@ -190,6 +191,7 @@ def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path)
     main_proc = rank == 0
     projector, restandardise = initial_projector(cfg)
     tlm = build_model(cfg, projector)
+    warn_if_bf16_is_emulated(cfg.bf16, tlm.device.type)
     proj = tlm.projector
     opt = torch.optim.AdamW(proj.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     write_config(run_dir, main_proc, {"align": cfg.to_dict(), "world_size": world,
