@@ -17,3 +17,13 @@ def test_bench_quick_runs_and_reports_ratios(tmp_path):
     assert r["prompt"]["tokens_qwen3"]["text_history"] > r["prompt"]["tokens_qwen3"]["bite"]
     assert r["retrieval"]["chunked"]["recall@9"] == r["retrieval"]["full_matrix"]["recall@9"]
     assert r["data"]["trajectories"] == 500
+
+
+def test_interleaved_times_keeps_every_round_but_the_warm_up_and_alternates_the_cells():
+    from bitnav.bench.common import interleaved_times
+
+    calls = []
+    times, last = interleaved_times(["a", "b"], lambda c: calls.append(c) or len(calls), repeats=3)
+    assert calls == ["a", "b"] * 4  # one warm-up round, then three, cell after cell
+    assert {c: len(t) for c, t in times.items()} == {"a": 3, "b": 3}
+    assert last == {"a": 7, "b": 8} and all(t >= 0 for v in times.values() for t in v)

@@ -9,11 +9,11 @@ Run alone: ``.venv/bin/python tools/bench_answer_loss.py [--json docs/qa/step_ti
 """
 import argparse
 import itertools
-import time
 
 import numpy as np
 import torch
 
+from bitnav.bench.common import interleaved_times
 from bitnav.bridge.alignment import load_trajectory_lm
 from bitnav.bridge.projector import TrajectoryProjector
 from bitnav.bridge.prompts import user_text
@@ -34,18 +34,18 @@ prompts = [tlm.format_prompt(user_text("bite", QUERIES[qs[i % len(qs)]].question
 answers = [QUERIES[qs[i % len(qs)]].answer(t, tlm.encoder.kinematics)[0] for i, t in enumerate(trajs)]
 x = tlm.encoder_inputs(trajs)
 cells = list(itertools.product((False, True), (False, True)))  # (answer_logits_only, prefix_cache)
-times = {c: [] for c in cells}
-losses = {}
-for rep in range(a.repeats + 1):  # interleaved, the first round discarded (warm-up)
-    for lean, cache in cells:
-        tlm.projector.zero_grad()
-        t0 = time.perf_counter()
-        out = tlm.loss(prompts, answers, tlm.trajectory_vectors(encoder_inputs=x), autocast_bf16=True,
-                       answer_logits_only=lean, prefix_cache=cache)
-        out["loss"].backward()
-        if rep:
-            times[(lean, cache)].append(time.perf_counter() - t0)
-        losses[(lean, cache)] = float(out["loss"].detach())
+
+
+def one_step(cell):
+    lean, cache = cell
+    tlm.projector.zero_grad()
+    out = tlm.loss(prompts, answers, tlm.trajectory_vectors(encoder_inputs=x), autocast_bf16=True,
+                   answer_logits_only=lean, prefix_cache=cache)
+    out["loss"].backward()
+    return float(out["loss"].detach())
+
+
+times, losses = interleaved_times(cells, one_step, a.repeats)
 rows = []
 base = float(np.median(times[(False, False)]))
 for (lean, cache), v in times.items():

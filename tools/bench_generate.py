@@ -8,11 +8,11 @@ Run alone: ``.venv/bin/python tools/bench_generate.py [--json docs/qa/generate_t
 import argparse
 import itertools
 import platform
-import time
 
 import numpy as np
 import torch
 
+from bitnav.bench.common import interleaved_times
 from bitnav.bridge.alignment import load_trajectory_lm
 from bitnav.bridge.projector import TrajectoryProjector
 from bitnav.bridge.prompts import user_text
@@ -36,14 +36,8 @@ ids = tlm._encode(prompts)[0]
 header = tlm.shared_prefix_length(ids)
 e = tlm.trajectory_vectors(trajs)
 cells = list(itertools.product((False, True), (False, True)))  # (bf16, prefix_cache)
-times = {c: [] for c in cells}
-replies = {}
-for rep in range(a.repeats + 1):  # interleaved, the first round discarded (warm-up)
-    for bf16, cache in cells:
-        t0 = time.perf_counter()
-        replies[(bf16, cache)] = tlm.generate(prompts, e, max_new_tokens=24, autocast_bf16=bf16, prefix_cache=cache)
-        if rep:
-            times[(bf16, cache)].append(time.perf_counter() - t0)
+times, replies = interleaved_times(
+    cells, lambda c: tlm.generate(prompts, e, max_new_tokens=24, autocast_bf16=c[0], prefix_cache=c[1]), a.repeats)
 rows = []
 for bf16, cache in cells:
     med = float(np.median(times[(bf16, cache)]))

@@ -26,6 +26,20 @@ def environment() -> dict:
             "cpu_flags": flags, "date": time.strftime("%Y-%m-%d")}
 
 
+def interleaved_times(cells, run, repeats: int = 5) -> tuple[dict, dict]:
+    """Wall times of ``run(cell)`` for every cell, the cells interleaved round by round so that
+    a machine's drift falls on all of them alike; the first round is a warm-up and not kept.
+    Returns ``({cell: [seconds, ...]}, {cell: the last result of run(cell)})``."""
+    times, results = {c: [] for c in cells}, {}
+    for rep in range(repeats + 1):
+        for c in cells:
+            t0 = time.perf_counter()
+            results[c] = run(c)
+            if rep:
+                times[c].append(time.perf_counter() - t0)
+    return times, results
+
+
 def best_of(fn, repeats: int = 5, warmup: int = 1) -> float:
     """Minimum wall time of ``fn()`` over ``repeats`` runs, in seconds."""
     for _ in range(warmup):
