@@ -32,9 +32,9 @@ HUB_ID = re.compile(r"^[A-Za-z0-9][\w.-]*/[\w.-]+$")
 
 def warn_if_bf16_is_emulated(bf16: bool, device: str = "cpu", cpuinfo: str | Path = "/proc/cpuinfo") -> bool:
     """One warning when bfloat16 autocast is asked for on a CPU without bfloat16 instructions
-    (``amx_bf16`` or ``avx512_bf16`` in ``/proc/cpuinfo``): there PyTorch converts to float32
-    around every matrix product, and a batch of QA replies with SmolLM2 takes about 2.5x as long as
-    in float32 (measured: ``tools/bench_generate.py``). Replies may differ slightly in float32. Returns whether it warned."""
+    (``amx_bf16`` or ``avx512_bf16`` in ``/proc/cpuinfo``). There the bf16 matrix products are
+    emulated, and a batch of QA replies with SmolLM2 takes about 2.5x as long as in float32
+    (``tools/bench_generate.py``); float32 replies may differ slightly. Returns whether it warned."""
     if not bf16 or device != "cpu":
         return False
     try:
