@@ -32,6 +32,7 @@ LABELS = {  # experiment name -> what it was (each a fine-tune of the one it nam
     "slotfrozen": "tau 0.03 frozen, + heading slot (24-D, stop-gradient)",
     "slotgrad": "+ heading slot, then all trained, heading_grad 0.2",
     "slotg12": "+ 12 groups a batch (models/bite_r2r_7d_gru_slot)",
+    "slot_wide": "+ the wider follower range (models/bite_r2r_7d_gru_wide)",
 }
 
 
