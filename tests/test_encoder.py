@@ -102,7 +102,8 @@ def test_wrong_feature_width_is_rejected():
         m(torch.zeros(2, 5, 5), torch.tensor([5, 5]))
 
 
-@pytest.mark.parametrize("arch,pooling", [("gru", "mean"), ("lstm", "mean"), ("bigru", "mean"), ("gru", "mean_last")])
+@pytest.mark.parametrize("arch,pooling", [("gru", "mean"), ("lstm", "mean"), ("bigru", "mean"), ("gru", "mean_last"),
+                                          ("bigru", "mean_ends")])
 def test_prefix_embeddings_equal_encoding_each_prefix(arch, pooling):
     torch.manual_seed(0)
     enc = TrajectoryEncoder(EncoderConfig(arch=arch, hidden_size=16, head_hidden=16, embed_dim=8, pooling=pooling))
@@ -130,6 +131,26 @@ def test_mean_last_pooling_is_the_mean_and_the_last_valid_output():
 def test_mean_last_pooling_is_refused_for_the_bidirectional_encoder():
     with pytest.raises(InputError, match="causal encoders"):
         EncoderConfig(arch="bigru", pooling="mean_last")
+    with pytest.raises(InputError, match="mean_ends is for the bigru"):
+        EncoderConfig(arch="gru", pooling="mean_ends")
+
+
+def test_mean_ends_pooling_is_the_mean_and_each_direction_where_it_has_seen_the_whole_path():
+    """Against a bidirectional nn.GRU run on each unpadded row alone, with the Bi-GRU's
+    weights: [mean over steps; forward output at the last step; backward output at the first].
+    The two end outputs are the final hidden states nn.GRU returns for each direction."""
+    torch.manual_seed(0)
+    enc = TrajectoryEncoder(EncoderConfig(arch="bigru", hidden_size=8, head_hidden=8, embed_dim=4, pooling="mean_ends"))
+    ref = enc.backbone.to_torch_gru()
+    trajs = [np.random.default_rng(i).integers(0, 4, size=n) for i, n in enumerate((5, 17, 1, 9))]
+    x, lengths = enc.featurize(trajs)
+    with torch.no_grad():
+        pooled = enc(x, lengths).pooled
+        for i, n in enumerate(lengths.tolist()):
+            h, h_n = ref(x[i:i + 1, :n])  # h_n: (layers * 2, 1, 8), the last layer's forward then backward
+            want = torch.cat([h[0].mean(0), h_n[-2, 0], h_n[-1, 0]])
+            torch.testing.assert_close(pooled[i], want, atol=1e-5, rtol=0)
+    assert pooled.shape == (4, 32) and enc.config.output_dim("pooled") == 32
 
 
 def test_heading_slot_is_a_second_sphere_of_radius_s_inside_the_unit_z():

@@ -13,7 +13,8 @@ from bitnav.models import EncoderConfig, TrajectoryEncoder
 @pytest.mark.parametrize("arch,mode,pooling", [("bigru", "exact", "mean"), ("gru", "incremental", "mean"),
                                                ("lstm", "incremental", "mean"), ("gru", "exact", "mean"),
                                                ("transformer", "exact", "mean"), ("gru", "incremental", "mean_last"),
-                                               ("lstm", "incremental", "mean_last"), ("gru", "exact", "mean_last")])
+                                               ("lstm", "incremental", "mean_last"), ("gru", "exact", "mean_last"),
+                                               ("bigru", "exact", "mean_ends")])
 def test_streaming_equals_batch_encoding_of_every_prefix(arch, mode, pooling):
     torch.manual_seed(0)
     enc = TrajectoryEncoder(EncoderConfig(arch=arch, hidden_size=32, head_hidden=32, embed_dim=16, d_model=32,
@@ -32,7 +33,7 @@ def test_streaming_equals_batch_encoding_of_every_prefix(arch, mode, pooling):
 
 
 @pytest.mark.parametrize("arch,mode,pooling", [("gru", "incremental", "mean_last"), ("bigru", "exact", "mean"),
-                                               ("lstm", "incremental", "mean")])
+                                               ("lstm", "incremental", "mean"), ("bigru", "exact", "mean_ends")])
 @pytest.mark.parametrize("backend", ["numpy", "numba"])
 def test_streaming_equals_batch_encoding_with_a_heading_slot(arch, mode, pooling, backend):
     torch.manual_seed(2)

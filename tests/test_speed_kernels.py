@@ -219,10 +219,11 @@ def test_memory_backends_agree_with_each_other_and_batch_encoding(arch, mode):
                 assert np.abs(o - ref).max() < 1e-5, be
 
 
-@pytest.mark.parametrize("arch", ["bigru", "transformer"])
-def test_windowed_exact_memory_equals_batch_encoding_of_the_last_rows(arch):
+@pytest.mark.parametrize("arch,pooling", [("bigru", "mean"), ("transformer", "mean"), ("bigru", "mean_ends")])
+def test_windowed_exact_memory_equals_batch_encoding_of_the_last_rows(arch, pooling):
     torch.manual_seed(3)
-    enc = TrajectoryEncoder(EncoderConfig(arch=arch, hidden_size=24, head_hidden=16, embed_dim=8, d_model=16)).eval()
+    enc = TrajectoryEncoder(EncoderConfig(arch=arch, hidden_size=24, head_hidden=16, embed_dim=8, d_model=16,
+                                          pooling=pooling)).eval()
     N = 20
     mem = TrajectoryMemory(enc, "exact", window=N)
     acts = np.random.default_rng(5).integers(0, 4, size=90)

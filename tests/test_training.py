@@ -3,6 +3,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 import torch
 import yaml
@@ -11,7 +12,7 @@ from safetensors.torch import load_file
 
 from bitnav.cli.main import main
 from bitnav.errors import InputError
-from bitnav.models import TrajectoryEncoder
+from bitnav.models import EncoderConfig, TrajectoryEncoder
 from bitnav.training.config import TrainConfig
 from bitnav.training.loop import init_weights, train
 
@@ -85,6 +86,26 @@ def test_summary_readout_learns_resumes_and_is_not_shipped(groups, tmp_path, tar
     assert _max_diff(_weights(tmp_path / "a"), _weights(tmp_path / "b")) == 0.0
     assert not any(k.startswith(("readout", "encoder.")) for k in _weights(tmp_path / "a"))
     TrajectoryEncoder.from_pretrained(tmp_path / "a")
+
+
+@pytest.mark.parametrize("arch,pooling,slot", [("bigru", "mean_ends", 0), ("bigru", "mean_ends", 6),
+                                               ("gru", "mean_last", 0)])
+def test_a_wider_pooling_fine_tunes_from_a_mean_pooled_encoder_at_the_same_z(arch, pooling, slot):
+    """``init_from`` a mean-pooled encoder into a run whose h-bar also holds the end outputs:
+    the new columns of W_1 (and W_3) start at zero, so z is the start's to the last bit of
+    float32 tolerance; the slot, if any, is carried over too. Any other difference is refused."""
+    torch.manual_seed(0)
+    extra = {"heading_dims": slot, "heading_hidden": 8} if slot else {}
+    start = TrajectoryEncoder(EncoderConfig(arch=arch, **TINY, **extra)).eval()
+    model = TrajectoryEncoder(EncoderConfig(arch=arch, pooling=pooling, **TINY, **extra)).eval()
+    init_weights(model, start, "start")
+    trajs = [np.random.default_rng(i).integers(0, 4, size=n) for i, n in enumerate((3, 30, 12))]
+    np.testing.assert_allclose(model.embed_actions(trajs), start.embed_actions(trajs), atol=1e-6)
+    assert model.head.fc1.weight.shape[1] == 2 * start.head.fc1.weight.shape[1]
+    assert torch.count_nonzero(model.head.fc1.weight[:, start.config.pooled_dim:]) == 0
+    with pytest.raises(InputError, match="differs from the run's"):
+        init_weights(TrajectoryEncoder(EncoderConfig(arch=arch, pooling=pooling, **{**TINY, "embed_dim": 4})),
+                     start, "start")
 
 
 def test_a_heading_slot_fine_tunes_from_an_encoder_without_one(groups, tmp_path):

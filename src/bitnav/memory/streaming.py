@@ -292,6 +292,8 @@ class TrajectoryMemory:
                 g = {d: c.input_gates(x) for d, c in layer.items()}
             h_fwd, h_bwd = layer["fwd"].run(g["fwd"]), layer["bwd"].run(g["bwd"], reverse=True)
         pooled = np.concatenate([h_fwd.mean(0, dtype=np.float64), h_bwd.mean(0, dtype=np.float64)])
+        if self.encoder.config.pooling == "mean_ends":  # the two outputs that have seen all n steps
+            pooled = np.concatenate([pooled, h_fwd[-1], h_bwd[0]])
         return self._head_outputs(pooled.astype(np.float32))
 
     def embedding(self, output: str = "z") -> torch.Tensor:

@@ -10,7 +10,7 @@ from ..features.actions import Kinematics
 from ..features.motion import FEATURE_SETS, feature_dim
 
 ARCHS = ("bigru", "gru", "lstm", "transformer")
-POOLINGS = ("mean", "mean_last")
+POOLINGS = ("mean", "mean_last", "mean_ends")
 
 
 @dataclass(frozen=True)
@@ -33,7 +33,9 @@ class EncoderConfig:
     dim_feedforward: int = 512  # transformer only
     dropout: float = 0.0
     max_len: int = 4096  # transformer positional table
-    pooling: str = "mean"  # mean: Eq. (10); mean_last: [Eq. (10); output at the last step] (causal encoders)
+    # mean: Eq. (10); mean_last: [Eq. (10); output at the last step] (causal encoders); mean_ends:
+    # [Eq. (10); forward direction's last output; backward direction's first] (bigru)
+    pooling: str = "mean"
     step_length: float = 0.25  # the kinematics the features were computed with
     turn_angle_deg: float = 15.0
     # a low-weight slot of z for the end heading (issue 10): with heading_dims = k > 0, z is
@@ -57,6 +59,9 @@ class EncoderConfig:
         if self.pooling == "mean_last" and self.arch not in ("gru", "lstm"):
             raise InputError(f"pooling mean_last is for the causal encoders (gru, lstm), not {self.arch!r}: "
                              "there only the last step has seen the whole path")
+        if self.pooling == "mean_ends" and self.arch != "bigru":
+            raise InputError(f"pooling mean_ends is for the bigru, not {self.arch!r}: it takes each direction's "
+                             "output at the step where that direction has seen the whole path")
         if self.feature_set not in FEATURE_SETS:
             raise InputError(f"unknown feature set {self.feature_set!r} (choose from {', '.join(FEATURE_SETS)})")
         self._check_numbers()
@@ -81,8 +86,9 @@ class EncoderConfig:
 
     @property
     def pooled_dim(self) -> int:
-        """Size of the pooled vector h-bar (Eq. 10; twice the step output with ``mean_last``)."""
-        return self.step_dim * (2 if self.pooling == "mean_last" else 1)
+        """Size of the pooled vector h-bar (Eq. 10; twice the step output with ``mean_last`` or
+        ``mean_ends``, whose two end outputs of ``hidden_size`` each make one step output)."""
+        return self.step_dim * (1 if self.pooling == "mean" else 2)
 
     @property
     def step_dim(self) -> int:

@@ -125,11 +125,16 @@ class TrajectoryEncoder(nn.Module):
         """h-bar from per-step outputs (B, T, step_dim): the masked mean of Eq. (10), and with
         ``pooling="mean_last"`` the output at each row's last valid step beside it. A causal
         encoder's mean weights the start as much as the end, but only its last output has seen
-        where the path ends."""
+        where the path ends. ``pooling="mean_ends"`` (Bi-GRU) puts beside the mean the two
+        outputs that have seen the whole path: the forward direction's at the last step and the
+        backward direction's at the first."""
         mean = masked_mean(h, lengths)
         if self.config.pooling == "mean":
             return mean
         last = h[torch.arange(h.shape[0], device=h.device), lengths.to(h.device) - 1]
+        if self.config.pooling == "mean_ends":  # Bi-GRU: [forward | backward] per step
+            H = self.config.hidden_size
+            return torch.cat([mean, last[:, :H], h[:, 0, H:]], dim=-1)
         return torch.cat([mean, last], dim=-1)
 
     def head_outputs(self, pooled: torch.Tensor) -> EncoderOutput:

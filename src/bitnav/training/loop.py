@@ -37,19 +37,34 @@ def build_optimizer(cfg: TrainConfig, params) -> torch.optim.Optimizer:
 
 def init_weights(model: TrajectoryEncoder, start: TrajectoryEncoder, name: str) -> None:
     """Fine-tuning's start: ``start``'s weights into ``model``. The configs must be equal,
-    except that the run may add a heading slot the start lacks (its W_3, W_4 keep their random init)."""
-    bare = dataclasses.replace(model.config, heading_dims=0, heading_hidden=start.config.heading_hidden,
-                               heading_scale=start.config.heading_scale)
-    if start.config == model.config:
-        model.load_state_dict(start.state_dict())
-    elif start.config == bare and model.config.heading_dims:
-        missing, unexpected = model.load_state_dict(start.state_dict(), strict=False)
-        assert not unexpected and all(k.startswith(("head.fc3.", "head.fc4.")) for k in missing), (missing, unexpected)
-        log.info("%s has no heading slot: the slot's %d weights start at random", name,
-                 sum(model.state_dict()[k].numel() for k in missing))
-    else:
-        raise InputError(f"{name}: encoder config {start.config.to_dict()} differs from the "
-                         f"run's {model.config.to_dict()}")
+    except that the run may add a heading slot the start lacks (its W_3, W_4 keep their random
+    init) and may widen a ``mean`` pooling to ``mean_last`` or ``mean_ends``: the columns of W_1
+    (and W_3) that read the new part of h-bar start at zero, so the run starts from exactly
+    the start's z."""
+    cfg, src = model.config, start.config
+    bare, adds_slot = cfg, bool(cfg.heading_dims and not src.heading_dims)
+    if adds_slot:
+        bare = dataclasses.replace(bare, heading_dims=0, heading_hidden=src.heading_hidden,
+                                   heading_scale=src.heading_scale)
+    widen = src.pooling == "mean" and cfg.pooling != "mean"
+    if widen:
+        bare = dataclasses.replace(bare, pooling="mean")
+    if src != bare:
+        raise InputError(f"{name}: encoder config {src.to_dict()} differs from the run's {cfg.to_dict()}")
+    state = start.state_dict()
+    if widen:
+        for key in ("head.fc1.weight", "head.fc3.weight"):
+            if key in state:
+                w = state[key]
+                state[key] = torch.cat([w, w.new_zeros(w.shape[0], cfg.pooled_dim - w.shape[1])], dim=1)
+        log.info("%s pools by mean: W_1's columns for the rest of the run's %s h-bar start at zero", name, cfg.pooling)
+    if not adds_slot:
+        model.load_state_dict(state)
+        return
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    assert not unexpected and all(k.startswith(("head.fc3.", "head.fc4.")) for k in missing), (missing, unexpected)
+    log.info("%s has no heading slot: the slot's %d weights start at random", name,
+             sum(model.state_dict()[k].numel() for k in missing))
 
 
 def freeze(model: TrajectoryEncoder, prefixes: list[str]) -> None:
