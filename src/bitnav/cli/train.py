@@ -40,8 +40,7 @@ def register(sub) -> None:
     p.add_argument("--features", choices=sorted(FEATURE_SETS), help="motion feature set (default 7d)")
     p.add_argument("--arch", choices=ARCHS, help="encoder architecture (default bigru)")
     p.add_argument("--pooling", choices=POOLINGS,
-                   help="h-bar: mean (Eq. 10, default), mean_last (+ the last output; causal encoders) "
-                        "or mean_ends (+ each direction's whole-path output; bigru)")
+                   help="h-bar: mean (Eq. 10), mean_last (+ last output; gru, lstm), mean_ends (bigru)")
     p.add_argument("--config", metavar="YAML", help="options from a YAML file (TrainConfig fields)")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue an interrupted run from its latest checkpoint; "
                                                        "only --epochs, --max-steps and --threads may change")
