@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+import torch
 
 from bitnav.data.groups import read_groups
 from bitnav.features.motion import end_pose
@@ -24,16 +25,12 @@ from bitnav.models import TrajectoryEncoder
 BINS_M = (0.1, 0.3, 0.5, 1.0)
 
 
-def average_precision_at_r(order: np.ndarray, same: np.ndarray) -> np.ndarray:
-    """MAP@R's per-query term: ``order`` (Q, N) ranks the pool without the query itself,
-    ``same`` (Q, N) marks its group's members; R is each row's number of members."""
-    r = same.sum(1)
-    rel = np.take_along_axis(same, order, 1)
-    hits = np.cumsum(rel, 1)
-    width = int(r.max())
-    prec = hits[:, :width] / np.arange(1, width + 1)
-    keep = np.arange(width)[None] < r[:, None]
-    return (prec * rel[:, :width] * keep).sum(1) / np.maximum(r, 1)
+def average_precision_at_r(rel: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """MAP@R's per-query term, as bitnav.evaluation.retrieval computes its mean: ``rel`` (Q, K)
+    marks the positives among each query's K nearest (K >= R), ``r`` (Q,) its R."""
+    ranks = np.arange(1, rel.shape[1] + 1)
+    prec = np.cumsum(rel, 1) / ranks
+    return (prec * rel * (ranks[None] <= r[:, None])).sum(1) / np.maximum(r, 1)
 
 
 def main(argv=None) -> dict:
@@ -48,13 +45,11 @@ def main(argv=None) -> dict:
     pose = end_pose(table.actions)
     gid = table.group_id
     n = len(gid)
-    sim = z @ z.T
-    np.fill_diagonal(sim, -np.inf)  # the query is not in its own gallery
-    order = np.argsort(-sim, 1, kind="stable")[:, :-1]
-    same = gid[:, None] == gid[None]
-    np.fill_diagonal(same, False)
-    ap_r = average_precision_at_r(order, same)
-    r = same.sum(1)
+    sim = torch.from_numpy(z @ z.T)
+    sim.fill_diagonal_(float("-inf"))  # the query is not in its own gallery
+    r = np.bincount(gid)[gid] - 1  # (N,) positives of each query
+    order = sim.topk(int(r.max()), dim=1).indices.numpy()  # (N, R_max) nearest first
+    ap_r = average_precision_at_r(gid[order] == gid[:, None], r)
     metres, heading_same = [], []
     for q in np.flatnonzero(ap_r < 1):
         top = order[q, : r[q]]
