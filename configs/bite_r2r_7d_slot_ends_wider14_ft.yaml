@@ -1,3 +1,5 @@
+# NOT RUN YET: prepared in session 14 and stopped after a few minutes to leave the CPU to the
+# projector realignment (the GRU lever it copies, groups of 14, did not help the GRU).
 # Lever tried in session 14 (issue 10, the Bi-GRU at threshold-20 / greedy-wr1.0): the mean_ends
 # Bi-GRU of configs/bite_r2r_7d_slot_ends_ft.yaml (its last step, exported with
 # tools/ship_encoder.py's export_step) continued for 1,200 steps on the groups of

@@ -5,6 +5,7 @@ import torch
 from pytorch_metric_learning.losses import SupConLoss
 
 from bitnav.losses import multi_positive_infonce
+from bitnav.losses.distill import similarity_distillation
 
 
 def loop_reference(z, y, tau):
@@ -54,3 +55,36 @@ def test_gradients_flow_and_no_positive_raises():
     assert z.grad is not None and torch.isfinite(z.grad).all()
     with pytest.raises(ValueError, match="single member"):
         multi_positive_infonce(z.detach(), torch.arange(6))
+
+
+def distill_loop_reference(s, t, tau):
+    """KL(p_i || q_i) over j != i, averaged over anchors, with explicit loops."""
+    B = len(s)
+    total = 0.0
+    for i in range(B):
+        others = [j for j in range(B) if j != i]
+        zp = sum(math.exp(float(t[i] @ t[k]) / tau) for k in others)
+        zq = sum(math.exp(float(s[i] @ s[k]) / tau) for k in others)
+        for j in others:
+            p = math.exp(float(t[i] @ t[j]) / tau) / zp
+            q = math.exp(float(s[i] @ s[j]) / tau) / zq
+            total += p * math.log(p / q)
+    return total / B
+
+
+def test_similarity_distillation_matches_a_loop_and_is_zero_on_the_teacher():
+    g = torch.Generator().manual_seed(0)
+    s = torch.nn.functional.normalize(torch.randn(12, 8, generator=g, dtype=torch.float64), dim=1)
+    t = torch.nn.functional.normalize(torch.randn(12, 5, generator=g, dtype=torch.float64), dim=1)  # other width
+    for tau in (0.03, 0.1):
+        assert float(similarity_distillation(s, t, tau)) == pytest.approx(distill_loop_reference(s, t, tau), rel=1e-9)
+    assert float(similarity_distillation(t, t, 0.05)) == pytest.approx(0.0, abs=1e-12)
+    # a rotated copy has the teacher's similarities, so nothing to learn; gradients reach the student only
+    q, _ = torch.linalg.qr(torch.randn(5, 5, generator=g, dtype=torch.float64))
+    assert float(similarity_distillation(t @ q, t, 0.05)) == pytest.approx(0.0, abs=1e-10)
+    s.requires_grad_(True)
+    tt = t.clone().requires_grad_(True)
+    similarity_distillation(s, tt, 0.05).backward()
+    assert s.grad.abs().sum() > 0 and tt.grad is None
+    with pytest.raises(ValueError):
+        similarity_distillation(s[:1], t[:1], 0.05)

@@ -88,6 +88,32 @@ def test_summary_readout_learns_resumes_and_is_not_shipped(groups, tmp_path, tar
     TrajectoryEncoder.from_pretrained(tmp_path / "a")
 
 
+def test_distillation_pulls_the_student_towards_its_teacher(groups, tmp_path):
+    """A Bi-GRU student with a causal-GRU teacher: the KL to the teacher is logged, falls, and
+    ends well below the same run's with a negligible weight; resume is exact with the teacher
+    in the loop; the options are stored; a teacher that reads other features is refused."""
+    teacher_run = tmp_path / "teacher"
+    train(_cfg(groups, teacher_run, encoder={**TINY, "arch": "gru"}, epochs=3, lr=3e-3))
+    kw = dict(encoder={**TINY, "arch": "bigru"}, epochs=4, lr=3e-3, distill_from=str(teacher_run / "best"))
+    full = train(_cfg(groups, tmp_path / "a", distill_weight=5.0, **kw))
+    rows = [json.loads(x) for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
+    kl = [r["distill_kl"] for r in rows if r["split"] == "train"]
+    train(_cfg(groups, tmp_path / "weak", distill_weight=1e-6, **kw))  # the same run, InfoNCE alone in effect
+    weak = [json.loads(x) for x in (tmp_path / "weak" / "metrics.jsonl").read_text().splitlines()]
+    kl_weak = [r["distill_kl"] for r in weak if r["split"] == "train"]
+    assert len(kl) >= 2 and kl[-1] < kl[0] and kl[-1] < 0.8 * kl_weak[-1], (kl, kl_weak)
+    train(_cfg(groups, tmp_path / "b", distill_weight=5.0, **kw), interrupt_after=5)
+    resumed = train(_cfg(groups, tmp_path / "b", distill_weight=5.0, **kw), resume=True)
+    assert resumed["global_step"] == full["global_step"]
+    assert _max_diff(_weights(tmp_path / "a"), _weights(tmp_path / "b")) == 0.0
+    stored = json.loads((tmp_path / "a" / "best" / "config.json").read_text())["train"]
+    assert stored["distill_from"] == str(teacher_run / "best") and stored["distill_weight"] == 5.0
+    with pytest.raises(InputError, match="go together"):
+        _cfg(groups, tmp_path / "c", distill_weight=1.0)
+    with pytest.raises(InputError, match="the teacher reads 7d"):
+        train(_cfg(groups, tmp_path / "d", distill_weight=1.0, **{**kw, "encoder": {**TINY, "feature_set": "3d"}}))
+
+
 @pytest.mark.parametrize("arch,pooling,slot", [("bigru", "mean_ends", 0), ("bigru", "mean_ends", 6),
                                                ("gru", "mean_last", 0)])
 def test_a_wider_pooling_fine_tunes_from_a_mean_pooled_encoder_at_the_same_z(arch, pooling, slot):

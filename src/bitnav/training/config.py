@@ -40,6 +40,8 @@ class TrainConfig:
     init_from: str | None = None  # start from this encoder's weights (fine-tuning); same architecture
     freeze: list[str] = field(default_factory=list)  # parameter-name prefixes kept fixed (e.g. backbone, head.fc1)
     heading_grad: float = 0.0  # share of the heading slot's gradient let through to h-bar (0: stop-gradient)
+    distill_from: str | None = None  # a frozen teacher encoder (folder) whose batch neighbourhoods z should copy
+    distill_weight: float = 0.0  # >0: add this times losses/distill.py's KL to the teacher (needs distill_from)
     threads: int | None = None  # torch threads per process (default: torch's choice)
     checkpoint_every: int = 200  # optimiser steps between resumable checkpoints
     keep_checkpoints: int = 2
@@ -75,12 +77,15 @@ class TrainConfig:
                              f"{HEADING_CLASSES}, one dimension per end-heading class (the slot holds their scores)")
         if self.groups_per_batch < 2:
             raise InputError("groups_per_batch must be at least 2: negatives come from other groups")
+        if bool(self.distill_weight) != bool(self.distill_from):
+            raise InputError("training options distill_from and distill_weight go together: a teacher encoder "
+                             "folder and a weight > 0")
 
     def _check_types(self) -> None:
         """Paths, names and switches: a YAML file can hold any type in any field."""
         for name in ("data", "out", "optimizer", "schedule", "select_metric"):
             check_type("training", name, getattr(self, name), str)
-        for name in ("val", "init_from"):
+        for name in ("val", "init_from", "distill_from"):
             check_type("training", name, getattr(self, name), str, optional=True)
         for name in ("bf16", "progress"):
             check_type("training", name, getattr(self, name), bool)
@@ -99,7 +104,7 @@ class TrainConfig:
         check_int("training", "seed", self.seed, low=0)  # numpy refuses negative seeds
         for name in ("lr", "tau"):
             check_float("training", name, getattr(self, name), low=0, low_open=True)
-        for name in ("weight_decay", "grad_clip", "summary_weight"):
+        for name in ("weight_decay", "grad_clip", "summary_weight", "distill_weight"):
             check_float("training", name, getattr(self, name), low=0)
         for name in ("momentum", "min_lr_ratio", "hard_negative_ratio", "heading_grad"):
             check_float("training", name, getattr(self, name), low=0, high=1)

@@ -15,6 +15,7 @@ from ..errors import InputError
 from ..evaluation.encoder_eval import evaluate_encoder
 from ..features.motion import end_pose
 from ..io import write_json
+from ..losses.distill import similarity_distillation
 from ..losses.infonce import multi_positive_infonce
 from ..losses.summary import SlotScores, readout_width, summary_readout_loss
 from ..models.encoder import TrajectoryEncoder, count_parameters
@@ -118,6 +119,7 @@ def _train(cfg: TrainConfig, resume: bool, interrupt_after, rank: int, world: in
         readout = (SlotScores() if cfg.encoder.heading_dims else
                    torch.nn.Linear(cfg.encoder.z_dim, readout_width(cfg.summary_targets)))
     trained = model if readout is None else torch.nn.ModuleDict({"encoder": model, "readout": readout})
+    teacher = load_teacher(cfg) if cfg.distill_weight else None
     opt = build_optimizer(cfg, [p for p in trained.parameters() if p.requires_grad])
     kin = model.kinematics
     train_ft = FeatureTable.from_file(cfg.data, cfg.encoder.feature_set, kin)
@@ -151,7 +153,7 @@ def _train(cfg: TrainConfig, resume: bool, interrupt_after, rank: int, world: in
         epoch, s = divmod(global_step, spe)
         micro = batches_of(epoch)[s * cfg.accum_steps:(s + 1) * cfg.accum_steps]
         return train_step(model, opt, [train_ft.batch(m) for m in micro], cfg.tau, cfg.grad_clip, cfg.bf16,
-                          readout, cfg.summary_weight, cfg.summary_targets)
+                          readout, cfg.summary_weight, cfg.summary_targets, teacher, cfg.distill_weight)
 
     def validate() -> dict:
         m = evaluate_encoder(model, val_table, cfg.tau, cfg.groups_per_batch)
@@ -182,13 +184,27 @@ def _train(cfg: TrainConfig, resume: bool, interrupt_after, rank: int, world: in
     return summary
 
 
+def load_teacher(cfg: TrainConfig) -> TrajectoryEncoder:
+    """The frozen teacher of ``distill_from``: it must read the student's features."""
+    teacher = TrajectoryEncoder.from_pretrained(cfg.distill_from).eval().requires_grad_(False)
+    t, s = teacher.config, cfg.encoder
+    if (t.feature_set, t.step_length, t.turn_angle_deg) != (s.feature_set, s.step_length, s.turn_angle_deg):
+        raise InputError(f"distill_from {cfg.distill_from}: the teacher reads {t.feature_set} features at "
+                         f"{t.step_length} m / {t.turn_angle_deg} deg, the student {s.feature_set} at "
+                         f"{s.step_length} m / {s.turn_angle_deg} deg")
+    return teacher
+
+
 def train_step(model: TrajectoryEncoder, opt: torch.optim.Optimizer, micro_batches, tau: float,
                grad_clip: float = 1.0, bf16: bool = False, readout: torch.nn.Module | None = None,
-               summary_weight: float = 0.0, summary_targets: str = "all") -> dict:
+               summary_weight: float = 0.0, summary_targets: str = "all",
+               teacher: TrajectoryEncoder | None = None, distill_weight: float = 0.0) -> dict:
     """One optimiser step over one or more micro-batches ``(x, lengths, group_id)``.
 
     The loss is Eq. (15), plus ``summary_weight`` times the summary read-out's error when a
-    ``readout`` is given (losses/summary.py; ``summary_targets`` names its target set).
+    ``readout`` is given (losses/summary.py; ``summary_targets`` names its target set), plus
+    ``distill_weight`` times the KL to a frozen ``teacher``'s batch neighbourhoods
+    (losses/distill.py, at the same tau).
     Gradients are averaged over the micro-batches and, under torchrun, over ranks before
     clipping. Returns the loss (averaged over ranks),
     its summary part and the gradient norm.
@@ -196,7 +212,7 @@ def train_step(model: TrajectoryEncoder, opt: torch.optim.Optimizer, micro_batch
     params = [p for p in list(model.parameters()) + (list(readout.parameters()) if readout is not None else [])
               if p.requires_grad]
     opt.zero_grad(set_to_none=True)
-    loss_sum, summary_sum = 0.0, 0.0
+    loss_sum, summary_sum, distill_sum = 0.0, 0.0, 0.0
     for x, lengths, y in micro_batches:
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
             z = model(x, lengths).z
@@ -205,6 +221,12 @@ def train_step(model: TrajectoryEncoder, opt: torch.optim.Optimizer, micro_batch
             summary = summary_readout_loss(summary_targets, readout, model.heading_slot(z.float()), x, lengths)
             loss = loss + summary_weight * summary
             summary_sum += float(summary.detach()) / len(micro_batches)
+        if teacher is not None:
+            with torch.no_grad():
+                z_teacher = teacher(x, lengths).z.float()
+            distill = similarity_distillation(z.float(), z_teacher, tau)
+            loss = loss + distill_weight * distill
+            distill_sum += float(distill.detach()) / len(micro_batches)
         loss = loss / len(micro_batches)
         loss.backward()
         loss_sum += float(loss.detach())
@@ -215,4 +237,6 @@ def train_step(model: TrajectoryEncoder, opt: torch.optim.Optimizer, micro_batch
     out = {"loss": mean_scalar(loss_sum), "grad_norm": grad_norm}
     if readout is not None:
         out["summary_ce" if summary_targets == "heading_class" else "summary_mse"] = mean_scalar(summary_sum)
+    if teacher is not None:
+        out["distill_kl"] = mean_scalar(distill_sum)
     return out
