@@ -21,7 +21,7 @@ encoder:
   heading_hidden: 128
   heading_scale: 0.05
 epochs: 10
-max_steps: 800
+max_steps: 600
 groups_per_batch: 12
 lr: 0.0002
 weight_decay: 0.0001
