@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 import torch
-from safetensors.torch import load_file
+from shipping import encoder_weights
 
 from bitnav.models import TrajectoryEncoder
 
@@ -27,10 +27,7 @@ def encoder_state(path: Path) -> dict[str, torch.Tensor]:
     file = path / "model.safetensors"
     if not file.exists():
         sys.exit(f"average_encoders: {file} not found")
-    state = load_file(str(file))
-    if any(k.startswith("encoder.") for k in state):  # a training checkpoint: encoder + read-outs
-        state = {k.removeprefix("encoder."): v for k, v in state.items() if k.startswith("encoder.")}
-    return state
+    return encoder_weights(file)
 
 
 def main() -> None:

@@ -19,8 +19,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from safetensors.torch import load_file
-from shipping import start_model_folder
+from shipping import encoder_weights, start_model_folder
 
 from bitnav.io import write_json
 from bitnav.models import TrajectoryEncoder
@@ -38,10 +37,7 @@ def export_step(run: Path, step: int) -> Path:
     if not ckpt.exists():
         sys.exit(f"ship_encoder: {ckpt} not found (only the last checkpoints of a run are kept)")
     model = TrajectoryEncoder.from_pretrained(run / "best")
-    state = load_file(str(ckpt))
-    if any(k.startswith("encoder.") for k in state):
-        state = {k.removeprefix("encoder."): v for k, v in state.items() if k.startswith("encoder.")}
-    model.load_state_dict(state)
+    model.load_state_dict(encoder_weights(ckpt))
     train = json.loads((run / "best" / "config.json").read_text()).get("train")
     return model.save_pretrained(run / f"step-{step}", extra={"train": train, "step": step})
 

@@ -1,9 +1,11 @@
-"""What tools/ship_encoder.py and tools/ship_projector.py share: a model folder started from a run."""
+"""What the tools share: a model folder started from a run, and an encoder's weights from a checkpoint."""
 
 from __future__ import annotations
 
 import shutil
 from pathlib import Path
+
+from safetensors.torch import load_file
 
 
 def start_model_folder(run: Path, dest: Path, weights: tuple[str, ...], results_name: str,
@@ -17,3 +19,12 @@ def start_model_folder(run: Path, dest: Path, weights: tuple[str, ...], results_
         shutil.copy2((source or run / "best") / name, dest / name)
     shutil.copy2(run / "metrics.jsonl", dest / "metrics.jsonl")
     shutil.copy2(run / "results.json", dest / results_name)
+
+
+def encoder_weights(file: Path) -> dict:
+    """The encoder's weights in ``file``: a saved encoder's as they are, a training checkpoint's
+    ``encoder.`` entries without the prefix (its summary read-out dropped)."""
+    state = load_file(str(file))
+    if any(k.startswith("encoder.") for k in state):
+        state = {k.removeprefix("encoder."): v for k, v in state.items() if k.startswith("encoder.")}
+    return state
