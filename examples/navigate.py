@@ -35,7 +35,8 @@ memory = TrajectoryMemory(model.encoder) if token and source != "summary" else N
 taken: list[int] = []
 with torch.no_grad():
     while len(taken) < args.max_steps:
-        prompt = model.format_prompt(nav_user_text(setup, args.instruction, np.asarray(taken, dtype=np.int8)))
+        prompt = model.format_prompt(nav_user_text(setup, args.instruction, np.asarray(taken, dtype=np.int8),
+                                                   cfg["layout"]))
         e = None
         if token:
             if not taken:  # the empty memory reads as one step that moves nothing, as in training

@@ -192,7 +192,7 @@ def test_prefix_cache_and_answer_logits_leave_the_loss_and_its_gradient_unchange
     tlm = _setup(lm, seed=2)
     acts = [[1, 1, 2, 1], [3] * 9 + [1] * 5, [2, 1, 3]]
     prompts = [tlm.format_prompt(user_text("bite", q, actions=a)) for q, a in zip(["Where?", "How far?", "Left?"], acts)]
-    assert tlm.shared_prefix_length(tlm._encode(prompts)[0]) == 3  # "<|im_start|>user\n"
+    assert tlm._tokenize_rows(prompts)[1] == [3, 3, 3]  # "<|im_start|>user\n"
     grads = []
     # right-padded rows with every logit (the reference), then answer logits only, the second
     # cached call reusing the stored prefix
@@ -206,7 +206,7 @@ def test_prefix_cache_and_answer_logits_leave_the_loss_and_its_gradient_unchange
     for loss, n, g in grads[1:]:
         assert abs(loss - grads[0][0]) < 1e-5 and n == grads[0][1]
         assert torch.allclose(g, grads[0][2], atol=1e-6)
-    assert tlm.shared_prefix_length([[1, 2, 3], [1, 2, 3]]) == 0  # no placeholder: nothing shared is cached
+    assert tlm._tokenize_rows(["no placeholder"])[1] == [0]  # nothing before a <traj> token: nothing cached
 
 
 def test_micro_batches_give_the_same_step():
@@ -232,7 +232,7 @@ def test_generation_with_the_cached_header_gives_the_same_replies():
     acts = [[1, 1, 2, 1], [3] * 9 + [1] * 5, [2, 1, 3], [1] * 30]
     questions = ["Where?", "How far did the robot walk from its start?", "Left?", "Which way now, left or right?"]
     prompts = [tlm.format_prompt(user_text("bite", q, actions=a)) for q, a in zip(questions, acts)]
-    assert tlm.shared_prefix_length(tlm._encode(prompts)[0]) == 3  # the header is cached
+    assert tlm._tokenize_rows(prompts)[1] == [3] * 4  # the header is cached
     e = tlm.trajectory_vectors(acts)
     plain = tlm.generate(prompts, e, max_new_tokens=6, prefix_cache=False)
     # the reference: each prompt alone, no padding and no cache

@@ -14,7 +14,7 @@ from bitnav.bridge.prompts import TRAJ_TOKEN, nav_user_text
 from bitnav.cli.main import main
 from bitnav.data.navigation import NAV_ACTIONS, decision_steps, navigation_episodes, step_weights
 from bitnav.errors import InputError
-from bitnav.evaluation.navigation import DecisionMemory, classification_report
+from bitnav.evaluation.navigation import DecisionMemory, classification_report, use_layout
 from bitnav.models import EncoderConfig, TrajectoryEncoder
 
 TINY = EncoderConfig(arch="gru", hidden_size=16, head_hidden=16, embed_dim=8)
@@ -36,14 +36,36 @@ def test_nav_prompts():
         nav_user_text("bite", "  ", [1])
 
 
+def test_instruction_first_prompts_share_what_comes_before_the_memory():
+    a, b = (nav_user_text("bite", "Go left.", h, "instruction_first") for h in ([1, 2], []))
+    head = a[:a.index(TRAJ_TOKEN)]
+    assert b.startswith(head) and "Instruction: Go left." in head and "[Action" not in head
+    for setup in ("no_history", "text_history"):  # no token: the question ends what is cached
+        text = nav_user_text(setup, "Go left.", [1, 2], "instruction_first")
+        assert text.startswith(head.rstrip("\n")) and TRAJ_TOKEN not in text and "[Action 2] turn left" in text
+    assert nav_user_text("bite", "Go left.", [1, 2]) == nav_user_text("bite", "Go left.", [1, 2], "memory_first")
+    with pytest.raises(InputError, match="layout"):
+        nav_user_text("bite", "Go.", [1], "sideways")
+
+
+_EPISODES = [("Walk to the door.", [1, 1, 2]), ("Turn around, walk past the sofa and stop.", [3]), ("Walk to the door.", [1]),
+             ("Turn around, walk past the sofa and stop.", [])]
+
+
+@pytest.mark.parametrize("layout", ["memory_first", "instruction_first"])
 @pytest.mark.parametrize("cached,shared", [(False, False), (True, False), (False, True), (True, True)])
-def test_candidate_scores_equal_a_manual_forward(cached, shared):
-    tlm = _tlm()
-    prompts = [tlm.format_prompt(nav_user_text("bite", "Walk to the door.", [1, 1, 2])),
-               tlm.format_prompt(nav_user_text("bite", "Turn around and stop.", [3]))]
-    e = torch.randn(2, tlm.lm.hidden_size)
+def test_candidate_scores_equal_a_manual_forward(cached, shared, layout):
+    tlm = use_layout(_tlm(), layout)
+    prompts = [tlm.format_prompt(nav_user_text("bite", ins, h, layout)) for ins, h in _EPISODES]
+    e = torch.randn(len(prompts), tlm.lm.hidden_size)
     got = tlm.candidate_log_probs(prompts, e, NAV_ACTIONS, prefix_cache=cached, share_prompt=shared)
     tok = tlm.lm.tokenizer
+    rows, n_pre = tlm._tokenize_rows(prompts)
+    assert rows == [tok(p, add_special_tokens=False)["input_ids"] for p in prompts]  # the cut changes no token
+    if layout == "instruction_first":  # the instruction is cached: two prefixes of different lengths
+        assert n_pre[0] == n_pre[2] != n_pre[1] == n_pre[3]
+    else:
+        assert len(set(n_pre)) == 1  # the chat header
     for i, p in enumerate(prompts):
         for j, c in enumerate(NAV_ACTIONS):
             ids = tok(p, add_special_tokens=False)["input_ids"]
@@ -97,12 +119,15 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
     common = ["--checkpoint", str(enc), "--lm", "hf:" + str(tmp_path / "lm"), "--vlnce", str(vlnce_root),
               "--max-train-episodes", "12", "--steps", "4", "--batch-size", "4", "--val-episodes", "2",
               "--val-every", "2", "--checkpoint-every", "2", "--no-progress", "--threads", "1", "--fp32"]
-    s = main(["train-nav", "--setup", "bite", "--out", str(tmp_path / "bite"), *common])
+    s = main(["train-nav", "--setup", "bite", "--decisions-per-episode", "2", "--out", str(tmp_path / "bite"), *common])
     assert s["global_step"] == 4 and {"accuracy", "balanced", "stop_f1"} <= set(s["best"])
+    assert s["config"]["layout"] == "instruction_first" and s["config"]["decisions_per_episode"] == 2
     with pytest.raises(SystemExit):  # nothing to train without a token or LoRA
         main(["train-nav", "--setup", "no_history", "--out", str(tmp_path / "x"), *common])
-    s2 = main(["train-nav", "--setup", "text_history", "--lora-rank", "2", "--out", str(tmp_path / "text"), *common])
+    s2 = main(["train-nav", "--setup", "text_history", "--lora-rank", "2", "--layout", "memory_first", "--out",
+               str(tmp_path / "text"), *common])
     assert (tmp_path / "text" / "best" / "lora" / "adapter_config.json").exists() and s2["global_step"] == 4
+    assert s2["config"]["layout"] == "memory_first"
     from safetensors.torch import load_file
 
     from bitnav.training.navigate import NavConfig, build_navigator
@@ -321,3 +346,53 @@ def test_eval_nav_bad_episodes_get_one_line_and_exit_2(vlnce_root, tmp_path, cap
     err = capsys.readouterr().err.strip().splitlines()
     assert exc.value.code == 2 and len(err) == 1 and expect in err[0] and "val_unseen" in err[0]
     assert not (tmp_path / "out.json").exists()
+
+
+def test_instruction_first_loss_gradient_and_replies_do_not_depend_on_the_cache():
+    """Rows whose cached prefixes differ (one per instruction, left-padded in the cache) give the
+    loss, the projector's gradient and the greedy replies of the uncached rows."""
+    tlm = use_layout(_tlm(seed=2), "instruction_first")
+    prompts = [tlm.format_prompt(nav_user_text("bite", ins, h, "instruction_first")) for ins, h in _EPISODES]
+    x = torch.randn(len(prompts), tlm.projector.config.in_dim)
+    ref = None
+    for cached, lean in ((False, False), (True, False), (False, True), (True, True), (True, True)):
+        tlm.projector.zero_grad()
+        out = tlm.loss(prompts, ["forward", "turn left", "stop", "turn right"], tlm.trajectory_vectors(encoder_inputs=x),
+                       prefix_cache=cached, answer_logits_only=lean)
+        out["loss"].backward()
+        got = (float(out["loss"]), torch.cat([p.grad.flatten() for p in tlm.projector.parameters()]))
+        ref = ref or got
+        assert abs(got[0] - ref[0]) < 1e-5 and torch.allclose(got[1], ref[1], atol=1e-6)
+    with torch.no_grad():
+        e = tlm.trajectory_vectors(encoder_inputs=x)
+        alone = [tlm.generate([p], e[i:i + 1], max_new_tokens=4, prefix_cache=False)[0] for i, p in enumerate(prompts)]
+        assert tlm.generate(prompts, e, max_new_tokens=4) == alone
+        assert tlm.generate(prompts, e, max_new_tokens=4, prefix_cache=False) == alone
+
+
+def test_decisions_drawn_by_episode_keep_the_marginal_and_share_their_episode():
+    from bitnav.training.navigate import DecisionDraw
+
+    episode = np.repeat(np.arange(5), [3, 1, 4, 2, 6])
+    p = np.random.default_rng(0).random(len(episode))
+    p /= p.sum()
+    rng = np.random.default_rng(1)
+    for k in (1, 4):
+        draw = DecisionDraw(episode, p, k)
+        picks = np.stack([draw(rng, 8) for _ in range(20_000)])  # (draws, 8)
+        freq = np.bincount(picks.ravel(), minlength=len(p)) / picks.size
+        np.testing.assert_allclose(freq, p, atol=0.004)  # every decision's marginal is p
+        if k > 1:
+            groups = episode[picks].reshape(len(picks), -1, k)
+            assert (groups == groups[..., :1]).all()  # each run of k: one episode
+    with pytest.raises(InputError, match="divide"):
+        from bitnav.training.navigate import NavConfig
+        NavConfig(batch_size=16, decisions_per_episode=3)
+
+
+def test_a_navigator_saved_before_layouts_reads_memory_first():
+    from bitnav.training.navigate import NavConfig
+
+    old = {k: v for k, v in NavConfig().to_dict().items() if k not in ("layout", "decisions_per_episode")}
+    assert NavConfig.from_dict(old).layout == "memory_first"
+    assert NavConfig.from_dict({"setup": "bite"}).layout == "instruction_first"  # a new run's default

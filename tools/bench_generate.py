@@ -32,8 +32,8 @@ trajs = random_trajectories(16, 0, 15, 124)
 qs = ["q1", "q2"]  # the two queries of Table I
 prompts = [tlm.format_prompt(user_text("bite", QUERIES[qs[i % len(qs)]].question, actions=t))
            for i, t in enumerate(trajs)]
-ids = tlm._encode(prompts)[0]
-header = tlm.shared_prefix_length(ids)
+ids, n_pre = tlm._tokenize_rows(prompts)
+header = n_pre[0]
 e = tlm.trajectory_vectors(trajs)
 cells = list(itertools.product((False, True), (False, True)))  # (bf16, prefix_cache)
 times, replies = interleaved_times(

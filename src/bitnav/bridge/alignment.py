@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+from collections import OrderedDict
 from typing import Callable, Sequence
 
 import numpy as np
@@ -36,7 +37,11 @@ class TrajectoryLM:
         self.pad_id = tok.pad_token_id if tok.pad_token_id is not None else tok.eos_token_id
         self.eos_id = tok.eos_token_id
         self.device = next(lm.model.parameters()).device
-        self._prefix_store: dict = {}
+        # keys/values of prompt prefixes (before <traj>, or through ``cache_through``), least recent first
+        self._prefix_store: OrderedDict = OrderedDict()
+        # a text whose end also closes a prompt's cached prefix when it comes before <traj>
+        # (the navigator's instruction-first layout: instruction and question are read once per episode)
+        self.cache_through: str | None = None
         self.projector.to(self.device)  # the encoder stays on the CPU: it is small and sequential
 
     # ---------------------------------------------------------------- vectors
@@ -94,7 +99,44 @@ class TrajectoryLM:
             prompts = expanded
             extra = {"pixel_values": pix["pixel_values"].to(self.device, self.lm.model.dtype),
                      "image_grid_thw": pix["image_grid_thw"].to(self.device)}
-        return [tok(p, add_special_tokens=False)["input_ids"] for p in prompts], extra
+        if images or self.lm.kind != "causal":
+            return [tok(p, add_special_tokens=False)["input_ids"] for p in prompts], extra
+        return self._tokenize_rows(prompts)[0], extra
+
+    def _prefix_cut(self, prompt: str) -> int:
+        """Characters of ``prompt`` that form its cacheable prefix (0: none): everything before
+        the first ``<traj>``, or through ``cache_through`` where that text ends first."""
+        traj = prompt.find(TRAJ_TOKEN)
+        cut = max(traj, 0)
+        if self.cache_through:
+            k = prompt.find(self.cache_through)
+            if k >= 0 and (traj < 0 or k + len(self.cache_through) <= traj):
+                cut = k + len(self.cache_through)
+        return cut
+
+    def _tokenize_rows(self, prompts: Sequence[str]) -> tuple[list[list[int]], list[int]]:
+        """Token rows of causal prompts and the length of each row's cacheable prefix.
+
+        A row is its prefix's tokens followed by the rest's, tokenised apart, so that a row
+        is the same whether or not its prefix comes from the cache. Cut before ``<traj>``
+        (a special token) this equals tokenising the whole prompt."""
+        tok = self.lm.tokenizer
+        rows, n_pre = [], []
+        for p in prompts:
+            cut = self._prefix_cut(p)
+            pre = tok(p[:cut], add_special_tokens=False)["input_ids"] if cut else []
+            rows.append(pre + tok(p[cut:], add_special_tokens=False)["input_ids"])
+            n_pre.append(len(pre))
+        return rows, n_pre
+
+    def _encode_cached(self, prompts: Sequence[str], images=None, enabled: bool = True):
+        """``_encode`` plus, per row, the prefix tokens its keys and values come from the cache
+        for (all 0 with images, for a model that is not plain causal, or when not ``enabled``)."""
+        if images or self.lm.kind != "causal":
+            ids, extra = self._encode(prompts, images)
+            return ids, [0] * len(ids), extra
+        ids, n_pre = self._tokenize_rows(prompts)
+        return ids, (n_pre if enabled else [0] * len(ids)), {}
 
     def _pad(self, rows: list[list[int]], left: bool = False, labels: list[list[int]] | None = None):
         """Pad token rows into (ids, attention_mask[, labels]) on the model's device."""
@@ -136,81 +178,102 @@ class TrajectoryLM:
                 not at every prompt position; the loss is unchanged (tested), the memory of a
                 long prompt (text history) is not spent on logits nobody reads.
         """
-        prompt_ids, extra = self._encode(prompts, images)
+        prompt_ids, n_pre, extra = self._encode_cached(prompts, images, prefix_cache)
         tok = self.lm.tokenizer
-        n_pre = self.shared_prefix_length(prompt_ids) if prefix_cache and not images and self.lm.kind == "causal" else 0
         if self.lm.kind == "causal" and not images and answer_logits_only:
             return self._answer_only_loss(prompt_ids, answers, e_traj, n_pre, autocast_bf16)
         rows, labels = [], []
-        for p, a in zip(prompt_ids, answers):
+        for p, a, n in zip(prompt_ids, answers, n_pre):
             ans = tok(a, add_special_tokens=False)["input_ids"] + [self.eos_id]
-            rows.append(p[n_pre:] + ans)
-            labels.append([-100] * (len(p) - n_pre) + ans)
+            rows.append(p[n:] + ans)
+            labels.append([-100] * (len(p) - n) + ans)
         ids, att, lab = self._pad(rows, labels=labels)  # right padding for teacher forcing
         kw = dict(extra, **self._mm_types(ids))
         with self._autocast(autocast_bf16):
-            if n_pre:  # the frozen prefix's keys and values, computed once for the whole run
-                att = self._attach_prefix(kw, att, prompt_ids[0][:n_pre], autocast_bf16)
+            if any(n_pre):  # the frozen prefixes' keys and values (see _prefix_kv)
+                kw["position_ids"] = self._positions(n_pre, att)
+                att = self._attach_prefix(kw, att, prompt_ids, n_pre, autocast_bf16)
             with self.injector.inject(e_traj) if e_traj is not None else contextlib.nullcontext():
                 out = self.lm.model(input_ids=ids, attention_mask=att, labels=lab, **kw)
         return {"loss": out.loss.float(), "answer_tokens": int((lab != -100).sum())}
 
-    def _answer_only_loss(self, prompt_ids, answers, e_traj, n_pre: int, bf16: bool) -> dict:
+    def _answer_only_loss(self, prompt_ids, answers, e_traj, n_pre: list[int], bf16: bool) -> dict:
         tok = self.lm.tokenizer
         ans = [tok(a, add_special_tokens=False)["input_ids"] + [self.eos_id] for a in answers]
         K = max(len(a) for a in ans)
-        ids, att = self._pad([p[n_pre:] + a for p, a in zip(prompt_ids, ans)], left=True)  # answers end the rows
+        ids, att = self._pad([p[n:] + a for p, a, n in zip(prompt_ids, ans, n_pre)], left=True)  # answers end rows
         target = torch.full((len(ans), K), -100, dtype=torch.long, device=self.device)
         for i, a in enumerate(ans):
             target[i, K - len(a):] = torch.tensor(a)
-        kw = {"position_ids": (n_pre + att.cumsum(1) - 1).clamp(min=0)}
+        kw = {"position_ids": self._positions(n_pre, att)}
         with self._autocast(bf16):
-            if n_pre:
-                att = self._attach_prefix(kw, att, prompt_ids[0][:n_pre], bf16)
+            if any(n_pre):
+                att = self._attach_prefix(kw, att, prompt_ids, n_pre, bf16)
             with self.injector.inject(e_traj) if e_traj is not None else contextlib.nullcontext():
                 logits = self.lm.model(input_ids=ids, attention_mask=att, logits_to_keep=K + 1, **kw).logits
         loss = torch.nn.functional.cross_entropy(logits.float()[:, :-1].reshape(-1, logits.shape[-1]),
                                                  target.reshape(-1), ignore_index=-100)
         return {"loss": loss, "answer_tokens": int((target != -100).sum())}
 
-    def shared_prefix_length(self, prompt_ids: list[list[int]]) -> int:
-        """Tokens before the first trajectory placeholder that every row shares (0: none).
+    def _positions(self, n_pre: list[int], att: torch.Tensor) -> torch.Tensor:
+        """Position ids of padded rows that follow prefixes of ``n_pre`` tokens."""
+        return (torch.as_tensor(n_pre, device=att.device)[:, None] + att.cumsum(1) - 1).clamp(min=0)
 
-        Everything before ``<traj>`` is the same chat header in every training prompt, and
-        the language model is frozen, so its keys and values never change.
-        """
-        tid = self.injector.token_id
-        first = prompt_ids[0]
-        if tid not in first:
-            return 0
-        n = first.index(tid)
-        return n if all(len(p) > n and p[:n] == first[:n] for p in prompt_ids) else 0
+    def _attach_prefix(self, kw: dict, att: torch.Tensor, prompt_ids, n_pre: list[int], bf16: bool) -> torch.Tensor:
+        """Put the rows' prefix caches into ``kw``; returns the attention mask with the
+        prefixes' positions in front, (B, P + S), P the longest prefix.
 
-    def _attach_prefix(self, kw: dict, att: torch.Tensor, prefix, bf16: bool) -> torch.Tensor:
-        """Put the shared header's cache into ``kw`` for ``att``'s rows; returns the attention
-        mask with the header's positions in front, (B, P + S)."""
-        kw["cache"] = self._prefix_cache(tuple(prefix), bf16, len(att))
-        return torch.cat([att.new_ones(len(att), len(prefix)), att], dim=1)
-
-    @torch.no_grad()
-    def _prefix_cache(self, prefix: tuple[int, ...], bf16: bool, batch: int):
-        """A fresh key/value cache of ``prefix`` for ``batch`` rows (the prefix runs once per run).
-
-        The shared header is always encoded by the frozen base model: LoRA adapters, where the
-        navigator adds them, act from ``<traj>`` on. So the cache stays valid while adapters
-        train, and training, validation and evaluation read the same header."""
+        Rows that share a prefix (the chat header of every QA prompt; the instruction of every
+        decision of one episode) share its keys and values; shorter prefixes are left-padded,
+        masked. Their keys were computed at their true positions, so padding moves nothing."""
         from transformers import DynamicCache
 
+        prefixes = [tuple(p[:n]) for p, n in zip(prompt_ids, n_pre)]
+        uniq = list(dict.fromkeys(q for q in prefixes if q))
+        kvs = {q: self._prefix_kv(q, bf16) for q in uniq}
+        P = max(len(q) for q in uniq)
+        B = len(prefixes)
+        pre_att = att.new_zeros(B, P)
+        for i, q in enumerate(prefixes):
+            pre_att[i, P - len(q):] = 1
+        if len(uniq) == 1 and all(prefixes):  # one prefix for every row: views, no copies
+            layers = [(k.expand(B, *k.shape[1:]), v.expand(B, *v.shape[1:])) for k, v in kvs[uniq[0]]]
+        else:
+            first = kvs[uniq[0]]
+            index = torch.as_tensor([uniq.index(q) + 1 if q else 0 for q in prefixes], device=att.device)
+            layers = []
+            for li, (k0, v0) in enumerate(first):
+                def padded(t, n):
+                    return torch.nn.functional.pad(t, (0, 0, P - n, 0))
+                ks = torch.cat([k0.new_zeros(1, k0.shape[1], P, k0.shape[3])]
+                               + [padded(kvs[q][li][0], len(q)) for q in uniq])
+                vs = torch.cat([v0.new_zeros(1, v0.shape[1], P, v0.shape[3])]
+                               + [padded(kvs[q][li][1], len(q)) for q in uniq])
+                layers.append((ks[index], vs[index]))
+        kw["cache"] = DynamicCache(layers, config=self.lm.model.config)
+        return torch.cat([pre_att, att], dim=1)
+
+    @torch.no_grad()
+    def _prefix_kv(self, prefix: tuple[int, ...], bf16: bool) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Keys and values of ``prefix`` (1, heads, len, dim) per layer, kept for reuse (the
+        64 most recent prefixes).
+
+        A prefix is always encoded by the frozen base model: LoRA adapters, where the
+        navigator adds them, act from the end of the prefix on, and the projector's token
+        comes after it. So a stored prefix stays valid while the projector and adapters train,
+        and training, validation and evaluation read the same prefixes."""
         key = (prefix, bf16)
-        if key not in self._prefix_store:
-            self._prefix_store.clear()
-            base = getattr(self.lm.model, "disable_adapter", None)  # a peft model: its adapters off
-            with base() if base is not None else contextlib.nullcontext():
-                out = self.lm.model(input_ids=torch.tensor([prefix], device=self.device), use_cache=True)
-            self._prefix_store[key] = [(layer.keys, layer.values) for layer in out.cache.layers]
-        kv = self._prefix_store[key]
-        return DynamicCache([(k.expand(batch, *k.shape[1:]), v.expand(batch, *v.shape[1:])) for k, v in kv],
-                            config=self.lm.model.config)
+        if key in self._prefix_store:
+            self._prefix_store.move_to_end(key)
+            return self._prefix_store[key]
+        base = getattr(self.lm.model, "disable_adapter", None)  # a peft model: its adapters off
+        with base() if base is not None else contextlib.nullcontext():
+            out = self.lm.model(input_ids=torch.tensor([prefix], device=self.device), use_cache=True)
+        kv = [(layer.keys, layer.values) for layer in out.cache.layers]
+        self._prefix_store[key] = kv
+        while len(self._prefix_store) > 64:
+            self._prefix_store.popitem(last=False)
+        return kv
 
     def train_step(self, optimizer: torch.optim.Optimizer, prompts, answers, actions_list=None,
                    encoder_inputs=None, images=None, autocast_bf16: bool = False, grad_clip: float = 1.0,
@@ -287,17 +350,17 @@ class TrajectoryLM:
         K = max(len(c) for c in cand_ids)
         rows_p = [p for p in prompts for _ in candidates]
         e = None if e_traj is None else e_traj.repeat_interleave(len(candidates), dim=0)
-        prompt_ids, extra = self._encode(rows_p, [ims for ims in images for _ in candidates] if images else None)
-        n_pre = self.shared_prefix_length(prompt_ids) if prefix_cache and not images and self.lm.kind == "causal" else 0
-        rows = [p[n_pre:] + cand_ids[i % len(candidates)] for i, p in enumerate(prompt_ids)]
+        prompt_ids, n_pre, extra = self._encode_cached(
+            rows_p, [ims for ims in images for _ in candidates] if images else None, prefix_cache)
+        rows = [p[n:] + cand_ids[i % len(candidates)] for i, (p, n) in enumerate(zip(prompt_ids, n_pre))]
         ids, att = self._pad(rows, left=True)  # (R, L): every answer ends its row
-        pos = (n_pre + att.cumsum(1) - 1).clamp(min=0)
+        pos = self._positions(n_pre, att)
         kw = dict(extra, **self._mm_types(ids))
         if self.lm.kind == "causal":
             kw["position_ids"] = pos
         with self._autocast(autocast_bf16):
-            if n_pre:
-                att = self._attach_prefix(kw, att, prompt_ids[0][:n_pre], autocast_bf16)
+            if any(n_pre):
+                att = self._attach_prefix(kw, att, prompt_ids, n_pre, autocast_bf16)
             with self.injector.inject(e) if e is not None else contextlib.nullcontext():
                 logits = self.lm.model(input_ids=ids, attention_mask=att, logits_to_keep=K + 1, **kw).logits
         logp = torch.log_softmax(logits.float()[:, :-1], dim=-1)  # (R, K, V): position i predicts i + 1
@@ -310,16 +373,15 @@ class TrajectoryLM:
                                  prefix_cache: bool) -> torch.Tensor:
         """:meth:`candidate_log_probs` with each prompt computed once (causal models, no images)."""
         C, N = len(cand_ids), len(prompts)
-        prompt_ids, _ = self._encode(prompts)
-        n_pre = self.shared_prefix_length(prompt_ids) if prefix_cache else 0
-        ids, att = self._pad([p[n_pre:] for p in prompt_ids], left=True)  # (N, L): every prompt ends its row
-        pos = n_pre + att.cumsum(1) - 1
+        prompt_ids, n_pre, _ = self._encode_cached(prompts, enabled=prefix_cache)
+        ids, att = self._pad([p[n:] for p, n in zip(prompt_ids, n_pre)], left=True)  # (N, L): prompts end rows
+        pos = self._positions(n_pre, att)
         kw = {}
         with self._autocast(bf16):
-            if n_pre:
-                att = self._attach_prefix(kw, att, prompt_ids[0][:n_pre], bf16)
+            if any(n_pre):
+                att = self._attach_prefix(kw, att, prompt_ids, n_pre, bf16)
             with self.injector.inject(e_traj) if e_traj is not None else contextlib.nullcontext():
-                out = self.lm.model(input_ids=ids, attention_mask=att, position_ids=pos.clamp(min=0), use_cache=True,
+                out = self.lm.model(input_ids=ids, attention_mask=att, position_ids=pos, use_cache=True,
                                     logits_to_keep=1, **kw)
             first = torch.log_softmax(out.logits.float()[:, -1], dim=-1)  # (N, V): each answer's first token
             K = max(len(c) for c in cand_ids) - 1  # answer tokens after the first, as inputs
@@ -378,17 +440,21 @@ class TrajectoryLM:
         same (tested); the header is about a third of a QA prompt's tokens on SmolLM2.
         """
         self.projector.eval()
-        prompt_ids, extra = self._encode(prompts, images)
-        n_pre = self.shared_prefix_length(prompt_ids) if prefix_cache and not images and self.lm.kind == "causal" else 0
-        ids, att = self._pad([p[n_pre:] for p in prompt_ids], left=True)
-        if n_pre:
-            header = torch.tensor(prompt_ids[0][:n_pre], device=self.device).expand(len(ids), n_pre)
-            ids, att = torch.cat([header, ids], dim=1), torch.cat([att.new_ones(len(ids), n_pre), att], dim=1)
+        prompt_ids, n_pre, extra = self._encode_cached(prompts, images, prefix_cache)
+        ids, att = self._pad([p[n:] for p, n in zip(prompt_ids, n_pre)], left=True)
+        cache_kw: dict = {}
+        with self._autocast(autocast_bf16):
+            if any(n_pre):  # the prefixes' tokens go in front, left-padded; their cache skips them
+                full_att = self._attach_prefix(cache_kw, att, prompt_ids, n_pre, autocast_bf16)
+                P = full_att.shape[1] - att.shape[1]
+                pre = torch.full((len(ids), P), self.pad_id, dtype=torch.long, device=self.device)
+                for i, (p, n) in enumerate(zip(prompt_ids, n_pre)):
+                    if n:
+                        pre[i, P - n:] = torch.tensor(p[:n])
+                ids, att = torch.cat([pre, ids], dim=1), full_att
         T = ids.shape[1]
         kwargs = dict(input_ids=ids, attention_mask=att, max_new_tokens=max_new_tokens, do_sample=False,
-                      pad_token_id=self.pad_id, **extra, **self._mm_types(ids))
-        if n_pre:
-            kwargs["cache"] = self._prefix_cache(tuple(prompt_ids[0][:n_pre]), autocast_bf16, len(ids))
+                      pad_token_id=self.pad_id, **extra, **self._mm_types(ids), **cache_kw)
         with self._autocast(autocast_bf16):
             if e_traj is not None:
                 with self.injector.inject(e_traj):

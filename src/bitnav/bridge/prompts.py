@@ -59,15 +59,26 @@ NAV_QUESTION = "What is the next action? Answer forward, turn left, turn right o
 NAV_SETUPS = ("no_history", "text_history", "bite", "summary", "bite_only")  # bite_only: no instruction
 
 
-def nav_user_text(setup: str, instruction: str, history) -> str:
+NAV_LAYOUTS = ("memory_first", "instruction_first")
+
+
+def nav_user_text(setup: str, instruction: str, history, layout: str = "memory_first") -> str:
     """The navigator's user turn at one decision: ``history`` holds the actions so far.
 
     ``bite`` and ``summary`` carry the memory in one token; ``text_history`` writes every
     past action out; ``no_history`` sees only the instruction and the last action line;
     ``bite_only`` is the memory token without the instruction (what the memory alone gives).
+
+    ``layout``: ``memory_first`` puts the memory token first, as Eq. (17) does (the
+    navigators of session 5); ``instruction_first`` puts the instruction and the question
+    first and the memory after them, so that what comes before the memory is the same at
+    every decision of an episode and is read once (its keys and values cached, see
+    ``TrajectoryLM.cache_through``).
     """
     if setup not in NAV_SETUPS:
         raise InputError(f"unknown navigator setup {setup!r} (choose from {', '.join(NAV_SETUPS)})")
+    if layout not in NAV_LAYOUTS:
+        raise InputError(f"unknown navigator layout {layout!r} (choose from {', '.join(NAV_LAYOUTS)})")
     if setup != "bite_only" and not str(instruction).strip():
         raise InputError("the navigator needs an instruction (it is empty)")
     qa_setup = "bite" if setup == "bite_only" else setup
@@ -75,8 +86,15 @@ def nav_user_text(setup: str, instruction: str, history) -> str:
     actions = list(history) if len(history) else None
     if text_history and actions is None:  # the first decision: nothing to write out yet
         qa_setup = "no_history"
-    return user_text(qa_setup, NAV_QUESTION, actions=actions,
-                     instruction=None if setup == "bite_only" else str(instruction).strip())
+    instruction = None if setup == "bite_only" else str(instruction).strip()
+    if layout == "memory_first":
+        return user_text(qa_setup, NAV_QUESTION, actions=actions, instruction=instruction)
+    parts = ([f"Instruction: {instruction}"] if instruction else []) + [NAV_QUESTION]
+    if qa_setup in TOKEN_SETUPS:
+        parts.append(TRAJ_TOKEN)
+    if actions is not None:
+        parts.append(history_text(actions) if text_history else action_line(len(actions), actions[-1]))
+    return "\n".join(parts)
 
 
 def chat(tokenizer, text: str, answer: str | None = None) -> str:
@@ -91,5 +109,5 @@ def chat(tokenizer, text: str, answer: str | None = None) -> str:
     return f"User: {text}\nAssistant:"
 
 
-__all__ = ["SETUPS", "TOKEN_SETUPS", "NAV_SETUPS", "NAV_QUESTION", "ACTION_NAMES", "chat", "history_text",
+__all__ = ["SETUPS", "TOKEN_SETUPS", "NAV_SETUPS", "NAV_LAYOUTS", "NAV_QUESTION", "ACTION_NAMES", "chat", "history_text",
            "nav_user_text", "user_text"]

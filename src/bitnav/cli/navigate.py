@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from ..bridge.prompts import NAV_SETUPS
+from ..bridge.prompts import NAV_LAYOUTS, NAV_SETUPS
 from .common import (
     add_vlnce_arg,
     check_run_folder,
@@ -14,7 +14,7 @@ from .common import (
     stored_config,
 )
 
-_FLAGS = ("setup", "lm", "checkpoint", "init_projector", "init_from", "lora_rank", "steps", "batch_size", "lr", "seed", "threads",
+_FLAGS = ("setup", "layout", "decisions_per_episode", "lm", "checkpoint", "init_projector", "init_from", "lora_rank", "steps", "batch_size", "lr", "seed", "threads",
           "class_balance", "micro_tokens", "val_episodes", "val_every", "checkpoint_every", "max_train_episodes", "vlnce")
 
 
@@ -26,7 +26,8 @@ def register(sub) -> None:
                     "(summary token), bite_only (no instruction). The projector trains; --lora-rank adds LoRA "
                     "(needed without a token). Validated on val_unseen; resumable; runs under torchrun.")
     p.add_argument("--setup", choices=NAV_SETUPS, help="default bite")
-    p.add_argument("--checkpoint", help="the frozen encoder (default: the shipped default encoder)")
+    p.add_argument("--layout", choices=NAV_LAYOUTS, help="default instruction_first (memory last, prefix cached)")
+    p.add_argument("--checkpoint", help="the frozen encoder (default: the shipped default)")
     p.add_argument("--lm", help="language model spec (default smollm2)")
     p.add_argument("--out", help="run folder (default runs/nav)")
     p.add_argument("--init-projector", metavar="DIR", help="start from an aligned projector")
@@ -37,6 +38,7 @@ def register(sub) -> None:
     p.add_argument("--force", action="store_true", help="clear --out if it holds another run")
     p.add_argument("--steps", type=positive_int)
     p.add_argument("--batch-size", type=positive_int)
+    p.add_argument("--decisions-per-episode", type=positive_int, metavar="K", help="K decisions of each episode drawn")
     p.add_argument("--lr", type=finite_positive_float)
     p.add_argument("--seed", type=nonnegative_int)
     p.add_argument("--threads", type=positive_int)

@@ -23,7 +23,7 @@ import torch
 from tqdm.auto import tqdm
 
 from ..bridge.alignment import TrajectoryLM
-from ..bridge.prompts import nav_user_text
+from ..bridge.prompts import NAV_QUESTION, nav_user_text
 from ..data.navigation import NAV_ACTIONS, NAV_IDS, NavEpisode, decision_steps
 from ..features.actions import STOP
 from ..features.motion import integrate_actions
@@ -59,11 +59,20 @@ class DecisionMemory:
         return torch.from_numpy(np.stack([self.by_path[episodes[e].trajectory_id][s] for e, s in zip(ep_idx, t)]))
 
 
+def use_layout(tlm: TrajectoryLM, layout: str) -> TrajectoryLM:
+    """Cache what the ``instruction_first`` layout puts before the memory (the instruction and
+    the question: the same at every decision of an episode); ``memory_first`` caches the chat
+    header only, as QA does. Returns ``tlm``."""
+    # through the question's line break: some tokenisers (Qwen's) merge ".\n" into one token
+    tlm.cache_through = NAV_QUESTION + "\n" if layout == "instruction_first" else None
+    return tlm
+
+
 def nav_prompts(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], ep_idx, t,
-                n_images: int = 0) -> list[str]:
+                n_images: int = 0, layout: str = "memory_first") -> list[str]:
     """The chat-formatted prompt of each decision (``n_images`` views per decision: Qwen3-VL)."""
-    return [tlm.format_prompt(nav_user_text(setup, episodes[e].instruction, episodes[e].actions[:s]), n_images)
-            for e, s in zip(ep_idx, t)]
+    return [tlm.format_prompt(nav_user_text(setup, episodes[e].instruction, episodes[e].actions[:s], layout),
+                              n_images) for e, s in zip(ep_idx, t)]
 
 
 def action_scores(tlm: TrajectoryLM, setup: str, prompts: list[str], inputs: torch.Tensor | None,
@@ -122,17 +131,19 @@ def trained_class_prior(class_frequency: dict[str, float], balance: float) -> np
 
 def open_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], batch_size: int = 16,
               progress: bool = True, bf16: bool = False, keep_scores: bool = False,
-              trained_prior: np.ndarray | None = None) -> dict:
-    """Teacher-forced next-action figures over every decision of ``episodes``.
+              trained_prior: np.ndarray | None = None, layout: str = "memory_first") -> dict:
+    """Teacher-forced next-action figures over every decision of ``episodes`` (in episode
+    order, so that a batch's decisions share their episode's cached instruction).
 
     With ``trained_prior`` (see :func:`trained_class_prior`) the result also holds
     ``prior_corrected``: the same figures under the balanced decision rule."""
+    use_layout(tlm, layout)
     ep_idx, t, y = decision_steps(list(episodes))
     memory = DecisionMemory(tlm, episodes) if setup in ("bite", "summary", "bite_only") else None
     scores = np.empty((len(y), 4), dtype=np.float32)
     for s in tqdm(range(0, len(y), batch_size), desc=f"nav {setup}", unit="batch", disable=not progress):
         sl = slice(s, s + batch_size)
-        prompts = nav_prompts(tlm, setup, episodes, ep_idx[sl], t[sl])
+        prompts = nav_prompts(tlm, setup, episodes, ep_idx[sl], t[sl], layout=layout)
         inputs = memory.get(episodes, ep_idx[sl], t[sl]) if memory is not None else None
         scores[sl] = action_scores(tlm, setup, prompts, inputs, bf16)
     pred = np.asarray(NAV_IDS)[scores.argmax(1)]
@@ -151,7 +162,8 @@ def goal_in_start_frame(ep: NavEpisode) -> np.ndarray:
 @torch.no_grad()
 def closed_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], max_ratio: float = 2.0,
                 progress: bool = True, bf16: bool = False, batch_size: int = 16,
-                keep_actions: bool = False, trained_prior: np.ndarray | None = None) -> dict:
+                keep_actions: bool = False, trained_prior: np.ndarray | None = None,
+                layout: str = "memory_first") -> dict:
     """Execute the model's own actions in free space (no walls), one memory step per decision.
 
     Each decision is the argmax of the action scores, or with ``trained_prior`` the balanced
@@ -165,6 +177,7 @@ def closed_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], m
     """
     from ..memory import TrajectoryMemory
 
+    use_layout(tlm, layout)
     token = setup in ("bite", "summary", "bite_only")
     source = tlm.projector.config.input
     empty = DecisionMemory(tlm, [])._vectors(tlm.encoder, np.array([STOP], dtype=np.int8))[0] if token else None
@@ -184,8 +197,8 @@ def closed_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], m
         taken: list[list[int]] = [[] for _ in chunk]
         running = [i for i in range(len(chunk))]
         while running:
-            prompts = [tlm.format_prompt(nav_user_text(setup, chunk[i].instruction, np.asarray(taken[i], np.int8)))
-                       for i in running]
+            prompts = [tlm.format_prompt(nav_user_text(setup, chunk[i].instruction, np.asarray(taken[i], np.int8),
+                                                       layout)) for i in running]
             inputs = torch.stack([memory_input(mems[i], taken[i]) for i in running]) if token else None
             scores = action_scores(tlm, setup, prompts, inputs, bf16)
             choice = (prior_corrected(scores, trained_prior) if trained_prior is not None

@@ -16,13 +16,13 @@ from ..bridge.alignment import TrajectoryLM, check_projector_encoder, load_traje
 from ..bridge.backends import load_language_model
 from ..bridge.lora import load_lora
 from ..bridge.projector import TrajectoryProjector
-from ..bridge.prompts import nav_user_text
+from ..bridge.prompts import NAV_LAYOUTS, nav_user_text
 from ..data.navigation import NAV_ACTIONS, NAV_IDS, NavEpisode, decision_steps, navigation_episodes
 from ..errors import InputError
 from ..io import check_output_path, read_json_section, write_json, write_text
 from ..models.api import shipped_model
 from .nav_report import localisation_traces, nav_table, write_nav_figures
-from .navigation import closed_loop, open_loop, trained_class_prior
+from .navigation import closed_loop, open_loop, trained_class_prior, use_layout
 
 NAV_MODELS = ("nav_smollm2_bite", "nav_smollm2_summary", "nav_smollm2_no_history", "nav_smollm2_text_history",
               "nav_smollm2_bite_only")  # the shipped navigators, under models/
@@ -48,6 +48,9 @@ def nav_config(run: str | Path) -> dict:
     missing = [k for k in ("setup", "checkpoint", "lm") if not isinstance(cfg.get(k), str)]
     if missing:
         raise InputError(f"{path}: not a navigator config (no {missing[0]!r})")
+    cfg.setdefault("layout", "memory_first")  # saved before layouts existed (sessions 5-14)
+    if cfg["layout"] not in NAV_LAYOUTS:
+        raise InputError(f"{path}: unknown navigator layout {cfg['layout']!r}")
     return cfg
 
 
@@ -73,10 +76,11 @@ def load_navigator(run: str | Path) -> tuple[TrajectoryLM, dict]:
     lm = load_language_model(cfg["lm"])
     if (folder / "lora").exists():
         load_lora(lm, folder / "lora")
-    return load_trajectory_lm(encoder, lm, projector), cfg
+    return use_layout(load_trajectory_lm(encoder, lm, projector), cfg["layout"]), cfg
 
 
-def prompt_tokens(tlm: TrajectoryLM, setup: str, instruction: str, steps=(1, 62, 124)) -> dict[str, dict[int, int]]:
+def prompt_tokens(tlm: TrajectoryLM, setup: str, instruction: str, steps=(1, 62, 124),
+                  layout: str = "memory_first") -> dict[str, dict[int, int]]:
     """Tokens of one decision's prompt after ``t`` actions of a random path, for each t:
     ``prompt`` (the whole prompt) and ``memory`` (what the history takes: one token for the
     token setups, the written-out actions for text history, none without history)."""
@@ -85,7 +89,7 @@ def prompt_tokens(tlm: TrajectoryLM, setup: str, instruction: str, steps=(1, 62,
     acts = random_trajectories(1, 0, max(steps), max(steps))[0]
 
     def count(s: str, t: int) -> int:
-        text = tlm.format_prompt(nav_user_text(s, instruction, acts[:t]))
+        text = tlm.format_prompt(nav_user_text(s, instruction, acts[:t], layout))
         return len(tlm.lm.tokenizer(text, add_special_tokens=False)["input_ids"])
 
     prompt = {t: count(setup, t) for t in steps}
@@ -161,16 +165,17 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
         label = _label(cfg, set(result["setups"]))
         bf16 = cfg.get("bf16", True)
         prior = trained_class_prior(train_freq, float(cfg.get("class_balance", 0.5)))
+        lay = cfg["layout"]
         ol = open_loop(tlm, cfg["setup"], chosen, progress=progress, bf16=bf16, keep_scores=True,
-                       trained_prior=prior)
+                       trained_prior=prior, layout=lay)
         scores, ep_idx, t = ol.pop("scores"), ol.pop("episode"), ol.pop("t")
         res = {"run": str(run), "setup": cfg["setup"], "trains": trained_parts(cfg), "config": cfg, "open_loop": ol,
-               "tokens_per_decision": prompt_tokens(tlm, cfg["setup"], chosen[0].instruction),
+               "tokens_per_decision": prompt_tokens(tlm, cfg["setup"], chosen[0].instruction, layout=lay),
                "localisation": localisation_traces(chosen, scores, ep_idx, t, localise)}
         if loop_eps:
-            res["closed_loop"] = closed_loop(tlm, cfg["setup"], loop_eps, progress=progress, bf16=bf16)
+            res["closed_loop"] = closed_loop(tlm, cfg["setup"], loop_eps, progress=progress, bf16=bf16, layout=lay)
             res["closed_loop_balanced"] = closed_loop(tlm, cfg["setup"], loop_eps, progress=progress, bf16=bf16,
-                                                      trained_prior=prior)
+                                                      trained_prior=prior, layout=lay)
         result["setups"][label] = res
         del tlm
     if floor:

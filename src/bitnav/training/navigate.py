@@ -26,11 +26,11 @@ import torch
 from ..bridge.alignment import TrajectoryLM, load_trajectory_lm
 from ..bridge.lora import add_lora, load_lora_weights, save_lora
 from ..bridge.projector import TrajectoryProjector
-from ..bridge.prompts import NAV_SETUPS
+from ..bridge.prompts import NAV_LAYOUTS, NAV_SETUPS
 from ..configs import field_defaults, from_known_keys
 from ..data.navigation import NAV_ACTIONS, action_word, decision_steps, navigation_episodes, step_weights
 from ..errors import InputError
-from ..evaluation.navigation import DecisionMemory, nav_prompts, open_loop
+from ..evaluation.navigation import DecisionMemory, nav_prompts, open_loop, use_layout
 from ..io import write_json
 from ..models.api import shipped_model
 from .distributed import average_gradients, barrier, mean_scalar, sum_scalar
@@ -45,6 +45,9 @@ class NavConfig:
     checkpoint: str = field(default_factory=lambda: str(shipped_model("default")))  # the frozen encoder
     lm: str = "smollm2"
     setup: str = "bite"
+    # instruction_first: instruction + question, then the memory, read once per episode (cached);
+    # memory_first: the memory token first, as Eq. (17) and the navigators of session 5
+    layout: str = "instruction_first"
     out: str = "runs/nav"
     projector_input: str = "pooled"  # of the bite setups; summary uses the summary vector
     init_projector: str | None = None  # start the projector from an aligned one (QA alignment)
@@ -58,6 +61,7 @@ class NavConfig:
     class_balance: float = 0.5  # decisions drawn with class weight frequency ** -class_balance
     steps: int = 1000
     batch_size: int = 16
+    decisions_per_episode: int = 1  # a batch is batch_size / this episodes, this many decisions each
     lr: float = 1e-3
     warmup_steps: int = 50
     min_lr_ratio: float = 0.1
@@ -79,6 +83,11 @@ class NavConfig:
         if not self.token_setup and self.lora_rank == 0:
             raise InputError(f"setup {self.setup!r} has no memory token, so nothing trains without LoRA "
                              "(give --lora-rank, e.g. 8)")
+        if self.layout not in NAV_LAYOUTS:
+            raise InputError(f"unknown navigator layout {self.layout!r} (choose from {', '.join(NAV_LAYOUTS)})")
+        if self.decisions_per_episode < 1 or self.batch_size % self.decisions_per_episode:
+            raise InputError(f"decisions_per_episode ({self.decisions_per_episode}) must divide batch_size "
+                             f"({self.batch_size})")
         if not 0.0 <= self.class_balance <= 1.0:
             raise InputError(f"class_balance must lie in [0, 1], got {self.class_balance}")
         for name in ("steps", "batch_size", "val_every", "checkpoint_every", "log_every", "micro_tokens"):
@@ -94,6 +103,9 @@ class NavConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "NavConfig":
+        """A stored or given config; one stored before layouts existed is ``memory_first``."""
+        if isinstance(d, dict) and "layout" not in d and "lora_alpha" in d:  # a complete config of session 5-14
+            d = {**d, "layout": "memory_first"}
         return from_known_keys(cls, d, "navigator")
 
 
@@ -113,7 +125,8 @@ def build_navigator(cfg: NavConfig) -> TrajectoryLM:
     if lora_dir is not None and lora_dir.exists() != bool(cfg.lora_rank):
         raise InputError(f"{cfg.init_from}: {'has' if lora_dir.exists() else 'has no'} LoRA adapters but "
                          f"lora_rank is {cfg.lora_rank}")
-    tlm = load_trajectory_lm(cfg.checkpoint, cfg.lm, init, projector_input=proj_input, seed=cfg.seed)
+    tlm = use_layout(load_trajectory_lm(cfg.checkpoint, cfg.lm, init, projector_input=proj_input, seed=cfg.seed),
+                     cfg.layout)
     if cfg.lora_rank:
         torch.manual_seed(cfg.seed)
         add_lora(tlm.lm, cfg.lora_rank, cfg.lora_alpha)
@@ -148,14 +161,14 @@ def _train_nav(cfg: NavConfig, resume: bool, rank: int, world: int, run_dir: Pat
         tlm.projector.set_input_statistics(torch.from_numpy(all_vecs))
     ep_idx, steps_t, targets = decision_steps(train_eps)
     p = step_weights(targets, cfg.class_balance)
+    draw = DecisionDraw(ep_idx, p, cfg.decisions_per_episode)
     log.info("navigator %s: %d train episodes, %d decisions, %d trainable parameters; ready in %.0f s",
              cfg.setup, len(train_eps), len(targets), sum(q.numel() for q in params), time.perf_counter() - t0)
 
     def step(global_step: int) -> dict:
         rng = np.random.default_rng([cfg.seed, global_step])
-        n = cfg.batch_size * world
-        pick = rng.choice(len(targets), size=n, p=p)[rank * cfg.batch_size:(rank + 1) * cfg.batch_size]
-        prompts = nav_prompts(tlm, cfg.setup, train_eps, ep_idx[pick], steps_t[pick])
+        pick = draw(rng, cfg.batch_size * world)[rank * cfg.batch_size:(rank + 1) * cfg.batch_size]
+        prompts = nav_prompts(tlm, cfg.setup, train_eps, ep_idx[pick], steps_t[pick], layout=cfg.layout)
         answers = [action_word(a) for a in targets[pick]]
         inputs = memory.get(train_eps, ep_idx[pick], steps_t[pick]) if memory is not None else None
         scale = lambda k: k * world / sum_scalar(k)  # noqa: E731  every answer token of the global batch alike
@@ -165,7 +178,7 @@ def _train_nav(cfg: NavConfig, resume: bool, rank: int, world: int, run_dir: Pat
         return {"loss": mean_scalar(loss)}
 
     def validate() -> dict:
-        res = open_loop(tlm, cfg.setup, val_eps, progress=False, bf16=cfg.bf16)
+        res = open_loop(tlm, cfg.setup, val_eps, progress=False, bf16=cfg.bf16, layout=cfg.layout)
         return {"accuracy": res["accuracy"], "balanced": res["balanced"], "stop_f1": res["stop"]["f1"]}
 
     def save_best(figures: dict, done: int) -> None:
@@ -184,6 +197,31 @@ def _train_nav(cfg: NavConfig, resume: bool, rank: int, world: int, run_dir: Pat
         write_json(run_dir / "results.json", summary)
     barrier()
     return summary
+
+
+class DecisionDraw:
+    """Training decisions drawn with probabilities ``p`` (N,), ``k`` at a time from one episode.
+
+    With ``k`` = 1 a draw is ``n`` independent decisions. Otherwise ``n / k`` episodes are
+    drawn with probability proportional to their decisions' total weight, then ``k``
+    decisions within each by their weights: every drawn decision still has the marginal
+    ``p``, so the class mix (and the balanced rule's prior) is the same, while the decisions
+    of an episode share its cached instruction. ``episode`` (N,) is sorted (decision_steps).
+    """
+
+    def __init__(self, episode: np.ndarray, p: np.ndarray, k: int = 1):
+        self.p, self.k = p, k
+        self.starts = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]])
+        self.ends = np.r_[self.starts[1:], len(episode)]
+        self.weight = np.add.reduceat(p, self.starts)
+
+    def __call__(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        if self.k == 1:
+            return rng.choice(len(self.p), size=n, p=self.p)
+        eps = rng.choice(len(self.starts), size=n // self.k, p=self.weight / self.weight.sum())
+        out = [s + rng.choice(e - s, size=self.k, p=self.p[s:e] / self.p[s:e].sum())
+               for s, e in zip(self.starts[eps], self.ends[eps])]
+        return np.concatenate(out)
 
 
 class _TrainedParts(torch.nn.Module):
