@@ -146,7 +146,7 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
               "--closed-loop", "2", "--json", str(tmp_path / "nav.json"), "--vlnce", str(vlnce_root),
               "--no-progress"])
     saved = json.loads((tmp_path / "nav.json").read_text())
-    bite_label = "bite, projector only"  # no LoRA: the paper's recipe, marked in the table
+    bite_label = "bite, projector only, instruction first"  # no LoRA: the paper's recipe; the layout, marked
     assert set(saved["setups"]) == {bite_label, "text_history"} and saved["skipped_validation"] == 2
     assert not set(saved["episode_ids"]) & {e.episode_id for e in navigation_episodes(vlnce_root, "val_unseen",
                                                                                      "gt", progress=False)[:2]}
@@ -159,7 +159,7 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
     assert cl["episodes"] == 2 and cl["free_space"] and 0 <= cl["success"] <= 1
     assert all(row["steps"] >= 1 for row in cl["per_episode"])
     md = (tmp_path / "nav.md").read_text()
-    assert "| bite, projector only | projector |" in md and "| linear floor: instruction + memory |" in md
+    assert f"| {bite_label} | projector |" in md and "| linear floor: instruction + memory |" in md
     floor = saved["linear_floor"]["results"]
     assert set(floor) == {"instruction", "instruction + step", "instruction + memory", "memory"}
     assert all(f["decisions"] == bite["open_loop"]["decisions"] for f in floor.values())  # the same decisions

@@ -347,6 +347,13 @@ PROBES: dict[str, Callable[[Path, Path], Probe]] = {
         ["eval", "curve", _run_with(w, "metrics.jsonl", '{"split": "train", "step": 1, "loss": 2}\n'
                                     '{"split": "val", "step": 1, "infonce": 2, "recall@9": 0.5}\n'),
          "--out", w / "c.png", "--metric", "nosuch"], "no validation column 'nosuch'"),
+    # session 15: the navigator's layout and per-episode draws
+    "train-nav --decisions-per-episode that does not divide the batch": lambda i, w: Probe(
+        ["train-nav", "--batch-size", "16", "--decisions-per-episode", "3", "--out", w / "nav"], "must divide"),
+    "eval nav: an unknown layout in nav_config.json": lambda i, w: Probe(
+        ["eval", "nav", "--run", _run_with(w, "nav_config.json", '{"nav": {"setup": "bite", "checkpoint": "x", '
+                                                                  '"lm": "smollm2", "layout": "sideways"}}'),
+         "--json", w / "n.json"], "unknown navigator layout"),
     "eval nav: nav_config.json without a 'nav' mapping": lambda i, w: Probe(
         ["eval", "nav", "--run", _run_with(w, "nav_config.json", '{"nav": 5}'), "--json", w / "n.json"],
         "not a navigator config"),

@@ -115,11 +115,14 @@ def held_out_episodes(val: Sequence[NavEpisode], skip: int, n: int) -> list[NavE
 
 
 def _label(cfg: dict, taken: set) -> str:
-    """The setup's name, marked where only its projector trained (the paper's recipe), and the
-    run folder's name beside it where that is still taken."""
+    """The setup's name, marked where only its projector trained (the paper's recipe) and where
+    the prompt puts the instruction before the memory, and the run folder's name beside it
+    where that is still taken."""
     label = cfg["setup"]
     if cfg["setup"] in ("bite", "summary", "bite_only") and not cfg.get("lora_rank"):
         label += ", projector only"
+    if cfg.get("layout") == "instruction_first":
+        label += ", instruction first"
     return label if label not in taken else f"{label} [{Path(cfg['out']).name}]"
 
 
