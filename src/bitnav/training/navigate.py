@@ -1,7 +1,9 @@
 """Navigator training (Fig. 1): the next action from the instruction and the memory token.
 
-The frozen encoder's memory of actions 1..t-1 fills the ``<traj>`` token; the instruction and
-the last action line follow; the target is action t as a word (forward, turn left, turn right,
+The frozen encoder's memory of actions 1..t-1 fills the ``<traj>`` token. In the default
+``instruction_first`` layout the instruction and the question come first (read once per
+episode, cached) and the token and the last action line follow; ``memory_first`` puts the
+token first, as Eq. (17). The target is action t as a word (forward, turn left, turn right,
 stop), with the loss on the answer tokens only. Setups (``bitnav.bridge.prompts.NAV_SETUPS``):
 instruction only (``no_history``), instruction + every past action as text
 (``text_history``), instruction + BITE token (``bite``), instruction + summary token
