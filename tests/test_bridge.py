@@ -138,7 +138,7 @@ def test_qwen3_vl_prompt_with_image_and_trajectory_token():
     assert torch.isfinite(loss1) and float(loss1) != float(loss2)  # the soft token reaches the model
     out = tlm.generate([prompt], e1, images=img, max_new_tokens=1)
     # the first generated token is the argmax of one forward pass over the same spliced prompt
-    ids, extra = tlm._encode([prompt], img)
+    ids, _, extra = tlm._encode([prompt], img)
     ids = torch.tensor(ids)
     with tlm.injector.inject(e1):
         logits = lm.model(input_ids=ids, **extra, **tlm._mm_types(ids)).logits[0, -1]

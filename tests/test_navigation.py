@@ -260,7 +260,7 @@ def test_qwen3_vl_navigator_decision_takes_the_current_view():
         b = action_scores(tlm, "bite", [prompt], x, images=[[random_image(1)]])
         assert a.shape == (1, 4) and np.isfinite(a).all() and not np.allclose(a, b)  # the view reaches the model
         # one answer by hand: the spliced prompt, then the answer and EOS, one forward pass
-        ids, extra = tlm._encode([prompt], [[random_image(0)]])
+        ids, _, extra = tlm._encode([prompt], [[random_image(0)]])
         ans = tlm.lm.tokenizer(NAV_ACTIONS[2], add_special_tokens=False)["input_ids"] + [tlm.eos_id]
         row = torch.tensor([ids[0] + ans])
         with tlm.injector.inject(tlm.projector(x)):
@@ -360,7 +360,7 @@ def test_instruction_first_loss_gradient_and_replies_do_not_depend_on_the_cache(
         out = tlm.loss(prompts, ["forward", "turn left", "stop", "turn right"], tlm.trajectory_vectors(encoder_inputs=x),
                        prefix_cache=cached, answer_logits_only=lean)
         out["loss"].backward()
-        got = (float(out["loss"]), torch.cat([p.grad.flatten() for p in tlm.projector.parameters()]))
+        got = (float(out["loss"].detach()), torch.cat([p.grad.flatten() for p in tlm.projector.parameters()]))
         ref = ref or got
         assert abs(got[0] - ref[0]) < 1e-5 and torch.allclose(got[1], ref[1], atol=1e-6)
     with torch.no_grad():

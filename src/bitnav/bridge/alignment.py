@@ -82,7 +82,10 @@ class TrajectoryLM:
             text = text.replace(TRAJ_TOKEN, TRAJ_TOKEN + segs, 1) if TRAJ_TOKEN in text else segs + text
         return chat(self.lm.tokenizer, text)
 
-    def _encode(self, prompts: Sequence[str], images=None) -> tuple[list[list[int]], dict]:
+    def _encode(self, prompts: Sequence[str], images=None, prefix_cache: bool = True):
+        """Token rows of ``prompts``, per row the number of leading tokens whose keys and
+        values come from the prefix cache (all 0 with images, for a model that is not plain
+        causal, or without ``prefix_cache``), and the image inputs, if any."""
         tok = self.lm.tokenizer
         extra = {}
         if images:
@@ -100,8 +103,10 @@ class TrajectoryLM:
             extra = {"pixel_values": pix["pixel_values"].to(self.device, self.lm.model.dtype),
                      "image_grid_thw": pix["image_grid_thw"].to(self.device)}
         if images or self.lm.kind != "causal":
-            return [tok(p, add_special_tokens=False)["input_ids"] for p in prompts], extra
-        return self._tokenize_rows(prompts)[0], extra
+            ids = [tok(p, add_special_tokens=False)["input_ids"] for p in prompts]
+            return ids, [0] * len(ids), extra
+        ids, n_pre = self._tokenize_rows(prompts)
+        return ids, (n_pre if prefix_cache else [0] * len(ids)), extra
 
     def _prefix_cut(self, prompt: str) -> int:
         """Characters of ``prompt`` that form its cacheable prefix (0: none): everything before
@@ -128,15 +133,6 @@ class TrajectoryLM:
             rows.append(pre + tok(p[cut:], add_special_tokens=False)["input_ids"])
             n_pre.append(len(pre))
         return rows, n_pre
-
-    def _encode_cached(self, prompts: Sequence[str], images=None, enabled: bool = True):
-        """``_encode`` plus, per row, the prefix tokens its keys and values come from the cache
-        for (all 0 with images, for a model that is not plain causal, or when not ``enabled``)."""
-        if images or self.lm.kind != "causal":
-            ids, extra = self._encode(prompts, images)
-            return ids, [0] * len(ids), extra
-        ids, n_pre = self._tokenize_rows(prompts)
-        return ids, (n_pre if enabled else [0] * len(ids)), {}
 
     def _pad(self, rows: list[list[int]], left: bool = False, labels: list[list[int]] | None = None):
         """Pad token rows into (ids, attention_mask[, labels]) on the model's device."""
@@ -178,7 +174,7 @@ class TrajectoryLM:
                 not at every prompt position; the loss is unchanged (tested), the memory of a
                 long prompt (text history) is not spent on logits nobody reads.
         """
-        prompt_ids, n_pre, extra = self._encode_cached(prompts, images, prefix_cache)
+        prompt_ids, n_pre, extra = self._encode(prompts, images, prefix_cache)
         tok = self.lm.tokenizer
         if self.lm.kind == "causal" and not images and answer_logits_only:
             return self._answer_only_loss(prompt_ids, answers, e_traj, n_pre, autocast_bf16)
@@ -239,17 +235,14 @@ class TrajectoryLM:
         if len(uniq) == 1 and all(prefixes):  # one prefix for every row: views, no copies
             layers = [(k.expand(B, *k.shape[1:]), v.expand(B, *v.shape[1:])) for k, v in kvs[uniq[0]]]
         else:
-            first = kvs[uniq[0]]
+            # slot 0 is an empty prefix (all padding), slot j + 1 is uniq[j], left-padded to P
             index = torch.as_tensor([uniq.index(q) + 1 if q else 0 for q in prefixes], device=att.device)
-            layers = []
-            for li, (k0, v0) in enumerate(first):
-                def padded(t, n):
-                    return torch.nn.functional.pad(t, (0, 0, P - n, 0))
-                ks = torch.cat([k0.new_zeros(1, k0.shape[1], P, k0.shape[3])]
-                               + [padded(kvs[q][li][0], len(q)) for q in uniq])
-                vs = torch.cat([v0.new_zeros(1, v0.shape[1], P, v0.shape[3])]
-                               + [padded(kvs[q][li][1], len(q)) for q in uniq])
-                layers.append((ks[index], vs[index]))
+
+            def stacked(li: int, kv: int) -> torch.Tensor:
+                slots = [torch.nn.functional.pad(kvs[q][li][kv], (0, 0, P - len(q), 0)) for q in uniq]
+                return torch.cat([torch.zeros_like(slots[0])] + slots)[index]
+
+            layers = [(stacked(li, 0), stacked(li, 1)) for li in range(len(kvs[uniq[0]]))]
         kw["cache"] = DynamicCache(layers, config=self.lm.model.config)
         return torch.cat([pre_att, att], dim=1)
 
@@ -350,7 +343,7 @@ class TrajectoryLM:
         K = max(len(c) for c in cand_ids)
         rows_p = [p for p in prompts for _ in candidates]
         e = None if e_traj is None else e_traj.repeat_interleave(len(candidates), dim=0)
-        prompt_ids, n_pre, extra = self._encode_cached(
+        prompt_ids, n_pre, extra = self._encode(
             rows_p, [ims for ims in images for _ in candidates] if images else None, prefix_cache)
         rows = [p[n:] + cand_ids[i % len(candidates)] for i, (p, n) in enumerate(zip(prompt_ids, n_pre))]
         ids, att = self._pad(rows, left=True)  # (R, L): every answer ends its row
@@ -373,7 +366,7 @@ class TrajectoryLM:
                                  prefix_cache: bool) -> torch.Tensor:
         """:meth:`candidate_log_probs` with each prompt computed once (causal models, no images)."""
         C, N = len(cand_ids), len(prompts)
-        prompt_ids, n_pre, _ = self._encode_cached(prompts, enabled=prefix_cache)
+        prompt_ids, n_pre, _ = self._encode(prompts, prefix_cache=prefix_cache)
         ids, att = self._pad([p[n:] for p, n in zip(prompt_ids, n_pre)], left=True)  # (N, L): prompts end rows
         pos = self._positions(n_pre, att)
         kw = {}
@@ -440,7 +433,7 @@ class TrajectoryLM:
         same (tested); the header is about a third of a QA prompt's tokens on SmolLM2.
         """
         self.projector.eval()
-        prompt_ids, n_pre, extra = self._encode_cached(prompts, images, prefix_cache)
+        prompt_ids, n_pre, extra = self._encode(prompts, images, prefix_cache)
         ids, att = self._pad([p[n:] for p, n in zip(prompt_ids, n_pre)], left=True)
         cache_kw: dict = {}
         with self._autocast(autocast_bf16):

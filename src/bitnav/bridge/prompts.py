@@ -62,6 +62,12 @@ NAV_SETUPS = ("no_history", "text_history", "bite", "summary", "bite_only")  # b
 NAV_LAYOUTS = ("memory_first", "instruction_first")
 
 
+def stored_layout(cfg: dict) -> dict:
+    """``cfg`` (a stored navigator config) with its layout: one saved before layouts existed
+    (sessions 5-14) was trained memory first."""
+    return cfg if "layout" in cfg else {**cfg, "layout": "memory_first"}
+
+
 def nav_user_text(setup: str, instruction: str, history, layout: str = "memory_first") -> str:
     """The navigator's user turn at one decision: ``history`` holds the actions so far.
 

@@ -16,7 +16,7 @@ from ..bridge.alignment import TrajectoryLM, check_projector_encoder, load_traje
 from ..bridge.backends import load_language_model
 from ..bridge.lora import load_lora
 from ..bridge.projector import TrajectoryProjector
-from ..bridge.prompts import NAV_LAYOUTS, nav_user_text
+from ..bridge.prompts import NAV_LAYOUTS, nav_user_text, stored_layout
 from ..data.navigation import NAV_ACTIONS, NAV_IDS, NavEpisode, decision_steps, navigation_episodes
 from ..errors import InputError
 from ..io import check_output_path, read_json_section, write_json, write_text
@@ -48,7 +48,7 @@ def nav_config(run: str | Path) -> dict:
     missing = [k for k in ("setup", "checkpoint", "lm") if not isinstance(cfg.get(k), str)]
     if missing:
         raise InputError(f"{path}: not a navigator config (no {missing[0]!r})")
-    cfg.setdefault("layout", "memory_first")  # saved before layouts existed (sessions 5-14)
+    cfg = stored_layout(cfg)
     if cfg["layout"] not in NAV_LAYOUTS:
         raise InputError(f"{path}: unknown navigator layout {cfg['layout']!r}")
     return cfg

@@ -28,7 +28,7 @@ import torch
 from ..bridge.alignment import TrajectoryLM, load_trajectory_lm
 from ..bridge.lora import add_lora, load_lora_weights, save_lora
 from ..bridge.projector import TrajectoryProjector
-from ..bridge.prompts import NAV_LAYOUTS, NAV_SETUPS
+from ..bridge.prompts import NAV_LAYOUTS, NAV_SETUPS, stored_layout
 from ..configs import field_defaults, from_known_keys
 from ..data.navigation import NAV_ACTIONS, action_word, decision_steps, navigation_episodes, step_weights
 from ..errors import InputError
@@ -106,8 +106,8 @@ class NavConfig:
     @classmethod
     def from_dict(cls, d: dict) -> "NavConfig":
         """A stored or given config; one stored before layouts existed is ``memory_first``."""
-        if isinstance(d, dict) and "layout" not in d and "lora_alpha" in d:  # a complete config of session 5-14
-            d = {**d, "layout": "memory_first"}
+        if isinstance(d, dict) and "lora_alpha" in d:  # a complete stored config
+            d = stored_layout(d)
         return from_known_keys(cls, d, "navigator")
 
 
