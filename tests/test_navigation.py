@@ -157,9 +157,12 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
     assert text["memory"]["124"] > text["memory"]["62"] > 0  # the written-out history grows
     cl = bite["closed_loop"]
     assert cl["episodes"] == 2 and cl["free_space"] and 0 <= cl["success"] <= 1
-    assert all(row["steps"] >= 1 for row in cl["per_episode"])
+    assert all(row["steps"] >= 1 for row in cl["per_episode"]) and 0 <= cl["moved"] <= 1
     md = (tmp_path / "nav.md").read_text()
     assert f"| {bite_label} | projector |" in md and "| linear floor: instruction + memory |" in md
+    assert "| baseline: repeat last action | counts of R2R train |" in md  # the last action alone
+    prior = saved["action_prior"]["repeat last action"]
+    assert prior["open_loop"]["decisions"] == bite["open_loop"]["decisions"] and prior["closed_loop"]["episodes"] == 2
     floor = saved["linear_floor"]["results"]
     assert set(floor) == {"instruction", "instruction + step", "instruction + memory", "memory"}
     assert all(f["decisions"] == bite["open_loop"]["decisions"] for f in floor.values())  # the same decisions

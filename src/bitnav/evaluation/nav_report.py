@@ -56,13 +56,17 @@ def localisation_traces(episodes: Sequence[NavEpisode], scores: np.ndarray, ep_i
     return out
 
 
-def nav_table(results: dict[str, dict], floor: dict[str, dict] | None = None) -> str:
+def nav_table(results: dict[str, dict], floor: dict[str, dict] | None = None,
+              action_prior: dict[str, dict] | None = None) -> str:
     """One row per setup: open loop (argmax, and the balanced rule of
     :func:`bitnav.evaluation.navigation.prior_corrected`), tokens per decision at step 124,
-    free-space closed loop (argmax, then the balanced rule where it was run)."""
+    free-space closed loop (argmax, then the balanced rule where it was run; ``moved``: the
+    share of episodes with a forward step). Then the linear floor and the action-prior
+    baselines (:mod:`bitnav.evaluation.nav_baselines`) where given."""
     head = ["setup", "trains", "accuracy", "balanced", "forward", "turn left", "turn right", "stop", "stop P", "stop R",
-            "stop F1", "balanced (balanced rule)", "stop F1 (balanced rule)", "prompt tokens @124", "memory tokens @124", "success (free space)", "SPL", "stopped",
-            "median dist m", "success (balanced rule)", "stopped (balanced rule)"]
+            "stop F1", "balanced (balanced rule)", "stop F1 (balanced rule)", "prompt tokens @124", "memory tokens @124",
+            "success (free space)", "SPL", "stopped", "moved", "median dist m", "success (balanced rule)",
+            "stopped (balanced rule)"]
     rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for setup, r in results.items():
         o = r["open_loop"]
@@ -74,14 +78,22 @@ def nav_table(results: dict[str, dict], floor: dict[str, dict] | None = None) ->
                  o["stop"]["f1"], pcr.get("balanced", float("nan")), pcr.get("stop", {}).get("f1", float("nan")),
                  _at(tok["prompt"], 124), _at(tok["memory"], 124),
                  c.get("success", float("nan")), c.get("spl", float("nan")), c.get("stopped", float("nan")),
-                 c.get("distance_m_median", float("nan")),
+                 c.get("moved", float("nan")), c.get("distance_m_median", float("nan")),
                  (r.get("closed_loop_balanced") or {}).get("success", float("nan")),
                  (r.get("closed_loop_balanced") or {}).get("stopped", float("nan"))]
         rows.append("| " + " | ".join(map(_cell, cells)) + " |")
     for kind, o in (floor or {}).items():  # the linear floor: already balanced by its class weights
         pc = [o["per_class"].get(c, {}).get("accuracy", float("nan")) for c in NAV_ACTIONS]
         cells = [f"linear floor: {kind}", "logistic regression", o["accuracy"], o["balanced"], *pc,
-                 o["stop"]["precision"], o["stop"]["recall"], o["stop"]["f1"], *["-"] * 10]
+                 o["stop"]["precision"], o["stop"]["recall"], o["stop"]["f1"], *["-"] * 11]
+        rows.append("| " + " | ".join(map(_cell, cells)) + " |")
+    for policy, r in (action_prior or {}).items():  # the last action alone, open and closed loop
+        o, c = r["open_loop"], r.get("closed_loop") or {}
+        pc = [o["per_class"].get(a, {}).get("accuracy", float("nan")) for a in NAV_ACTIONS]
+        cells = [f"baseline: {policy}", "counts of R2R train", o["accuracy"], o["balanced"], *pc,
+                 o["stop"]["precision"], o["stop"]["recall"], o["stop"]["f1"], "-", "-", "-", "-",
+                 *[c.get(k, float("nan")) for k in ("success", "spl", "stopped", "moved", "distance_m_median")],
+                 "-", "-"]
         rows.append("| " + " | ".join(map(_cell, cells)) + " |")
     return "\n".join(rows) + "\n"
 

@@ -214,19 +214,29 @@ def closed_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], m
                 still.append(i)
             running = still
         for ep, acts in zip(chunk, taken):
-            rows.append(_closed_loop_row(ep, acts, keep_actions))
+            rows.append(closed_loop_row(ep, acts, keep_actions))
     bar.close()
-    return {"episodes": len(rows), "free_space": True, "max_ratio": max_ratio,
-            "rule": "argmax" if trained_prior is None else "balanced",
+    return closed_loop_summary(rows, max_ratio, "argmax" if trained_prior is None else "balanced")
+
+
+def closed_loop_summary(rows: list[dict], max_ratio: float, rule: str) -> dict:
+    """The closed-loop figures of episodes' rows (:func:`closed_loop_row`). ``moved``: the
+    share of episodes with at least one forward step (a navigator that only turns ends
+    where it started, at ``gt_distance_m`` from the goal)."""
+    return {"episodes": len(rows), "free_space": True, "max_ratio": max_ratio, "rule": rule,
             "success": float(np.mean([r["success"] for r in rows])),
             "spl": float(np.mean([r["spl"] for r in rows])),
             "stopped": float(np.mean([r["stopped"] for r in rows])),
+            "moved": float(np.mean([r["walked_m"] > 0 for r in rows])),
             "distance_m_median": float(np.median([r["distance_m"] for r in rows])),
             "gt_distance_m_median": float(np.median([r["gt_distance_m"] for r in rows])),
+            "walked_m_median": float(np.median([r["walked_m"] for r in rows])),
             "per_episode": rows}
 
 
-def _closed_loop_row(ep: NavEpisode, taken: list[int], keep_actions: bool) -> dict:
+def closed_loop_row(ep: NavEpisode, taken: list[int], keep_actions: bool = False) -> dict:
+    """One closed-loop episode: ``taken`` (the actions executed, the last one STOP where the
+    navigator stopped) scored against the episode's goal in its start frame."""
     end = integrate_actions(np.asarray(taken, dtype=np.int8)).c[-1]
     goal = goal_in_start_frame(ep)
     dist = float(np.linalg.norm(end - goal))
@@ -235,6 +245,7 @@ def _closed_loop_row(ep: NavEpisode, taken: list[int], keep_actions: bool) -> di
     success = dist < SUCCESS_M and taken[-1] == STOP
     row = {"episode": ep.episode_id, "steps": len(taken), "gt_steps": int(len(ep.actions)),
            "stopped": taken[-1] == STOP, "distance_m": dist, "gt_distance_m": float(np.linalg.norm(goal)),
+           "walked_m": own_len,
            "success": bool(success), "spl": float(success) * gt_len / max(gt_len, own_len, 1e-9)}
     if keep_actions:
         row["actions"] = [int(a) for a in taken]

@@ -21,6 +21,7 @@ from ..data.navigation import NAV_ACTIONS, NAV_IDS, NavEpisode, decision_steps, 
 from ..errors import InputError
 from ..io import check_output_path, read_json_section, write_json, write_text
 from ..models.api import shipped_model
+from .nav_baselines import action_prior_baselines
 from .nav_report import localisation_traces, nav_table, write_nav_figures
 from .navigation import closed_loop, open_loop, trained_class_prior, use_layout
 
@@ -181,6 +182,7 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
                                                       trained_prior=prior, layout=lay)
         result["setups"][label] = res
         del tlm
+    result["action_prior"] = action_prior_baselines(train_eps, chosen, loop_eps)
     if floor:
         from ..models import TrajectoryEncoder
         from .nav_floor import linear_floor
@@ -203,7 +205,7 @@ def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = Non
             name = names[i] if names else f"result {i + 1}"
             raise InputError(f"{name}: not a `bitnav eval nav` result (no 'setups' with open-loop scores)")
     first = results[0]
-    out = {k: v for k, v in first.items() if k not in ("setups", "figures", "linear_floor")}
+    out = {k: v for k, v in first.items() if k not in ("setups", "figures", "linear_floor", "action_prior")}
     out["setups"] = {}
     for r in results:
         for key in ("episode_ids", "skipped_validation", "closed_loop_episodes"):
@@ -214,8 +216,9 @@ def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = Non
             if name in out["setups"]:
                 raise InputError(f"setup {name!r} is in more than one result")
             out["setups"][name] = row
-        if r.get("linear_floor") and "linear_floor" not in out:
-            out["linear_floor"] = r["linear_floor"]
+        for key in ("linear_floor", "action_prior"):  # computed on the shared episodes: any result's will do
+            if r.get(key) and key not in out:
+                out[key] = r[key]
     return out
 
 
@@ -224,7 +227,7 @@ def write_nav_report(result: dict, out_json) -> dict:
     out_json = check_output_path(out_json, "--json")
     result["figures"] = write_nav_figures(result, Path(out_json).with_name(Path(out_json).stem + "_figures"))
     write_json(out_json, result)
-    table = nav_table(result["setups"], (result.get("linear_floor") or {}).get("results"))
+    table = nav_table(result["setups"], (result.get("linear_floor") or {}).get("results"), result.get("action_prior"))
     write_text(Path(out_json).with_suffix(".md"), table)
     print(table)
     return result

@@ -1,0 +1,91 @@
+"""The action-prior baselines of the navigator, against counts written out by hand."""
+
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from bitnav.data.navigation import NavEpisode
+from bitnav.errors import InputError
+from bitnav.evaluation.nav_baselines import action_prior_baselines, fit_action_bigram, policy_table, run_policy
+from bitnav.evaluation.nav_report import nav_table
+from bitnav.evaluation.navigation import closed_loop_row
+from bitnav.evaluation.navigation_run import merge_nav_results
+
+STOP, FWD, LEFT, RIGHT = 0, 1, 2, 3
+
+
+def episode(i: int, actions) -> NavEpisode:
+    return NavEpisode(str(i), f"path{i}", "scene", "walk ahead", np.asarray(actions, dtype=np.int8), "gt")
+
+
+def random_episodes(n: int, seed: int) -> list[NavEpisode]:
+    rng = np.random.default_rng(seed)
+    eps = []
+    for i in range(n):
+        body = rng.choice([FWD, LEFT, RIGHT], size=int(rng.integers(3, 30)), p=[0.6, 0.2, 0.2])
+        eps.append(episode(i, list(body) + [STOP]))
+    return eps
+
+
+def test_policies_equal_a_loop_over_counted_pairs():
+    train = random_episodes(40, 0)
+    pairs = Counter()
+    for ep in train:
+        last = "start"
+        for a in ep.actions.tolist():
+            pairs[(last, a)] += 1
+            last = a
+    total = Counter(a for ep in train for a in ep.actions.tolist())
+    n = sum(total.values())
+    counts = fit_action_bigram(train)
+    for last_i, last in enumerate([0, 1, 2, 3, "start"]):
+        assert [counts[last_i, a] for a in range(4)] == [pairs[(last, a)] for a in range(4)]
+        row = sum(pairs[(last, a)] for a in range(4))
+        ratio = [(pairs[(last, a)] / max(row, 1)) / (total[a] / n) for a in range(4)]
+        assert policy_table(counts, "last-action bigram, balanced rule")[last_i] == int(np.argmax(ratio))
+    first = Counter(int(ep.actions[0]) for ep in train).most_common(1)[0][0]
+    assert policy_table(counts, "repeat last action").tolist() == [0, 1, 2, 3, first]
+    with pytest.raises(InputError, match="unknown action-prior policy"):
+        policy_table(counts, "oracle")
+
+
+def test_repeat_last_open_loop_is_the_shifted_official_actions():
+    train, test = random_episodes(30, 1), random_episodes(8, 2)
+    res = action_prior_baselines(train, test)["repeat last action"]["open_loop"]
+    first = policy_table(fit_action_bigram(train), "repeat last action")[4]
+    right = total = 0
+    for ep in test:
+        guess = [first] + ep.actions[:-1].tolist()
+        right += sum(g == a for g, a in zip(guess, ep.actions.tolist()))
+        total += len(ep.actions)
+    assert res["decisions"] == total and res["accuracy"] == pytest.approx(right / total)
+    assert res["per_class"]["stop"]["accuracy"] == 0.0  # a stop never follows a stop
+
+
+def test_a_policy_that_only_turns_never_moves_and_one_that_walks_stops_at_twice_the_length():
+    ep = episode(0, [FWD] * 6 + [LEFT] * 6 + [FWD] * 4 + [STOP])
+    spin = run_policy(np.array([0, 1, 2, 3, LEFT]), ep)
+    assert spin == [LEFT] * 34
+    row = closed_loop_row(ep, spin)
+    assert row["walked_m"] == 0.0 and row["distance_m"] == pytest.approx(row["gt_distance_m"]) and not row["stopped"]
+    walk = run_policy(np.array([0, 1, 2, 3, FWD]), ep)
+    assert walk == [FWD] * 34 and closed_loop_row(ep, walk)["walked_m"] == pytest.approx(34 * 0.25)
+    stop_after_forward = run_policy(np.array([0, STOP, 2, 3, FWD]), ep)
+    assert stop_after_forward == [FWD, STOP] and closed_loop_row(ep, stop_after_forward)["stopped"]
+
+
+def test_eval_results_carry_the_baselines_through_a_merge_into_the_table():
+    train, test = random_episodes(30, 3), random_episodes(5, 4)
+    base = action_prior_baselines(train, test, test[:3])
+    assert base["repeat last action"]["closed_loop"]["episodes"] == 3
+    row = {"open_loop": base["repeat last action"]["open_loop"], "trains": "x",
+           "tokens_per_decision": {"prompt": {124: 10}, "memory": {124: 0}}}
+    ids = [e.episode_id for e in test]
+    a = {"episode_ids": ids, "setups": {"one": row}, "action_prior": base}
+    b = {"episode_ids": ids, "setups": {"two": row}}
+    merged = merge_nav_results([b, a])
+    assert merged["action_prior"] is base and set(merged["setups"]) == {"one", "two"}
+    table = nav_table(merged["setups"], None, merged["action_prior"])
+    assert "| baseline: repeat last action |" in table and "| baseline: last-action bigram, balanced rule |" in table
+    assert len({line.count("|") for line in table.strip().splitlines()}) == 1  # every row has every column
