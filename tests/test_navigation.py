@@ -16,6 +16,7 @@ from bitnav.data.navigation import NAV_ACTIONS, decision_steps, navigation_episo
 from bitnav.errors import InputError
 from bitnav.evaluation.navigation import DecisionMemory, classification_report, use_layout
 from bitnav.models import EncoderConfig, TrajectoryEncoder
+from bitnav.training.navigate import NavConfig
 
 TINY = EncoderConfig(arch="gru", hidden_size=16, head_hidden=16, embed_dim=8)
 
@@ -46,6 +47,14 @@ def test_instruction_first_prompts_share_what_comes_before_the_memory():
     assert nav_user_text("bite", "Go left.", [1, 2]) == nav_user_text("bite", "Go left.", [1, 2], "memory_first")
     with pytest.raises(InputError, match="layout"):
         nav_user_text("bite", "Go.", [1], "sideways")
+    for setup in ("bite", "bite_only", "summary"):  # without the action line: the memory is all of the past
+        quiet = nav_user_text(setup, "Go left.", [1, 2], "instruction_first_no_action_line")
+        assert quiet == nav_user_text(setup, "Go left.", [], "instruction_first") and quiet.endswith(TRAJ_TOKEN)
+    assert "[Action 2] turn left" in nav_user_text("text_history", "Go.", [1, 2], "instruction_first_no_action_line")
+    with pytest.raises(InputError, match="nothing of the past"):
+        nav_user_text("no_history", "Go.", [1], "instruction_first_no_action_line")
+    with pytest.raises(InputError, match="nothing of the past"):
+        NavConfig(setup="no_history", lora_rank=8, layout="instruction_first_no_action_line")
 
 
 _EPISODES = [("Walk to the door.", [1, 1, 2]), ("Turn around, walk past the sofa and stop.", [3]), ("Walk to the door.", [1]),
@@ -130,7 +139,7 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
     assert s2["config"]["layout"] == "memory_first"
     from safetensors.torch import load_file
 
-    from bitnav.training.navigate import NavConfig, build_navigator
+    from bitnav.training.navigate import build_navigator
     warm = build_navigator(NavConfig(checkpoint=str(enc), lm="hf:" + str(tmp_path / "lm"), setup="text_history",
                                      lora_rank=2, init_from=str(tmp_path / "text" / "best")))
     saved_lora = load_file(str(tmp_path / "text" / "best" / "lora" / "adapter_model.safetensors"))
@@ -389,13 +398,10 @@ def test_decisions_drawn_by_episode_keep_the_marginal_and_share_their_episode():
             groups = episode[picks].reshape(len(picks), -1, k)
             assert (groups == groups[..., :1]).all()  # each run of k: one episode
     with pytest.raises(InputError, match="divide"):
-        from bitnav.training.navigate import NavConfig
         NavConfig(batch_size=16, decisions_per_episode=3)
 
 
 def test_a_navigator_saved_before_layouts_reads_memory_first():
-    from bitnav.training.navigate import NavConfig
-
     old = {k: v for k, v in NavConfig().to_dict().items() if k not in ("layout", "decisions_per_episode")}
     assert NavConfig.from_dict(old).layout == "memory_first"
     assert NavConfig.from_dict({"setup": "bite"}).layout == "instruction_first"  # a new run's default

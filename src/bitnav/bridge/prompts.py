@@ -59,7 +59,7 @@ NAV_QUESTION = "What is the next action? Answer forward, turn left, turn right o
 NAV_SETUPS = ("no_history", "text_history", "bite", "summary", "bite_only")  # bite_only: no instruction
 
 
-NAV_LAYOUTS = ("memory_first", "instruction_first")
+NAV_LAYOUTS = ("memory_first", "instruction_first", "instruction_first_no_action_line")
 
 
 def stored_layout(cfg: dict) -> dict:
@@ -79,12 +79,16 @@ def nav_user_text(setup: str, instruction: str, history, layout: str = "memory_f
     navigators of session 5); ``instruction_first`` puts the instruction and the question
     first and the memory after them, so that what comes before the memory is the same at
     every decision of an episode and is read once (its keys and values cached, see
-    ``TrajectoryLM.cache_through``).
+    ``TrajectoryLM.cache_through``); ``instruction_first_no_action_line`` is the same without
+    the last action written out, so that a token setup knows the past from the memory alone
+    (the last action alone predicts much of the next: :mod:`bitnav.evaluation.nav_baselines`).
     """
     if setup not in NAV_SETUPS:
         raise InputError(f"unknown navigator setup {setup!r} (choose from {', '.join(NAV_SETUPS)})")
     if layout not in NAV_LAYOUTS:
         raise InputError(f"unknown navigator layout {layout!r} (choose from {', '.join(NAV_LAYOUTS)})")
+    if layout == "instruction_first_no_action_line" and setup == "no_history":
+        raise InputError("no_history without the action line sees nothing of the past (use instruction_first)")
     if setup != "bite_only" and not str(instruction).strip():
         raise InputError("the navigator needs an instruction (it is empty)")
     qa_setup = "bite" if setup == "bite_only" else setup
@@ -98,8 +102,10 @@ def nav_user_text(setup: str, instruction: str, history, layout: str = "memory_f
     parts = ([f"Instruction: {instruction}"] if instruction else []) + [NAV_QUESTION]
     if qa_setup in TOKEN_SETUPS:
         parts.append(TRAJ_TOKEN)
-    if actions is not None:
-        parts.append(history_text(actions) if text_history else action_line(len(actions), actions[-1]))
+    if actions is not None and text_history:
+        parts.append(history_text(actions))
+    elif actions is not None and layout == "instruction_first":
+        parts.append(action_line(len(actions), actions[-1]))
     return "\n".join(parts)
 
 

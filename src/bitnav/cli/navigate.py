@@ -26,7 +26,9 @@ def register(sub) -> None:
                     "(summary token), bite_only (no instruction). The projector trains; --lora-rank adds LoRA "
                     "(needed without a token). Validated on val_unseen; resumable; runs under torchrun.")
     p.add_argument("--setup", choices=NAV_SETUPS, help="default bite")
-    p.add_argument("--layout", choices=NAV_LAYOUTS, help="default instruction_first (memory last, prefix cached)")
+    p.add_argument("--layout", choices=NAV_LAYOUTS, metavar="LAYOUT",
+                   help="memory_first, instruction_first (default: memory last, cached) or "
+                   "instruction_first_no_action_line (no last action)")
     p.add_argument("--checkpoint", help="the frozen encoder (default: the shipped default)")
     p.add_argument("--lm", help="language model spec (default smollm2)")
     p.add_argument("--out", help="run folder (default runs/nav)")

@@ -60,11 +60,11 @@ class DecisionMemory:
 
 
 def use_layout(tlm: TrajectoryLM, layout: str) -> TrajectoryLM:
-    """Cache what the ``instruction_first`` layout puts before the memory (the instruction and
+    """Cache what the ``instruction_first`` layouts put before the memory (the instruction and
     the question: the same at every decision of an episode); ``memory_first`` caches the chat
     header only, as QA does. Returns ``tlm``."""
     # through the question's line break: some tokenisers (Qwen's) merge ".\n" into one token
-    tlm.cache_through = NAV_QUESTION + "\n" if layout == "instruction_first" else None
+    tlm.cache_through = NAV_QUESTION + "\n" if layout.startswith("instruction_first") else None
     return tlm
 
 

@@ -122,8 +122,10 @@ def _label(cfg: dict, taken: set) -> str:
     label = cfg["setup"]
     if cfg["setup"] in ("bite", "summary", "bite_only") and not cfg.get("lora_rank"):
         label += ", projector only"
-    if cfg.get("layout") == "instruction_first":
+    if cfg.get("layout", "").startswith("instruction_first"):
         label += ", instruction first"
+    if cfg.get("layout") == "instruction_first_no_action_line":
+        label += ", no action line"
     return label if label not in taken else f"{label} [{Path(cfg['out']).name}]"
 
 

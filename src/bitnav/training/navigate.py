@@ -48,6 +48,7 @@ class NavConfig:
     lm: str = "smollm2"
     setup: str = "bite"
     # instruction_first: instruction + question, then the memory, read once per episode (cached);
+    # instruction_first_no_action_line: the same without the last action written (the memory alone);
     # memory_first: the memory token first, as Eq. (17) and the navigators of session 5
     layout: str = "instruction_first"
     out: str = "runs/nav"
@@ -87,6 +88,8 @@ class NavConfig:
                              "(give --lora-rank, e.g. 8)")
         if self.layout not in NAV_LAYOUTS:
             raise InputError(f"unknown navigator layout {self.layout!r} (choose from {', '.join(NAV_LAYOUTS)})")
+        if self.layout == "instruction_first_no_action_line" and self.setup == "no_history":
+            raise InputError("no_history without the action line sees nothing of the past (use instruction_first)")
         if self.decisions_per_episode < 1 or self.batch_size % self.decisions_per_episode:
             raise InputError(f"decisions_per_episode ({self.decisions_per_episode}) must divide batch_size "
                              f"({self.batch_size})")
