@@ -7,7 +7,13 @@ import pytest
 
 from bitnav.data.navigation import NavEpisode
 from bitnav.errors import InputError
-from bitnav.evaluation.nav_baselines import action_prior_baselines, fit_action_bigram, policy_table, run_policy
+from bitnav.evaluation.nav_baselines import (
+    action_prior_baselines,
+    fit_action_bigram,
+    policy_table,
+    run_policy,
+    share_repeating_last,
+)
 from bitnav.evaluation.nav_report import nav_table
 from bitnav.evaluation.navigation import closed_loop_row
 from bitnav.evaluation.navigation_run import merge_nav_results
@@ -61,6 +67,14 @@ def test_repeat_last_open_loop_is_the_shifted_official_actions():
         total += len(ep.actions)
     assert res["decisions"] == total and res["accuracy"] == pytest.approx(right / total)
     assert res["per_class"]["stop"]["accuracy"] == 0.0  # a stop never follows a stop
+    assert res["repeats_last"] == 1.0
+
+
+def test_share_repeating_last_counts_decisions_after_the_first():
+    eps = [episode(0, [FWD, FWD, LEFT, STOP]), episode(1, [RIGHT, STOP])]
+    ep_idx, t = np.array([0, 0, 0, 0, 1, 1]), np.array([0, 1, 2, 3, 0, 1])
+    pred = np.array([LEFT, FWD, LEFT, LEFT, RIGHT, RIGHT])  # after the first: FWD=FWD, LEFT!=FWD, LEFT=LEFT, RIGHT=RIGHT
+    assert share_repeating_last(eps, ep_idx, t, pred) == pytest.approx(3 / 4)
 
 
 def test_a_policy_that_only_turns_never_moves_and_one_that_walks_stops_at_twice_the_length():

@@ -161,6 +161,7 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
                                                                                      "gt", progress=False)[:2]}
     bite = saved["setups"][bite_label]
     assert bite["open_loop"]["decisions"] == r["setups"][bite_label]["open_loop"]["decisions"] > 0
+    assert 0 <= bite["open_loop"]["repeats_last"] <= 1
     assert bite["tokens_per_decision"]["memory"]["124"] == 1
     text = saved["setups"]["text_history"]["tokens_per_decision"]
     assert text["memory"]["124"] > text["memory"]["62"] > 0  # the written-out history grows

@@ -66,17 +66,30 @@ def run_policy(table: np.ndarray, ep: NavEpisode, max_ratio: float = 2.0) -> lis
         last = a
 
 
+def last_actions(episodes: Sequence[NavEpisode], ep_idx, t) -> np.ndarray:
+    """The official action before each decision (4 at an episode's first decision)."""
+    return np.array([episodes[e].actions[s - 1] if s > 0 else _START for e, s in zip(ep_idx, t)], dtype=np.int64)
+
+
+def share_repeating_last(episodes: Sequence[NavEpisode], ep_idx, t, pred: np.ndarray) -> float:
+    """The share of decisions after the first whose choice is the last official action."""
+    last = last_actions(episodes, ep_idx, t)
+    later = last != _START
+    return float((np.asarray(pred)[later] == last[later]).mean()) if later.any() else float("nan")
+
+
 def action_prior_baselines(train: Sequence[NavEpisode], test: Sequence[NavEpisode],
                            loop_episodes: Sequence[NavEpisode] = (), max_ratio: float = 2.0) -> dict[str, dict]:
     """``{policy: {"open_loop": classification_report, "closed_loop": ...}}`` of both policies
     on ``test`` (every decision, official history) and ``loop_episodes`` (free space)."""
     counts = fit_action_bigram(train)
     ep_idx, t, y = decision_steps(list(test))
-    last = np.array([test[e].actions[s - 1] if s > 0 else _START for e, s in zip(ep_idx, t)], dtype=np.int64)
+    last = last_actions(test, ep_idx, t)
     out = {}
     for policy in ACTION_PRIOR_POLICIES:
         table = policy_table(counts, policy)
         res = {"open_loop": classification_report(y, table[last], t), "table": [int(a) for a in table]}
+        res["open_loop"]["repeats_last"] = share_repeating_last(test, ep_idx, t, table[last])
         if loop_episodes:
             rows = [closed_loop_row(ep, run_policy(table, ep, max_ratio)) for ep in loop_episodes]
             res["closed_loop"] = closed_loop_summary(rows, max_ratio, policy)
@@ -84,4 +97,5 @@ def action_prior_baselines(train: Sequence[NavEpisode], test: Sequence[NavEpisod
     return out
 
 
-__all__ = ["ACTION_PRIOR_POLICIES", "action_prior_baselines", "fit_action_bigram", "policy_table", "run_policy"]
+__all__ = ["ACTION_PRIOR_POLICIES", "action_prior_baselines", "fit_action_bigram", "last_actions", "policy_table",
+           "run_policy", "share_repeating_last"]

@@ -61,10 +61,12 @@ def nav_table(results: dict[str, dict], floor: dict[str, dict] | None = None,
     """One row per setup: open loop (argmax, and the balanced rule of
     :func:`bitnav.evaluation.navigation.prior_corrected`), tokens per decision at step 124,
     free-space closed loop (argmax, then the balanced rule where it was run; ``moved``: the
-    share of episodes with a forward step). Then the linear floor and the action-prior
+    share of episodes with a forward step). ``repeats last``: the share of decisions (after
+    the first) whose argmax is the last official action. Then the linear floor and the action-prior
     baselines (:mod:`bitnav.evaluation.nav_baselines`) where given."""
     head = ["setup", "trains", "accuracy", "balanced", "forward", "turn left", "turn right", "stop", "stop P", "stop R",
-            "stop F1", "balanced (balanced rule)", "stop F1 (balanced rule)", "prompt tokens @124", "memory tokens @124",
+            "stop F1", "balanced (balanced rule)", "stop F1 (balanced rule)", "repeats last", "prompt tokens @124",
+            "memory tokens @124",
             "success (free space)", "SPL", "stopped", "moved", "median dist m", "success (balanced rule)",
             "stopped (balanced rule)"]
     rows = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -76,7 +78,7 @@ def nav_table(results: dict[str, dict], floor: dict[str, dict] | None = None,
         tok = r["tokens_per_decision"]
         cells = [setup, r.get("trains", ""), o["accuracy"], o["balanced"], *pc, o["stop"]["precision"], o["stop"]["recall"],
                  o["stop"]["f1"], pcr.get("balanced", float("nan")), pcr.get("stop", {}).get("f1", float("nan")),
-                 _at(tok["prompt"], 124), _at(tok["memory"], 124),
+                 o.get("repeats_last", float("nan")), _at(tok["prompt"], 124), _at(tok["memory"], 124),
                  c.get("success", float("nan")), c.get("spl", float("nan")), c.get("stopped", float("nan")),
                  c.get("moved", float("nan")), c.get("distance_m_median", float("nan")),
                  (r.get("closed_loop_balanced") or {}).get("success", float("nan")),
@@ -85,13 +87,13 @@ def nav_table(results: dict[str, dict], floor: dict[str, dict] | None = None,
     for kind, o in (floor or {}).items():  # the linear floor: already balanced by its class weights
         pc = [o["per_class"].get(c, {}).get("accuracy", float("nan")) for c in NAV_ACTIONS]
         cells = [f"linear floor: {kind}", "logistic regression", o["accuracy"], o["balanced"], *pc,
-                 o["stop"]["precision"], o["stop"]["recall"], o["stop"]["f1"], *["-"] * 11]
+                 o["stop"]["precision"], o["stop"]["recall"], o["stop"]["f1"], *["-"] * 12]
         rows.append("| " + " | ".join(map(_cell, cells)) + " |")
     for policy, r in (action_prior or {}).items():  # the last action alone, open and closed loop
         o, c = r["open_loop"], r.get("closed_loop") or {}
         pc = [o["per_class"].get(a, {}).get("accuracy", float("nan")) for a in NAV_ACTIONS]
         cells = [f"baseline: {policy}", "counts of R2R train", o["accuracy"], o["balanced"], *pc,
-                 o["stop"]["precision"], o["stop"]["recall"], o["stop"]["f1"], "-", "-", "-", "-",
+                 o["stop"]["precision"], o["stop"]["recall"], o["stop"]["f1"], "-", "-", o["repeats_last"], "-", "-",
                  *[c.get(k, float("nan")) for k in ("success", "spl", "stopped", "moved", "distance_m_median")],
                  "-", "-"]
         rows.append("| " + " | ".join(map(_cell, cells)) + " |")

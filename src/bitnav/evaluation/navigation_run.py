@@ -21,7 +21,7 @@ from ..data.navigation import NAV_ACTIONS, NAV_IDS, NavEpisode, decision_steps, 
 from ..errors import InputError
 from ..io import check_output_path, read_json_section, write_json, write_text
 from ..models.api import shipped_model
-from .nav_baselines import action_prior_baselines
+from .nav_baselines import action_prior_baselines, share_repeating_last
 from .nav_report import localisation_traces, nav_table, write_nav_figures
 from .navigation import closed_loop, open_loop, trained_class_prior, use_layout
 
@@ -175,6 +175,7 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
         ol = open_loop(tlm, cfg["setup"], chosen, progress=progress, bf16=bf16, keep_scores=True,
                        trained_prior=prior, layout=lay)
         scores, ep_idx, t = ol.pop("scores"), ol.pop("episode"), ol.pop("t")
+        ol["repeats_last"] = share_repeating_last(chosen, ep_idx, t, np.asarray(NAV_IDS)[scores.argmax(1)])
         res = {"run": str(run), "setup": cfg["setup"], "trains": trained_parts(cfg), "config": cfg, "open_loop": ol,
                "tokens_per_decision": prompt_tokens(tlm, cfg["setup"], chosen[0].instruction, layout=lay),
                "localisation": localisation_traces(chosen, scores, ep_idx, t, localise)}
