@@ -5,11 +5,12 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from bitnav.data.navigation import NavEpisode
+from bitnav.data.navigation import NavEpisode, PathExpert
 from bitnav.errors import InputError
 from bitnav.evaluation.nav_baselines import (
     action_prior_baselines,
     fit_action_bigram,
+    path_expert_ceiling,
     policy_table,
     run_policy,
     share_repeating_last,
@@ -103,3 +104,31 @@ def test_eval_results_carry_the_baselines_through_a_merge_into_the_table():
     table = nav_table(merged["setups"], None, merged["action_prior"])
     assert "| baseline: repeat last action |" in table and "| baseline: last-action bigram, balanced rule |" in table
     assert len({line.count("|") for line in table.strip().splitlines()}) == 1  # every row has every column
+
+
+def test_the_path_expert_retraces_its_path_and_steers_back_to_it():
+    straight = [FWD] * 16 + [STOP]  # 4 m ahead
+    expert = PathExpert(np.asarray(straight))
+    assert expert.next_action([]) == FWD
+    assert PathExpert(np.asarray(straight)).next_action([RIGHT] * 6) == LEFT  # facing right of the path: turn back
+    assert PathExpert(np.asarray(straight)).next_action([FWD] * 16) == STOP  # at the end
+    with pytest.raises(InputError, match="no"):
+        PathExpert(np.zeros(0, dtype=np.int8))
+
+
+def test_the_path_expert_reaches_every_goal_in_free_space():
+    eps = random_episodes(12, 5)
+    res = path_expert_ceiling(eps, eps)
+    cl = res["closed_loop"]
+    assert cl["success"] == 1.0 and cl["stopped"] == 1.0
+    for ep, row in zip(eps, cl["per_episode"]):  # the end, dead-reckoned here, is near the path's end
+        goal = np.zeros(2)
+        heading = 0
+        for a in ep.actions.tolist():
+            heading += {LEFT: 1, RIGHT: -1}.get(a, 0)
+            if a == FWD:
+                goal += 0.25 * np.array([np.cos(np.radians(15 * heading)), np.sin(np.radians(15 * heading))])
+        assert row["gt_distance_m"] == pytest.approx(np.linalg.norm(goal)) and row["distance_m"] < 1.0
+    assert res["open_loop"]["decisions"] == sum(len(e.actions) for e in eps)
+    table = nav_table({}, None, None, res)
+    assert "| ceiling: path expert (knows the path) | none |" in table

@@ -171,6 +171,7 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
     md = (tmp_path / "nav.md").read_text()
     assert f"| {bite_label} | projector |" in md and "| linear floor: instruction + memory |" in md
     assert "| baseline: repeat last action | counts of R2R train |" in md  # the last action alone
+    assert "| ceiling: path expert (knows the path) | none |" in md and saved["path_expert"]["closed_loop"]["episodes"] == 2
     prior = saved["action_prior"]["repeat last action"]
     assert prior["open_loop"]["decisions"] == bite["open_loop"]["decisions"] and prior["closed_loop"]["episodes"] == 2
     floor = saved["linear_floor"]["results"]
@@ -187,6 +188,16 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
     assert list(merged["setups"]) == [bite_label, "text_history"]
     for name in (bite_label, "text_history"):
         assert merged["setups"][name]["open_loop"] == saved["setups"][name]["open_loop"]
+    old = {k: v for k, v in json.loads((tmp_path / "a.json").read_text()).items() if k not in ("action_prior", "path_expert")}
+    (tmp_path / "old.json").write_text(json.dumps(old))  # a result from before the reference rows
+    again = main(["eval", "nav-report", str(tmp_path / "old.json"), "--references", "--vlnce", str(vlnce_root),
+                  "--json", str(tmp_path / "r.json")])
+    for key in ("action_prior", "path_expert"):
+        assert json.loads(json.dumps(again[key])) == saved[key]
+    (tmp_path / "old.json").write_text(json.dumps({**old, "episode_ids": ["nope"] * len(old["episode_ids"])}))
+    with pytest.raises(SystemExit):  # episodes this data folder does not hold
+        main(["eval", "nav-report", str(tmp_path / "old.json"), "--references", "--vlnce", str(vlnce_root),
+              "--json", str(tmp_path / "r2.json")])
     with pytest.raises(SystemExit):  # before the runs' own validation episodes
         main(["eval", "nav", "--run", str(tmp_path / "bite"), "--skip-first", "1", "--json", str(tmp_path / "x.json"),
               "--vlnce", str(vlnce_root), "--no-progress"])

@@ -91,15 +91,22 @@ def register_report(esub) -> None:
                                     "episodes) side by side: one JSON, its Markdown table and its figures.")
     r.add_argument("results", nargs="+", metavar="RESULT.json")
     r.add_argument("--json", required=True, metavar="OUT.json")
+    r.add_argument("--references", action="store_true",
+                   help="recompute the rows that need no navigator (last-action baselines, path expert) on the "
+                        "results' episodes: for results written before those rows existed")
+    r.add_argument("--vlnce", metavar="DIR", help="with --references: the VLN-CE data folder (default: as eval nav)")
     r.set_defaults(func=cmd_nav_report)
 
 
 def cmd_nav_report(args) -> dict:
-    from ..evaluation.navigation_run import merge_nav_results, write_nav_report
+    from ..evaluation.navigation_run import add_reference_rows, merge_nav_results, write_nav_report
     from ..io import read_json
 
     results = [read_json(p, "nav result") for p in args.results]
-    return write_nav_report(merge_nav_results(results, names=args.results), args.json)
+    merged = merge_nav_results(results, names=args.results)
+    if args.references:
+        merged = add_reference_rows(merged, args.vlnce)
+    return write_nav_report(merged, args.json)
 
 
 def cmd_train_nav(args) -> dict:

@@ -103,3 +103,43 @@ def step_weights(targets: np.ndarray, balance: float) -> np.ndarray:
 
 def class_counts(targets: np.ndarray) -> dict[str, int]:
     return {ACTION_NAMES[a]: int((targets == a).sum()) for a in range(4)}
+
+
+class PathExpert:
+    """The follower's next action from any pose toward what is left of an episode's path.
+
+    The reference path is the dead-reckoned official (or follower) actions of the episode in
+    its start frame, cut into waypoints about ``spacing`` metres apart and its end. From a
+    pose (the dead-reckoned ``taken`` actions) the expert aims at the waypoints after the
+    nearest one not behind its progress so far, and answers the first action of
+    :func:`~bitnav.data.follower.follow_waypoints` from there. On the path it retraces the
+    path; off it (a navigator's own states) it steers back: the label a navigator trained on
+    its own states (DAgger) learns from, and the closed loop's ceiling in free space.
+    """
+
+    def __init__(self, actions: np.ndarray, cfg: FollowerConfig = FollowerConfig(), spacing: float = 2.0):
+        from ..features.motion import integrate_actions
+
+        acts = np.asarray(actions, dtype=np.int8)
+        if len(acts) == 0:
+            raise InputError("the path expert needs the episode's actions (there are none)")
+        ref = integrate_actions(acts)
+        pts = np.vstack([[0.0, 0.0], ref.c[ref.f_fwd > 0]])  # the start and every position moved to
+        arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
+        keep = np.unique(np.searchsorted(arc, np.arange(0.0, arc[-1], spacing)))
+        self.waypoints = np.vstack([pts[keep], pts[-1:]])  # (K, 2); the last is the path's end
+        self.cfg, self.progress = cfg, 0
+
+    def next_action(self, taken) -> int:
+        """The expert's action after ``taken`` (the actions executed so far, from the start)."""
+        from ..features.motion import integrate_actions
+        from .follower import follow_waypoints
+
+        if len(taken):
+            state = integrate_actions(np.asarray(taken, dtype=np.int8))
+            uv, theta = state.c[-1], float(state.theta[-1])
+        else:
+            uv, theta = np.zeros(2), 0.0
+        ahead = self.waypoints[self.progress:]
+        self.progress += int(np.argmin(np.hypot(*(ahead - uv).T)))
+        return int(follow_waypoints(uv, theta, self.waypoints[self.progress:], self.cfg)[0])

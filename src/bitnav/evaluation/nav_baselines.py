@@ -14,6 +14,11 @@ on the R2R train decisions (the follower's actions), are the baselines of that s
 
 Both are scored open loop on the navigators' decisions (official history) and run closed loop
 in free space, as :func:`bitnav.evaluation.navigation.closed_loop` runs a navigator.
+
+Beside them, a ceiling that is no navigator: the path expert
+(:class:`bitnav.data.navigation.PathExpert`), which knows the episode's path and steers the
+follower along what is left of it. Open loop it shows how far two good executors of one path
+agree decision by decision; closed loop, what free space allows.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from typing import Sequence
 
 import numpy as np
 
-from ..data.navigation import NavEpisode, decision_steps
+from ..data.navigation import NavEpisode, PathExpert, decision_steps
 from ..errors import InputError
 from ..features.actions import STOP
 from .navigation import classification_report, closed_loop_row, closed_loop_summary
@@ -97,5 +102,30 @@ def action_prior_baselines(train: Sequence[NavEpisode], test: Sequence[NavEpisod
     return out
 
 
+def path_expert_ceiling(test: Sequence[NavEpisode], loop_episodes: Sequence[NavEpisode] = (),
+                        max_ratio: float = 2.0) -> dict:
+    """The path expert on ``test`` (open loop: its action at every official state) and
+    ``loop_episodes`` (closed loop: its own actions), in the navigators' figures."""
+    ep_idx, t, y = decision_steps(list(test))
+    pred = np.empty_like(y)
+    i = 0
+    for ep in test:  # decisions come in episode order; the expert's progress only grows
+        expert = PathExpert(ep.actions)
+        for s in range(len(ep.actions)):
+            pred[i] = expert.next_action(ep.actions[:s])
+            i += 1
+    res = {"open_loop": classification_report(y, pred, t)}
+    res["open_loop"]["repeats_last"] = share_repeating_last(test, ep_idx, t, pred)
+    if loop_episodes:
+        rows = []
+        for ep in loop_episodes:
+            expert, taken = PathExpert(ep.actions), []
+            while not taken or (taken[-1] != STOP and len(taken) < int(max_ratio * len(ep.actions))):
+                taken.append(expert.next_action(taken))
+            rows.append(closed_loop_row(ep, taken))
+        res["closed_loop"] = closed_loop_summary(rows, max_ratio, "path expert")
+    return res
+
+
 __all__ = ["ACTION_PRIOR_POLICIES", "action_prior_baselines", "fit_action_bigram", "last_actions", "policy_table",
-           "run_policy", "share_repeating_last"]
+           "path_expert_ceiling", "run_policy", "share_repeating_last"]

@@ -57,13 +57,13 @@ def localisation_traces(episodes: Sequence[NavEpisode], scores: np.ndarray, ep_i
 
 
 def nav_table(results: dict[str, dict], floor: dict[str, dict] | None = None,
-              action_prior: dict[str, dict] | None = None) -> str:
+              action_prior: dict[str, dict] | None = None, path_expert: dict | None = None) -> str:
     """One row per setup: open loop (argmax, and the balanced rule of
     :func:`bitnav.evaluation.navigation.prior_corrected`), tokens per decision at step 124,
     free-space closed loop (argmax, then the balanced rule where it was run; ``moved``: the
     share of episodes with a forward step). ``repeats last``: the share of decisions (after
     the first) whose argmax is the last official action. Then the linear floor and the action-prior
-    baselines (:mod:`bitnav.evaluation.nav_baselines`) where given."""
+    baselines and the path expert's ceiling (:mod:`bitnav.evaluation.nav_baselines`) where given."""
     head = ["setup", "trains", "accuracy", "balanced", "forward", "turn left", "turn right", "stop", "stop P", "stop R",
             "stop F1", "balanced (balanced rule)", "stop F1 (balanced rule)", "repeats last", "prompt tokens @124",
             "memory tokens @124",
@@ -89,10 +89,13 @@ def nav_table(results: dict[str, dict], floor: dict[str, dict] | None = None,
         cells = [f"linear floor: {kind}", "logistic regression", o["accuracy"], o["balanced"], *pc,
                  o["stop"]["precision"], o["stop"]["recall"], o["stop"]["f1"], *["-"] * 12]
         rows.append("| " + " | ".join(map(_cell, cells)) + " |")
-    for policy, r in (action_prior or {}).items():  # the last action alone, open and closed loop
+    others = [(f"baseline: {p}", "counts of R2R train", r) for p, r in (action_prior or {}).items()]
+    if path_expert:
+        others.append(("ceiling: path expert (knows the path)", "none", path_expert))
+    for name, trains, r in others:  # the last action alone, then the expert; open and closed loop
         o, c = r["open_loop"], r.get("closed_loop") or {}
         pc = [o["per_class"].get(a, {}).get("accuracy", float("nan")) for a in NAV_ACTIONS]
-        cells = [f"baseline: {policy}", "counts of R2R train", o["accuracy"], o["balanced"], *pc,
+        cells = [name, trains, o["accuracy"], o["balanced"], *pc,
                  o["stop"]["precision"], o["stop"]["recall"], o["stop"]["f1"], "-", "-", o["repeats_last"], "-", "-",
                  *[c.get(k, float("nan")) for k in ("success", "spl", "stopped", "moved", "distance_m_median")],
                  "-", "-"]

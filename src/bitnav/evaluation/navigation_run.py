@@ -21,7 +21,7 @@ from ..data.navigation import NAV_ACTIONS, NAV_IDS, NavEpisode, decision_steps, 
 from ..errors import InputError
 from ..io import check_output_path, read_json_section, write_json, write_text
 from ..models.api import shipped_model
-from .nav_baselines import action_prior_baselines, share_repeating_last
+from .nav_baselines import action_prior_baselines, path_expert_ceiling, share_repeating_last
 from .nav_report import localisation_traces, nav_table, write_nav_figures
 from .navigation import closed_loop, open_loop, trained_class_prior, use_layout
 
@@ -185,7 +185,7 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
                                                       trained_prior=prior, layout=lay)
         result["setups"][label] = res
         del tlm
-    result["action_prior"] = action_prior_baselines(train_eps, chosen, loop_eps)
+    _add_references(result, train_eps, chosen, loop_eps)
     if floor:
         from ..models import TrajectoryEncoder
         from .nav_floor import linear_floor
@@ -195,6 +195,29 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
                                   "results": linear_floor(TrajectoryEncoder.from_pretrained(_encoder_of(enc_cfg)),
                                                           train_eps, chosen)}
     return write_nav_report(result, out_json)
+
+
+def _add_references(result: dict, train_eps, chosen, loop_eps) -> dict:
+    """The rows that need no navigator: the action-prior baselines and the path expert."""
+    result["action_prior"] = action_prior_baselines(train_eps, chosen, loop_eps)
+    result["path_expert"] = path_expert_ceiling(chosen, loop_eps)
+    return result
+
+
+def add_reference_rows(result: dict, vlnce=None, progress: bool = True) -> dict:
+    """``result`` (a ``bitnav eval nav`` result, perhaps written before these rows existed)
+    with the navigator-free rows recomputed on its own episodes: the action-prior baselines
+    (fitted on the train decisions its navigators trained on) and the path expert."""
+    cfg = next(iter(result["setups"].values())).get("config") or {}
+    val = navigation_episodes(vlnce or cfg.get("vlnce"), cfg.get("val_split", "val_unseen"), "gt", progress=False)
+    skip = int(result.get("skipped_validation", 0))
+    chosen = held_out_episodes(val, skip, int(result.get("episodes", 0)))
+    if [e.episode_id for e in chosen] != list(result.get("episode_ids", [])):
+        raise InputError("the result's episodes are not the held-out episodes of this val_unseen (another data folder?)")
+    loop_eps = held_out_episodes(val, skip, int(result.get("closed_loop_episodes", 0)))
+    train_eps = navigation_episodes(vlnce or cfg.get("vlnce"), cfg.get("train_split", "train"), "follower",
+                                    progress=progress, limit=cfg.get("max_train_episodes"))
+    return _add_references(result, train_eps, chosen, loop_eps)
 
 
 def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = None) -> dict:
@@ -208,7 +231,7 @@ def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = Non
             name = names[i] if names else f"result {i + 1}"
             raise InputError(f"{name}: not a `bitnav eval nav` result (no 'setups' with open-loop scores)")
     first = results[0]
-    out = {k: v for k, v in first.items() if k not in ("setups", "figures", "linear_floor", "action_prior")}
+    out = {k: v for k, v in first.items() if k not in ("setups", "figures", "linear_floor", "action_prior", "path_expert")}
     out["setups"] = {}
     for r in results:
         for key in ("episode_ids", "skipped_validation", "closed_loop_episodes"):
@@ -219,7 +242,7 @@ def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = Non
             if name in out["setups"]:
                 raise InputError(f"setup {name!r} is in more than one result")
             out["setups"][name] = row
-        for key in ("linear_floor", "action_prior"):  # computed on the shared episodes: any result's will do
+        for key in ("linear_floor", "action_prior", "path_expert"):  # computed on the shared episodes: any result's will do
             if r.get(key) and key not in out:
                 out[key] = r[key]
     return out
@@ -230,7 +253,8 @@ def write_nav_report(result: dict, out_json) -> dict:
     out_json = check_output_path(out_json, "--json")
     result["figures"] = write_nav_figures(result, Path(out_json).with_name(Path(out_json).stem + "_figures"))
     write_json(out_json, result)
-    table = nav_table(result["setups"], (result.get("linear_floor") or {}).get("results"), result.get("action_prior"))
+    table = nav_table(result["setups"], (result.get("linear_floor") or {}).get("results"), result.get("action_prior"),
+                      result.get("path_expert"))
     write_text(Path(out_json).with_suffix(".md"), table)
     print(table)
     return result
