@@ -22,7 +22,8 @@ from tqdm.auto import tqdm
 
 from ..errors import InputError
 from ..features.actions import ACTION_NAMES, STOP
-from .follower import FollowerConfig, follow_episode
+from ..features.motion import integrate_actions
+from .follower import FollowerConfig, follow_episode, follow_waypoints
 from .vlnce import load_episodes, load_ground_truth, split_files
 
 NAV_ACTIONS = ("forward", "turn left", "turn right", "stop")  # the answer words, in VLN-CE id order below
@@ -118,8 +119,6 @@ class PathExpert:
     """
 
     def __init__(self, actions: np.ndarray, cfg: FollowerConfig = FollowerConfig(), spacing: float = 2.0):
-        from ..features.motion import integrate_actions
-
         acts = np.asarray(actions, dtype=np.int8)
         if len(acts) == 0:
             raise InputError("the path expert needs the episode's actions (there are none)")
@@ -132,9 +131,6 @@ class PathExpert:
 
     def next_action(self, taken) -> int:
         """The expert's action after ``taken`` (the actions executed so far, from the start)."""
-        from ..features.motion import integrate_actions
-        from .follower import follow_waypoints
-
         if len(taken):
             state = integrate_actions(np.asarray(taken, dtype=np.int8))
             uv, theta = state.c[-1], float(state.theta[-1])

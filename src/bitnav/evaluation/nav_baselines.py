@@ -1,4 +1,4 @@
-"""Navigators that read only the last action: what the action line of the prompt gives alone.
+"""The navigator table's rows that need no language model: the last action alone, and the path expert.
 
 Every navigator prompt ends with the last action taken ("[Action 12] turn left"). R2R's
 actions come in runs (a right angle is six 15-degree turns, a corridor many forward steps),
