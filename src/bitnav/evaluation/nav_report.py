@@ -4,7 +4,8 @@
   per decision at step 124, and the free-space closed loop;
 - ``by_step.png``: accuracy and balanced accuracy by step bin (Fig. 7's layout);
 - ``confusion.png``: a row-normalised confusion matrix per setup;
-- ``closed_loop.png``: success, SPL and the share that stop, per setup (free space: no walls);
+- ``closed_loop.png``: success, SPL, the share that stop and the share that move, per setup
+  and for the reference rows (hatched; free space: no walls);
 - ``localisation.png``: the probability of each action along three episodes, against where
   the official path turns and stops (the paper's Fig. 8 idea).
 """
@@ -157,17 +158,24 @@ def write_nav_figures(result: dict, folder: Path) -> dict[str, str]:
     out["confusion"] = str(folder / "confusion.png")
     # closed loop
     loops = {n: r["closed_loop"] for n, r in setups.items() if r.get("closed_loop")}
+    references = {f"baseline: {p}": r["closed_loop"] for p, r in (result.get("action_prior") or {}).items()
+                  if r.get("closed_loop")}
+    if (result.get("path_expert") or {}).get("closed_loop"):
+        references["path expert (knows the path)"] = result["path_expert"]["closed_loop"]
     if loops:
-        fig, ax = plt.subplots(figsize=(7.5, 3.4))
-        keys = ("success", "spl", "stopped")
-        w = 0.8 / len(loops)
-        for k, (name, c) in enumerate(loops.items()):
-            ax.bar(np.arange(len(keys)) + k * w, [c[x] for x in keys], w, label=name)
-        ax.set_xticks(np.arange(len(keys)) + 0.4 - w / 2, ["success (< 3 m, stopped)", "SPL", "stopped"])
+        fig, ax = plt.subplots(figsize=(10.5, 3.6))
+        keys = ("success", "spl", "stopped", "moved")  # moved: older results lack it (no bar)
+        bars = list(loops.items()) + list(references.items())
+        w = 0.8 / len(bars)
+        for k, (name, c) in enumerate(bars):
+            ax.bar(np.arange(len(keys)) + k * w, [c.get(x, np.nan) for x in keys], w, label=name,
+                   hatch="//" if name in references else None, edgecolor="white" if name in references else None)
+        ax.set_xticks(np.arange(len(keys)) + 0.4 - w / 2,
+                      ["success (< 3 m, stopped)", "SPL", "stopped", "moved (a forward step)"])
         ax.set_ylim(0, 1)
         ax.set_title(f"closed loop in free space (no walls), {result.get('closed_loop_episodes')} val_unseen "
                      "episodes", fontsize=9)
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
         save_figure(fig, folder / "closed_loop.png")
         out["closed_loop"] = str(folder / "closed_loop.png")
     # localisation: the first setup with traces, preferring bite
