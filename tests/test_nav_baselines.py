@@ -5,7 +5,7 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from bitnav.data.navigation import NavEpisode, PathExpert
+from bitnav.data.navigation import NavEpisode, PathExpert, decision_steps, noisy_expert_episode
 from bitnav.errors import InputError
 from bitnav.evaluation.nav_baselines import (
     action_prior_baselines,
@@ -132,3 +132,21 @@ def test_the_path_expert_reaches_every_goal_in_free_space():
     assert res["open_loop"]["decisions"] == sum(len(e.actions) for e in eps)
     table = nav_table({}, None, None, res)
     assert "| ceiling: path expert (knows the path) | none |" in table
+
+
+def test_noisy_expert_rollouts_label_each_state_with_the_experts_action():
+    ep = random_episodes(1, 6)[0]
+    clean = noisy_expert_episode(ep, 0.0, np.random.default_rng(0))
+    assert np.array_equal(clean.actions, clean.targets) and clean.actions[-1] == STOP
+    assert closed_loop_row(ep, clean.actions.tolist())["success"]
+    noisy = noisy_expert_episode(ep, 0.4, np.random.default_rng(1))
+    assert noisy.actions[-1] == STOP and noisy.trajectory_id != ep.trajectory_id and noisy.source == "expert"
+    swapped = noisy.actions[:-1] != noisy.targets[:-1]
+    assert swapped.any() and set(noisy.actions[:-1][swapped].tolist()) <= {FWD, LEFT, RIGHT}
+    replay = PathExpert(ep.actions)  # the label at t is the expert's answer after the executed actions 0..t-1
+    assert [replay.next_action(noisy.actions[:t]) for t in range(len(noisy.actions))] == noisy.targets.tolist()
+    assert np.array_equal(decision_steps([noisy])[2], noisy.targets)  # decisions learn the labels
+    again = noisy_expert_episode(ep, 0.4, np.random.default_rng(1))
+    assert np.array_equal(again.actions, noisy.actions)
+    with pytest.raises(InputError, match="noise"):
+        noisy_expert_episode(ep, 1.0, np.random.default_rng(0))

@@ -128,9 +128,11 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
     common = ["--checkpoint", str(enc), "--lm", "hf:" + str(tmp_path / "lm"), "--vlnce", str(vlnce_root),
               "--max-train-episodes", "12", "--steps", "4", "--batch-size", "4", "--val-episodes", "2",
               "--val-every", "2", "--checkpoint-every", "2", "--no-progress", "--threads", "1", "--fp32"]
-    s = main(["train-nav", "--setup", "bite", "--decisions-per-episode", "2", "--out", str(tmp_path / "bite"), *common])
+    s = main(["train-nav", "--setup", "bite", "--decisions-per-episode", "2", "--expert-noise", "0.3",
+              "--out", str(tmp_path / "bite"), *common])
     assert s["global_step"] == 4 and {"accuracy", "balanced", "stop_f1"} <= set(s["best"])
     assert s["config"]["layout"] == "instruction_first" and s["config"]["decisions_per_episode"] == 2
+    assert s["config"]["expert_noise"] == 0.3
     with pytest.raises(SystemExit):  # nothing to train without a token or LoRA
         main(["train-nav", "--setup", "no_history", "--out", str(tmp_path / "x"), *common])
     s2 = main(["train-nav", "--setup", "text_history", "--lora-rank", "2", "--layout", "memory_first", "--out",

@@ -15,42 +15,44 @@ from .common import (
 )
 
 _FLAGS = ("setup", "layout", "decisions_per_episode", "lm", "checkpoint", "init_projector", "init_from", "lora_rank", "steps", "batch_size", "lr", "seed", "threads",
-          "class_balance", "micro_tokens", "val_episodes", "val_every", "checkpoint_every", "max_train_episodes", "vlnce")
+          "class_balance", "expert_noise", "micro_tokens", "val_episodes", "val_every", "checkpoint_every", "max_train_episodes", "vlnce")
 
 
 def register(sub) -> None:
     p = sub.add_parser(
         "train-nav", help="train the navigator: next action from the instruction and the memory",
-        description="The next action as a word, at decisions of every R2R train instruction (follower actions) "
-                    "drawn with class weights. Setups: no_history, text_history, bite (memory token), summary "
-                    "(summary token), bite_only (no instruction). The projector trains; --lora-rank adds LoRA "
-                    "(needed without a token). Validated on val_unseen; resumable; runs under torchrun.")
+        description="The next action as a word at decisions of every R2R train instruction (follower actions, "
+                    "or noisy path-expert rollouts), drawn with class weights. Setups: see --setup; bite_only has "
+                    "no instruction. The projector trains; --lora-rank adds LoRA. Validated on val_unseen; "
+                    "resumable; runs under torchrun.")
     p.add_argument("--setup", choices=NAV_SETUPS, help="default bite")
     p.add_argument("--layout", choices=NAV_LAYOUTS, metavar="LAYOUT",
                    help="memory_first, instruction_first (default: memory last, cached) or "
                    "instruction_first_no_action_line (no last action)")
-    p.add_argument("--checkpoint", help="the frozen encoder (default: the shipped default)")
+    p.add_argument("--checkpoint", metavar="ENC", help="the frozen encoder (default: the shipped default)")
     p.add_argument("--lm", help="language model spec (default smollm2)")
     p.add_argument("--out", help="run folder (default runs/nav)")
     p.add_argument("--init-projector", metavar="DIR", help="start from an aligned projector")
     p.add_argument("--init-from", metavar="NAV", help="warm start from a saved navigator (projector + LoRA)")
-    p.add_argument("--lora-rank", type=nonnegative_int, help="LoRA rank on q/v projections (default 0: none)")
+    p.add_argument("--lora-rank", type=nonnegative_int, metavar="R", help="LoRA rank on q/v projections (default 0: none)")
     add_vlnce_arg(p)
     p.add_argument("--resume", metavar="RUN_DIR", help="continue a run (--steps, --val-every, --threads may change)")
     p.add_argument("--force", action="store_true", help="clear --out if it holds another run")
     p.add_argument("--steps", type=positive_int)
-    p.add_argument("--batch-size", type=positive_int)
+    p.add_argument("--batch-size", type=positive_int, metavar="B")
     p.add_argument("--decisions-per-episode", type=positive_int, metavar="K", help="K decisions of each episode drawn")
     p.add_argument("--lr", type=finite_positive_float)
     p.add_argument("--seed", type=nonnegative_int)
     p.add_argument("--threads", type=positive_int)
-    p.add_argument("--class-balance", type=probability, help="class weight frequency**-B (default 0.5)")
+    p.add_argument("--class-balance", type=probability, metavar="B", help="class weight frequency**-B (default 0.5)")
+    p.add_argument("--expert-noise", type=probability, metavar="EPS",
+                   help="train on path-expert rollouts, EPS of actions random, expert labels")
     p.add_argument("--micro-tokens", type=positive_int, metavar="N",
                    help="micro-batches of about N prompt tokens, same step (default 4096)")
-    p.add_argument("--val-episodes", type=nonnegative_int, help="val_unseen episodes to validate on (default 60)")
-    p.add_argument("--val-every", type=positive_int)
-    p.add_argument("--checkpoint-every", type=positive_int)
-    p.add_argument("--max-train-episodes", type=positive_int, help="the first N train episodes only")
+    p.add_argument("--val-episodes", type=nonnegative_int, metavar="N", help="val_unseen episodes to validate on (default 60)")
+    p.add_argument("--val-every", type=positive_int, metavar="N")
+    p.add_argument("--checkpoint-every", type=positive_int, metavar="N")
+    p.add_argument("--max-train-episodes", type=positive_int, metavar="N", help="the first N train episodes only")
     p.add_argument("--fp32", action="store_true", help="no bfloat16 autocast")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_train_nav)

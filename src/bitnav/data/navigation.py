@@ -15,7 +15,7 @@ equally likely).
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -41,8 +41,15 @@ class NavEpisode:
     trajectory_id: str
     scene_id: str
     instruction: str
-    actions: np.ndarray  # (T,) int8, ending with STOP
-    source: str  # "gt" or "follower"
+    actions: np.ndarray  # (T,) int8, ending with STOP: what was executed, the history of each decision
+    source: str  # "gt", "follower" or "expert"
+    # the target of each decision where it is not the action executed (the path expert's
+    # labels of a noisy rollout, see noisy_expert_episode); None: the actions themselves
+    targets: np.ndarray | None = None
+
+    @property
+    def decision_targets(self) -> np.ndarray:
+        return self.actions if self.targets is None else self.targets
 
 
 def navigation_episodes(root: str | os.PathLike | None, split: str, source: str = "auto",
@@ -88,7 +95,7 @@ def decision_steps(episodes: list[NavEpisode]) -> tuple[np.ndarray, np.ndarray, 
     """Every decision of every episode: ``(episode index, t, target action)``, each (N,)."""
     ep = np.concatenate([np.full(len(e.actions), i) for i, e in enumerate(episodes)])
     t = np.concatenate([np.arange(len(e.actions)) for e in episodes])
-    y = np.concatenate([e.actions for e in episodes]).astype(np.int64)
+    y = np.concatenate([e.decision_targets for e in episodes]).astype(np.int64)
     return ep, t, y
 
 
@@ -127,7 +134,7 @@ class PathExpert:
         arc = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(pts, axis=0).T))])
         keep = np.unique(np.searchsorted(arc, np.arange(0.0, arc[-1], spacing)))
         self.waypoints = np.vstack([pts[keep], pts[-1:]])  # (K, 2); the last is the path's end
-        self.cfg, self.progress = cfg, 0
+        self.cfg, self.progress = replace(cfg, max_steps=1), 0  # one action a call: the first is all we use
 
     def next_action(self, taken) -> int:
         """The expert's action after ``taken`` (the actions executed so far, from the start)."""
@@ -139,3 +146,31 @@ class PathExpert:
         ahead = self.waypoints[self.progress:]
         self.progress += int(np.argmin(np.hypot(*(ahead - uv).T)))
         return int(follow_waypoints(uv, theta, self.waypoints[self.progress:], self.cfg)[0])
+
+
+def noisy_expert_episode(ep: NavEpisode, noise: float, rng: np.random.Generator, max_ratio: float = 2.0) -> NavEpisode:
+    """A rollout of the path expert along ``ep``'s path in which each executed action is, with
+    probability ``noise``, a random move (forward, turn left or right) instead of the
+    expert's; every decision is labelled with the expert's action at the state it was taken
+    in (noise injected into the demonstrations, so the navigator learns to recover from
+    states off the path). Ends when the expert stops or after ``max_ratio`` x the path's
+    actions (then the last label is the expert's and STOP is executed)."""
+    if not 0.0 <= noise < 1.0:
+        raise InputError(f"expert noise must lie in [0, 1), got {noise}")
+    expert, taken, labels = PathExpert(ep.actions), [], []
+    limit = max(int(max_ratio * len(ep.actions)), 1)
+    while True:
+        label = expert.next_action(taken)
+        labels.append(label)
+        if label == STOP or len(taken) + 1 >= limit:
+            taken.append(STOP)
+            break
+        taken.append(int(rng.integers(1, 4)) if rng.random() < noise else label)
+    return NavEpisode(ep.episode_id, f"{ep.episode_id}#expert", ep.scene_id, ep.instruction,
+                      np.asarray(taken, dtype=np.int8), "expert", np.asarray(labels, dtype=np.int8))
+
+
+def noisy_expert_episodes(episodes, noise: float, seed: int = 0, progress: bool = True) -> list[NavEpisode]:
+    """:func:`noisy_expert_episode` of every episode, each with its own random stream."""
+    return [noisy_expert_episode(ep, noise, np.random.default_rng([seed, i]))
+            for i, ep in enumerate(tqdm(episodes, desc="expert rollouts", unit="ep", disable=not progress))]

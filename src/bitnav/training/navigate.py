@@ -30,7 +30,14 @@ from ..bridge.lora import add_lora, load_lora_weights, save_lora
 from ..bridge.projector import TrajectoryProjector
 from ..bridge.prompts import NAV_LAYOUTS, NAV_SETUPS, stored_layout
 from ..configs import field_defaults, from_known_keys
-from ..data.navigation import NAV_ACTIONS, action_word, decision_steps, navigation_episodes, step_weights
+from ..data.navigation import (
+    NAV_ACTIONS,
+    action_word,
+    decision_steps,
+    navigation_episodes,
+    noisy_expert_episodes,
+    step_weights,
+)
 from ..errors import InputError
 from ..evaluation.navigation import DecisionMemory, nav_prompts, open_loop, use_layout
 from ..io import write_json
@@ -65,6 +72,10 @@ class NavConfig:
     steps: int = 1000
     batch_size: int = 16
     decisions_per_episode: int = 1  # a batch is batch_size / this episodes, this many decisions each
+    # None: the follower's actions. A number: the path expert's rollouts along each train path with
+    # this share of random actions executed, every decision labelled with the expert's action
+    # (data.navigation.noisy_expert_episodes): states off the path, and how to recover from them
+    expert_noise: float | None = None
     lr: float = 1e-3
     warmup_steps: int = 50
     min_lr_ratio: float = 0.1
@@ -93,6 +104,8 @@ class NavConfig:
         if self.decisions_per_episode < 1 or self.batch_size % self.decisions_per_episode:
             raise InputError(f"decisions_per_episode ({self.decisions_per_episode}) must divide batch_size "
                              f"({self.batch_size})")
+        if self.expert_noise is not None and not 0.0 <= self.expert_noise < 1.0:
+            raise InputError(f"expert_noise must lie in [0, 1), got {self.expert_noise}")
         if not 0.0 <= self.class_balance <= 1.0:
             raise InputError(f"class_balance must lie in [0, 1], got {self.class_balance}")
         for name in ("steps", "batch_size", "val_every", "checkpoint_every", "log_every", "micro_tokens"):
@@ -152,6 +165,8 @@ def _train_nav(cfg: NavConfig, resume: bool, rank: int, world: int, run_dir: Pat
     t0 = time.perf_counter()
     train_eps = navigation_episodes(cfg.vlnce, cfg.train_split, "follower", progress=cfg.progress and main_proc,
                                     limit=cfg.max_train_episodes)
+    if cfg.expert_noise is not None:  # the same seed on every rank and on resume: the same rollouts
+        train_eps = noisy_expert_episodes(train_eps, cfg.expert_noise, cfg.seed, progress=cfg.progress and main_proc)
     val_eps = navigation_episodes(cfg.vlnce, cfg.val_split, "gt", progress=False)[:cfg.val_episodes]
     tlm = build_navigator(cfg)
     projector_ids = {id(q) for q in tlm.projector.parameters()}
