@@ -157,7 +157,7 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
               "--closed-loop", "2", "--json", str(tmp_path / "nav.json"), "--vlnce", str(vlnce_root),
               "--no-progress"])
     saved = json.loads((tmp_path / "nav.json").read_text())
-    bite_label = "bite, projector only, instruction first"  # no LoRA: the paper's recipe; the layout, marked
+    bite_label = "bite, projector only, instruction first, expert rollouts eps 0.3"  # no LoRA: the paper's recipe
     assert set(saved["setups"]) == {bite_label, "text_history"} and saved["skipped_validation"] == 2
     assert not set(saved["episode_ids"]) & {e.episode_id for e in navigation_episodes(vlnce_root, "val_unseen",
                                                                                      "gt", progress=False)[:2]}

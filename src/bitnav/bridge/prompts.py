@@ -68,6 +68,17 @@ def stored_layout(cfg: dict) -> dict:
     return cfg if "layout" in cfg else {**cfg, "layout": "memory_first"}
 
 
+def check_nav_setup(setup: str, layout: str) -> None:
+    """Refuse, with one line, a navigator setup or layout that does not exist and the pair
+    that would see nothing of the past (no_history without the action line)."""
+    if setup not in NAV_SETUPS:
+        raise InputError(f"unknown navigator setup {setup!r} (choose from {', '.join(NAV_SETUPS)})")
+    if layout not in NAV_LAYOUTS:
+        raise InputError(f"unknown navigator layout {layout!r} (choose from {', '.join(NAV_LAYOUTS)})")
+    if layout == "instruction_first_no_action_line" and setup == "no_history":
+        raise InputError("no_history without the action line sees nothing of the past (use instruction_first)")
+
+
 def nav_user_text(setup: str, instruction: str, history, layout: str = "memory_first") -> str:
     """The navigator's user turn at one decision: ``history`` holds the actions so far.
 
@@ -83,12 +94,7 @@ def nav_user_text(setup: str, instruction: str, history, layout: str = "memory_f
     the last action written out, so that a token setup knows the past from the memory alone
     (the last action alone predicts much of the next: :mod:`bitnav.evaluation.nav_baselines`).
     """
-    if setup not in NAV_SETUPS:
-        raise InputError(f"unknown navigator setup {setup!r} (choose from {', '.join(NAV_SETUPS)})")
-    if layout not in NAV_LAYOUTS:
-        raise InputError(f"unknown navigator layout {layout!r} (choose from {', '.join(NAV_LAYOUTS)})")
-    if layout == "instruction_first_no_action_line" and setup == "no_history":
-        raise InputError("no_history without the action line sees nothing of the past (use instruction_first)")
+    check_nav_setup(setup, layout)
     if setup != "bite_only" and not str(instruction).strip():
         raise InputError("the navigator needs an instruction (it is empty)")
     qa_setup = "bite" if setup == "bite_only" else setup

@@ -148,6 +148,20 @@ class PathExpert:
         return int(follow_waypoints(uv, theta, self.waypoints[self.progress:], self.cfg)[0])
 
 
+def step_limit(ep: NavEpisode, max_ratio: float = 2.0) -> int:
+    """The most actions a rollout of ``ep`` may take: ``max_ratio`` x the official number."""
+    return max(int(max_ratio * len(ep.actions)), 1)
+
+
+def rollout(choose, limit: int) -> list[int]:
+    """The actions executed by ``choose(taken) -> action`` from the start, until it stops or
+    has taken ``limit`` actions (the one rollout loop of a policy that runs alone)."""
+    taken: list[int] = []
+    while not taken or (taken[-1] != STOP and len(taken) < limit):
+        taken.append(int(choose(taken)))
+    return taken
+
+
 def noisy_expert_episode(ep: NavEpisode, noise: float, rng: np.random.Generator, max_ratio: float = 2.0) -> NavEpisode:
     """A rollout of the path expert along ``ep``'s path in which each executed action is, with
     probability ``noise``, a random move (forward, turn left or right) instead of the
@@ -157,15 +171,14 @@ def noisy_expert_episode(ep: NavEpisode, noise: float, rng: np.random.Generator,
     actions (then the last label is the expert's and STOP is executed)."""
     if not 0.0 <= noise < 1.0:
         raise InputError(f"expert noise must lie in [0, 1), got {noise}")
-    expert, taken, labels = PathExpert(ep.actions), [], []
-    limit = max(int(max_ratio * len(ep.actions)), 1)
-    while True:
-        label = expert.next_action(taken)
-        labels.append(label)
-        if label == STOP or len(taken) + 1 >= limit:
-            taken.append(STOP)
-            break
-        taken.append(int(rng.integers(1, 4)) if rng.random() < noise else label)
+    expert, labels = PathExpert(ep.actions), []
+
+    def noisy(taken: list[int]) -> int:
+        labels.append(expert.next_action(taken))
+        return labels[-1] if labels[-1] == STOP or rng.random() >= noise else int(rng.integers(1, 4))
+
+    taken = rollout(noisy, step_limit(ep, max_ratio))
+    taken[-1] = STOP  # the expert stopped, or the limit stops it
     return NavEpisode(ep.episode_id, f"{ep.episode_id}#expert", ep.scene_id, ep.instruction,
                       np.asarray(taken, dtype=np.int8), "expert", np.asarray(labels, dtype=np.int8))
 

@@ -27,9 +27,8 @@ from typing import Sequence
 
 import numpy as np
 
-from ..data.navigation import NavEpisode, PathExpert, decision_steps
+from ..data.navigation import NavEpisode, PathExpert, decision_steps, rollout, step_limit
 from ..errors import InputError
-from ..features.actions import STOP
 from .navigation import classification_report, closed_loop_row, closed_loop_summary
 
 ACTION_PRIOR_POLICIES = ("repeat last action", "last-action bigram, balanced rule")
@@ -62,13 +61,7 @@ def policy_table(counts: np.ndarray, policy: str) -> np.ndarray:
 def run_policy(table: np.ndarray, ep: NavEpisode, max_ratio: float = 2.0) -> list[int]:
     """The policy's own actions from the start until it stops or has taken ``max_ratio`` x
     the official number of actions."""
-    taken, last = [], _START
-    while True:
-        a = int(table[last])
-        taken.append(a)
-        if a == STOP or len(taken) >= int(max_ratio * len(ep.actions)):
-            return taken
-        last = a
+    return rollout(lambda taken: table[taken[-1] if taken else _START], step_limit(ep, max_ratio))
 
 
 def last_actions(episodes: Sequence[NavEpisode], ep_idx, t) -> np.ndarray:
@@ -117,12 +110,8 @@ def path_expert_ceiling(test: Sequence[NavEpisode], loop_episodes: Sequence[NavE
     res = {"open_loop": classification_report(y, pred, t)}
     res["open_loop"]["repeats_last"] = share_repeating_last(test, ep_idx, t, pred)
     if loop_episodes:
-        rows = []
-        for ep in loop_episodes:
-            expert, taken = PathExpert(ep.actions), []
-            while not taken or (taken[-1] != STOP and len(taken) < int(max_ratio * len(ep.actions))):
-                taken.append(expert.next_action(taken))
-            rows.append(closed_loop_row(ep, taken))
+        rows = [closed_loop_row(ep, rollout(PathExpert(ep.actions).next_action, step_limit(ep, max_ratio)))
+                for ep in loop_episodes]
         res["closed_loop"] = closed_loop_summary(rows, max_ratio, "path expert")
     return res
 

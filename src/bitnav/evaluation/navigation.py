@@ -24,7 +24,7 @@ from tqdm.auto import tqdm
 
 from ..bridge.alignment import TrajectoryLM
 from ..bridge.prompts import NAV_QUESTION, nav_user_text
-from ..data.navigation import NAV_ACTIONS, NAV_IDS, NavEpisode, decision_steps
+from ..data.navigation import NAV_ACTIONS, NAV_IDS, NavEpisode, decision_steps, step_limit
 from ..features.actions import STOP
 from ..features.motion import integrate_actions
 from ..features.summary import summary_vectors
@@ -206,7 +206,7 @@ def closed_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], m
             still = []
             for i, a in zip(running, choice.tolist()):
                 taken[i].append(int(a))
-                if a == STOP or len(taken[i]) >= int(max_ratio * len(chunk[i].actions)):
+                if a == STOP or len(taken[i]) >= step_limit(chunk[i], max_ratio):
                     bar.update(1)
                     continue
                 if mems[i] is not None:

@@ -117,7 +117,8 @@ def held_out_episodes(val: Sequence[NavEpisode], skip: int, n: int) -> list[NavE
 
 def _label(cfg: dict, taken: set) -> str:
     """The setup's name, marked where only its projector trained (the paper's recipe) and where
-    the prompt puts the instruction before the memory, and the run folder's name beside it
+    the prompt puts the instruction before the memory, where it trained on noisy expert
+    rollouts, and the run folder's name beside it
     where that is still taken."""
     label = cfg["setup"]
     if cfg["setup"] in ("bite", "summary", "bite_only") and not cfg.get("lora_rank"):
@@ -126,6 +127,8 @@ def _label(cfg: dict, taken: set) -> str:
         label += ", instruction first"
     if cfg.get("layout") == "instruction_first_no_action_line":
         label += ", no action line"
+    if cfg.get("expert_noise") is not None:
+        label += f", expert rollouts eps {cfg['expert_noise']:g}"
     return label if label not in taken else f"{label} [{Path(cfg['out']).name}]"
 
 

@@ -28,7 +28,7 @@ import torch
 from ..bridge.alignment import TrajectoryLM, load_trajectory_lm
 from ..bridge.lora import add_lora, load_lora_weights, save_lora
 from ..bridge.projector import TrajectoryProjector
-from ..bridge.prompts import NAV_LAYOUTS, NAV_SETUPS, stored_layout
+from ..bridge.prompts import check_nav_setup, stored_layout
 from ..configs import field_defaults, from_known_keys
 from ..data.navigation import (
     NAV_ACTIONS,
@@ -92,15 +92,10 @@ class NavConfig:
     progress: bool = True
 
     def __post_init__(self):
-        if self.setup not in NAV_SETUPS:
-            raise InputError(f"unknown navigator setup {self.setup!r} (choose from {', '.join(NAV_SETUPS)})")
+        check_nav_setup(self.setup, self.layout)
         if not self.token_setup and self.lora_rank == 0:
             raise InputError(f"setup {self.setup!r} has no memory token, so nothing trains without LoRA "
                              "(give --lora-rank, e.g. 8)")
-        if self.layout not in NAV_LAYOUTS:
-            raise InputError(f"unknown navigator layout {self.layout!r} (choose from {', '.join(NAV_LAYOUTS)})")
-        if self.layout == "instruction_first_no_action_line" and self.setup == "no_history":
-            raise InputError("no_history without the action line sees nothing of the past (use instruction_first)")
         if self.decisions_per_episode < 1 or self.batch_size % self.decisions_per_episode:
             raise InputError(f"decisions_per_episode ({self.decisions_per_episode}) must divide batch_size "
                              f"({self.batch_size})")
