@@ -151,7 +151,7 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
     with pytest.raises(InputError, match="LoRA"):
         build_navigator(NavConfig(checkpoint=str(enc), lm="hf:" + str(tmp_path / "lm"), setup="bite",
                                   init_from=str(tmp_path / "text" / "best")))
-    resumed = main(["train-nav", "--resume", str(tmp_path / "bite"), "--steps", "6", "--no-progress"])
+    resumed = main(["train-nav", "--resume", str(tmp_path / "bite"), "--steps", "6", "--no-progress", "--fp32"])
     assert resumed["global_step"] == 6
     r = main(["eval", "nav", "--run", str(tmp_path / "bite"), str(tmp_path / "text"), "--episodes", "3",
               "--closed-loop", "2", "--json", str(tmp_path / "nav.json"), "--vlnce", str(vlnce_root),

@@ -340,6 +340,8 @@ PROBES: dict[str, Callable[[Path, Path], Probe]] = {
         ["train", "--resume", _run_with(w, "config.json", "")], "config.json: not a run configuration"),
     "train-nav --resume: config without 'nav'": lambda i, w: Probe(
         ["train-nav", "--resume", _run_with(w, "config.json", '{"x": 1}')], "no 'nav' section"),
+    "train-nav --resume with --lr": lambda i, w: Probe(  # names the flags, --fp32 for the bf16 field
+        ["train-nav", "--resume", _run_with(w, "config.json", '{"nav": {}}'), "--lr", "0.1"], "--fp32, --micro-tokens"),
     "eval curve: a broken metrics line": lambda i, w: Probe(
         ["eval", "curve", _run_with(w, "metrics.jsonl", '{"split": "train", "step": 1, "loss": 2}\n{bad\n'),
          "--out", w / "c.png"], "metrics.jsonl:2"),

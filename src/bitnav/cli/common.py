@@ -129,8 +129,9 @@ def stored_config(run_dir: str, section: str, given: dict, may_change: set, conf
     if not stored.exists():
         raise InputError(f"{run_dir}: not a run folder (no config.json)")
     if conflicting or set(given) - may_change:
-        raise InputError(f"--resume continues the stored configuration; only "
-                         f"{', '.join('--' + k.replace('_', '-') for k in sorted(may_change - {'progress'}))} may change")
+        flags = {"bf16": "fp32"}  # the flag that sets the field
+        names = sorted("--" + flags.get(k, k).replace("_", "-") for k in may_change - {"progress"})
+        raise InputError(f"--resume continues the stored configuration; only {', '.join(names)} may change")
     d = dict(read_json_section(stored, section, "run configuration"))
     d.update(given)
     return d

@@ -36,7 +36,7 @@ def register(sub) -> None:
     p.add_argument("--init-from", metavar="NAV", help="warm start from a saved navigator (projector + LoRA)")
     p.add_argument("--lora-rank", type=nonnegative_int, metavar="R", help="LoRA rank on q/v projections (default 0: none)")
     add_vlnce_arg(p)
-    p.add_argument("--resume", metavar="RUN_DIR", help="continue a run (--steps, --val-every, --threads may change)")
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue a run (--steps, --val-every, --threads, --fp32 may change)")
     p.add_argument("--force", action="store_true", help="clear --out if it holds another run")
     p.add_argument("--steps", type=positive_int)
     p.add_argument("--batch-size", type=positive_int, metavar="B")

@@ -46,7 +46,7 @@ from .distributed import average_gradients, barrier, mean_scalar, sum_scalar
 from .runner import LoopSettings, lr_at, run_folder, run_loop, write_config
 
 log = logging.getLogger(__name__)
-RESUMABLE = {"steps", "threads", "progress", "val_every", "micro_tokens"}
+RESUMABLE = {"steps", "threads", "progress", "val_every", "micro_tokens", "bf16"}  # bf16: the machine may lack it
 
 
 @dataclass
