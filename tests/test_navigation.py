@@ -153,6 +153,10 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
                                   init_from=str(tmp_path / "text" / "best")))
     resumed = main(["train-nav", "--resume", str(tmp_path / "bite"), "--steps", "6", "--no-progress", "--fp32"])
     assert resumed["global_step"] == 6
+    stored = json.loads((tmp_path / "text" / "config.json").read_text())
+    del stored["nav"]["layout"]  # a run from before layouts (sessions 5-14): memory first, and it resumes
+    (tmp_path / "text" / "config.json").write_text(json.dumps(stored))
+    assert main(["train-nav", "--resume", str(tmp_path / "text"), "--steps", "5", "--no-progress"])["global_step"] == 5
     r = main(["eval", "nav", "--run", str(tmp_path / "bite"), str(tmp_path / "text"), "--episodes", "3",
               "--closed-loop", "2", "--json", str(tmp_path / "nav.json"), "--vlnce", str(vlnce_root),
               "--no-progress"])

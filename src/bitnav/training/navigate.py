@@ -150,8 +150,8 @@ def build_navigator(cfg: NavConfig) -> TrajectoryLM:
 
 def train_nav(cfg: NavConfig, resume: bool = False, force: bool = False) -> dict:
     """Train the navigator of one setup; returns the summary written to ``out/results.json``."""
-    with run_folder(cfg.out, resume, force, cfg.threads, "nav", cfg.to_dict(), RESUMABLE,
-                    field_defaults(NavConfig)) as (rank, world, run_dir):
+    older = field_defaults(NavConfig) | stored_layout({})  # a run from before layouts was memory first
+    with run_folder(cfg.out, resume, force, cfg.threads, "nav", cfg.to_dict(), RESUMABLE, older) as (rank, world, run_dir):
         return _train_nav(cfg, resume, rank, world, run_dir)
 
 
