@@ -5,7 +5,14 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from bitnav.data.navigation import NavEpisode, PathExpert, decision_steps, noisy_expert_episode
+from bitnav.data.navigation import (
+    NavEpisode,
+    PathExpert,
+    decision_steps,
+    expert_labelled_episode,
+    noisy_expert_episode,
+    step_weights,
+)
 from bitnav.errors import InputError
 from bitnav.evaluation.nav_baselines import (
     action_prior_baselines,
@@ -150,3 +157,28 @@ def test_noisy_expert_rollouts_label_each_state_with_the_experts_action():
     assert np.array_equal(again.actions, noisy.actions)
     with pytest.raises(InputError, match="noise"):
         noisy_expert_episode(ep, 1.0, np.random.default_rng(0))
+
+
+def test_a_dagger_episode_keeps_the_navigators_actions_and_labels_each_state_by_the_expert():
+    ep = random_episodes(1, 7)[0]
+    own = [LEFT] * 5 + [FWD] * 9 + [RIGHT] * 3  # a navigator's rollout, no stop at the end
+    rolled = expert_labelled_episode(ep, own)
+    assert rolled.actions.tolist() == own and rolled.source == "dagger" and rolled.trajectory_id == f"{ep.episode_id}#dagger"
+    assert rolled.targets.tolist() == [PathExpert(ep.actions).next_action(own[:t]) for t in range(len(own))]
+    straight = episode(0, [FWD] * 16 + [STOP])
+    assert expert_labelled_episode(straight, [LEFT] * 6 + [FWD]).targets.tolist() == [FWD] + [RIGHT] * 6  # turn back
+    with pytest.raises(InputError, match="no actions"):
+        expert_labelled_episode(ep, [])
+
+
+def test_mixed_weights_give_the_rolled_decisions_their_share_and_keep_the_class_weights_within_each_part():
+    from bitnav.training.navigate import mixed_step_weights
+
+    rng = np.random.default_rng(0)
+    targets = rng.choice(4, size=200, p=[0.05, 0.6, 0.2, 0.15])
+    rolled = np.arange(200) >= 150
+    p = mixed_step_weights(targets, rolled, 0.5, 0.3)
+    assert p.sum() == pytest.approx(1.0) and p[rolled].sum() == pytest.approx(0.3)
+    assert np.allclose(p[~rolled] / p[~rolled].sum(), step_weights(targets[~rolled], 0.5))
+    assert np.allclose(p[rolled] / p[rolled].sum(), step_weights(targets[rolled], 0.5))
+    assert np.array_equal(mixed_step_weights(targets, np.zeros(200, bool), 0.5, 0.3), step_weights(targets, 0.5))

@@ -153,6 +153,17 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
                                   init_from=str(tmp_path / "text" / "best")))
     resumed = main(["train-nav", "--resume", str(tmp_path / "bite"), "--steps", "6", "--no-progress", "--fp32"])
     assert resumed["global_step"] == 6
+    dag = main(["train-nav", "--setup", "bite", "--init-from", str(tmp_path / "bite" / "best"), "--dagger-episodes",
+                "3", "--decisions-per-episode", "2", "--out", str(tmp_path / "dag"), *common])
+    rolled = json.loads((tmp_path / "dag" / "dagger_rollouts.json").read_text())
+    assert dag["global_step"] == 4 and len(rolled["episodes"]) == 3 and rolled["init_from"].endswith("best")
+    assert all(len(r["actions"]) >= 1 for r in rolled["episodes"]) and "moved" in rolled["closed_loop"]
+    rolled["episodes"][0]["episode_id"] = "nope"  # a resumed run reads the rollouts it made, not new ones
+    (tmp_path / "dag" / "dagger_rollouts.json").write_text(json.dumps(rolled))
+    with pytest.raises(SystemExit):
+        main(["train-nav", "--resume", str(tmp_path / "dag"), "--steps", "5", "--no-progress"])
+    with pytest.raises(SystemExit):  # DAgger rolls the navigator it starts from
+        main(["train-nav", "--setup", "bite", "--dagger-episodes", "3", "--out", str(tmp_path / "x"), *common])
     stored = json.loads((tmp_path / "text" / "config.json").read_text())
     del stored["nav"]["layout"]  # a run from before layouts (sessions 5-14): memory first, and it resumes
     (tmp_path / "text" / "config.json").write_text(json.dumps(stored))

@@ -15,7 +15,7 @@ from .common import (
 )
 
 _FLAGS = ("setup", "layout", "decisions_per_episode", "lm", "checkpoint", "init_projector", "init_from", "lora_rank", "steps", "batch_size", "lr", "seed", "threads",
-          "class_balance", "expert_noise", "micro_tokens", "val_episodes", "val_every", "checkpoint_every", "max_train_episodes", "vlnce")
+          "class_balance", "expert_noise", "dagger_episodes", "dagger_share", "micro_tokens", "val_episodes", "val_every", "checkpoint_every", "max_train_episodes", "vlnce")
 
 
 def register(sub) -> None:
@@ -25,7 +25,7 @@ def register(sub) -> None:
                     "or noisy path-expert rollouts), drawn with class weights. Setups: see --setup; bite_only has "
                     "no instruction. The projector trains; --lora-rank adds LoRA. Validated on val_unseen; "
                     "resumable; runs under torchrun.")
-    p.add_argument("--setup", choices=NAV_SETUPS, help="default bite")
+    p.add_argument("--setup", choices=NAV_SETUPS, metavar="SETUP", help=f"{', '.join(NAV_SETUPS)} (default bite)")
     p.add_argument("--layout", choices=NAV_LAYOUTS, metavar="LAYOUT",
                    help="memory_first, instruction_first (default: memory last, cached) or "
                    "instruction_first_no_action_line (no last action)")
@@ -46,7 +46,10 @@ def register(sub) -> None:
     p.add_argument("--threads", type=positive_int)
     p.add_argument("--class-balance", type=probability, metavar="B", help="class weight frequency**-B (default 0.5)")
     p.add_argument("--expert-noise", type=probability, metavar="EPS",
-                   help="train on path-expert rollouts, EPS of actions random, expert labels")
+                   help="train on path-expert rollouts, EPS random actions")
+    p.add_argument("--dagger-episodes", type=nonnegative_int, metavar="N",
+                   help="DAgger: roll --init-from on N train episodes")
+    p.add_argument("--dagger-share", type=probability, metavar="S", help="their share of each draw (default 0.5)")
     p.add_argument("--micro-tokens", type=positive_int, metavar="N",
                    help="micro-batches of about N prompt tokens, same step (default 4096)")
     p.add_argument("--val-episodes", type=nonnegative_int, metavar="N", help="val_unseen episodes to validate on (default 60)")

@@ -42,7 +42,7 @@ class NavEpisode:
     scene_id: str
     instruction: str
     actions: np.ndarray  # (T,) int8, ending with STOP: what was executed, the history of each decision
-    source: str  # "gt", "follower" or "expert"
+    source: str  # "gt", "follower", "expert" (noisy expert rollouts) or "dagger" (a navigator's own)
     # the target of each decision where it is not the action executed (the path expert's
     # labels of a noisy rollout, see noisy_expert_episode); None: the actions themselves
     targets: np.ndarray | None = None
@@ -181,6 +181,19 @@ def noisy_expert_episode(ep: NavEpisode, noise: float, rng: np.random.Generator,
     taken[-1] = STOP  # the expert stopped, or the limit stops it
     return NavEpisode(ep.episode_id, f"{ep.episode_id}#expert", ep.scene_id, ep.instruction,
                       np.asarray(taken, dtype=np.int8), "expert", np.asarray(labels, dtype=np.int8))
+
+
+def expert_labelled_episode(ep: NavEpisode, taken, tag: str = "dagger") -> NavEpisode:
+    """``ep``'s instruction with the actions ``taken`` (a navigator's own rollout), every
+    decision labelled with the path expert's action at the state it was taken in: the data
+    of a DAgger round (Ross et al., 2011), the states the navigator's own choices lead to."""
+    taken = np.asarray(taken, dtype=np.int8)
+    if len(taken) == 0:
+        raise InputError(f"episode {ep.episode_id}: the rollout to label has no actions")
+    expert = PathExpert(ep.actions)
+    labels = [expert.next_action(taken[:t]) for t in range(len(taken))]  # in order: the expert's progress grows
+    return NavEpisode(ep.episode_id, f"{ep.episode_id}#{tag}", ep.scene_id, ep.instruction, taken, tag,
+                      np.asarray(labels, dtype=np.int8))
 
 
 def noisy_expert_episodes(episodes, noise: float, seed: int = 0, progress: bool = True) -> list[NavEpisode]:

@@ -118,7 +118,7 @@ def held_out_episodes(val: Sequence[NavEpisode], skip: int, n: int) -> list[NavE
 def _label(cfg: dict, taken: set) -> str:
     """The setup's name, marked where only its projector trained (the paper's recipe) and where
     the prompt puts the instruction before the memory, where it trained on noisy expert
-    rollouts, and the run folder's name beside it
+    rollouts or a DAgger round, and the run folder's name beside it
     where that is still taken."""
     label = cfg["setup"]
     if cfg["setup"] in ("bite", "summary", "bite_only") and not cfg.get("lora_rank"):
@@ -129,6 +129,8 @@ def _label(cfg: dict, taken: set) -> str:
         label += ", no action line"
     if cfg.get("expert_noise") is not None:
         label += f", expert rollouts eps {cfg['expert_noise']:g}"
+    if cfg.get("dagger_episodes"):
+        label += f", DAgger on {cfg['dagger_episodes']}"
     return label if label not in taken else f"{label} [{Path(cfg['out']).name}]"
 
 

@@ -34,13 +34,14 @@ from ..data.navigation import (
     NAV_ACTIONS,
     action_word,
     decision_steps,
+    expert_labelled_episode,
     navigation_episodes,
     noisy_expert_episodes,
     step_weights,
 )
 from ..errors import InputError
-from ..evaluation.navigation import DecisionMemory, nav_prompts, open_loop, use_layout
-from ..io import write_json
+from ..evaluation.navigation import DecisionMemory, closed_loop, nav_prompts, open_loop, use_layout
+from ..io import read_json, write_json
 from ..models.api import shipped_model
 from .distributed import average_gradients, barrier, mean_scalar, sum_scalar
 from .runner import LoopSettings, lr_at, run_folder, run_loop, write_config
@@ -76,6 +77,11 @@ class NavConfig:
     # this share of random actions executed, every decision labelled with the expert's action
     # (data.navigation.noisy_expert_episodes): states off the path, and how to recover from them
     expert_noise: float | None = None
+    # > 0: one DAgger round. The warm-started navigator (init_from) is rolled in free space on this
+    # many train episodes (a fixed draw), each state labelled with the path expert's action, and
+    # these decisions make dagger_share of every batch's draw (the rest: the episodes above)
+    dagger_episodes: int = 0
+    dagger_share: float = 0.5
     lr: float = 1e-3
     warmup_steps: int = 50
     min_lr_ratio: float = 0.1
@@ -103,6 +109,11 @@ class NavConfig:
             raise InputError(f"expert_noise must lie in [0, 1), got {self.expert_noise}")
         if not 0.0 <= self.class_balance <= 1.0:
             raise InputError(f"class_balance must lie in [0, 1], got {self.class_balance}")
+        if self.dagger_episodes < 0 or (self.dagger_episodes and not self.init_from):
+            raise InputError("DAgger rolls the navigator it starts from: dagger_episodes needs init_from "
+                             f"(--init-from NAV), got {self.dagger_episodes} episodes")
+        if not 0.0 < self.dagger_share < 1.0:
+            raise InputError(f"dagger_share must lie in (0, 1), got {self.dagger_share}")
         for name in ("steps", "batch_size", "val_every", "checkpoint_every", "log_every", "micro_tokens"):
             if getattr(self, name) < 1:
                 raise InputError(f"navigator option {name} must be at least 1, got {getattr(self, name)}")
@@ -164,6 +175,9 @@ def _train_nav(cfg: NavConfig, resume: bool, rank: int, world: int, run_dir: Pat
         train_eps = noisy_expert_episodes(train_eps, cfg.expert_noise, cfg.seed, progress=cfg.progress and main_proc)
     val_eps = navigation_episodes(cfg.vlnce, cfg.val_split, "gt", progress=False)[:cfg.val_episodes]
     tlm = build_navigator(cfg)
+    n_base = len(train_eps)
+    if cfg.dagger_episodes:
+        train_eps = train_eps + dagger_rollouts(tlm, cfg, train_eps, run_dir, resume, main_proc)
     projector_ids = {id(q) for q in tlm.projector.parameters()}
     params = [q for q in tlm.trainable_parameters() if cfg.token_setup or id(q) not in projector_ids]
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=0.0)
@@ -175,7 +189,7 @@ def _train_nav(cfg: NavConfig, resume: bool, rank: int, world: int, run_dir: Pat
         all_vecs = np.vstack(list(memory.by_path.values()))
         tlm.projector.set_input_statistics(torch.from_numpy(all_vecs))
     ep_idx, steps_t, targets = decision_steps(train_eps)
-    p = step_weights(targets, cfg.class_balance)
+    p = mixed_step_weights(targets, ep_idx >= n_base, cfg.class_balance, cfg.dagger_share)
     draw = DecisionDraw(ep_idx, p, cfg.decisions_per_episode)
     log.info("navigator %s: %d train episodes, %d decisions, %d trainable parameters; ready in %.0f s",
              cfg.setup, len(train_eps), len(targets), sum(q.numel() for q in params), time.perf_counter() - t0)
@@ -212,6 +226,44 @@ def _train_nav(cfg: NavConfig, resume: bool, rank: int, world: int, run_dir: Pat
         write_json(run_dir / "results.json", summary)
     barrier()
     return summary
+
+
+def mixed_step_weights(targets: np.ndarray, rolled: np.ndarray, balance: float, share: float) -> np.ndarray:
+    """:func:`step_weights` within each part, the ``rolled`` decisions (a DAgger round's)
+    drawn with total probability ``share`` where there are any."""
+    if not rolled.any():
+        return step_weights(targets, balance)
+    p = np.zeros(len(targets))
+    for part, mass in ((~rolled, 1.0 - share), (rolled, share)):
+        p[part] = mass * step_weights(targets[part], balance)
+    return p
+
+
+def dagger_rollouts(tlm: TrajectoryLM, cfg: NavConfig, train_eps: list, run_dir: Path, resume: bool,
+                    main_proc: bool) -> list:
+    """One DAgger round's episodes: ``tlm`` (the warm start, before any step of this run) rolled
+    in free space (:func:`~bitnav.evaluation.navigation.closed_loop`, argmax) on
+    ``cfg.dagger_episodes`` train episodes drawn with ``cfg.seed``, each state labelled by the
+    path expert. Written to ``run_dir/dagger_rollouts.json`` by the main process; a resumed run
+    (whose weights are no longer the warm start) and the other ranks read them from there."""
+    cache = run_dir / "dagger_rollouts.json"
+    order = np.random.default_rng([cfg.seed, 1]).permutation(len(train_eps))[:cfg.dagger_episodes]
+    chosen = [train_eps[i] for i in order]
+    if main_proc and not (resume and cache.exists()):
+        t0 = time.perf_counter()
+        res = closed_loop(tlm, cfg.setup, chosen, progress=cfg.progress, bf16=cfg.bf16, keep_actions=True,
+                          layout=cfg.layout)
+        write_json(cache, {"init_from": cfg.init_from, "episodes": [
+            {"episode_id": ep.episode_id, "actions": row["actions"]} for ep, row in zip(chosen, res["per_episode"])],
+            "closed_loop": {k: v for k, v in res.items() if k != "per_episode"}})
+        log.info("DAgger: rolled %d episodes in %.0f s (moved %.2f, stopped %.2f)", len(chosen),
+                 time.perf_counter() - t0, res["moved"], res["stopped"])
+    barrier()
+    stored = read_json(cache, "DAgger rollouts")
+    rows = stored.get("episodes") if isinstance(stored, dict) else None
+    if not isinstance(rows, list) or [r.get("episode_id") for r in rows] != [ep.episode_id for ep in chosen]:
+        raise InputError(f"{cache}: rollouts of other episodes than this run draws")
+    return [expert_labelled_episode(ep, r["actions"]) for ep, r in zip(chosen, rows)]
 
 
 class DecisionDraw:
