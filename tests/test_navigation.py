@@ -164,6 +164,10 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
         main(["train-nav", "--resume", str(tmp_path / "dag"), "--steps", "5", "--no-progress"])
     with pytest.raises(SystemExit):  # DAgger rolls the navigator it starts from
         main(["train-nav", "--setup", "bite", "--dagger-episodes", "3", "--out", str(tmp_path / "x"), *common])
+    with pytest.raises(SystemExit):  # ... as it was trained
+        main(["train-nav", "--setup", "bite", "--layout", "memory_first", "--init-from", str(tmp_path / "bite" / "best"),
+              "--dagger-episodes", "3", "--out", str(tmp_path / "x"), *common])
+    assert not (tmp_path / "x").exists()  # a failed start leaves nothing behind
     stored = json.loads((tmp_path / "text" / "config.json").read_text())
     del stored["nav"]["layout"]  # a run from before layouts (sessions 5-14): memory first, and it resumes
     (tmp_path / "text" / "config.json").write_text(json.dumps(stored))

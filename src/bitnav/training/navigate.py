@@ -41,6 +41,7 @@ from ..data.navigation import (
 )
 from ..errors import InputError
 from ..evaluation.navigation import DecisionMemory, closed_loop, nav_prompts, open_loop, use_layout
+from ..evaluation.navigation_run import nav_config
 from ..io import read_json, write_json
 from ..models.api import shipped_model
 from .distributed import average_gradients, barrier, mean_scalar, sum_scalar
@@ -246,6 +247,10 @@ def dagger_rollouts(tlm: TrajectoryLM, cfg: NavConfig, train_eps: list, run_dir:
     ``cfg.dagger_episodes`` train episodes drawn with ``cfg.seed``, each state labelled by the
     path expert. Written to ``run_dir/dagger_rollouts.json`` by the main process; a resumed run
     (whose weights are no longer the warm start) and the other ranks read them from there."""
+    warm = nav_config(cfg.init_from)
+    if (warm["setup"], warm["layout"]) != (cfg.setup, cfg.layout):
+        raise InputError(f"{cfg.init_from}: DAgger rolls the navigator as it was trained ({warm['setup']}, "
+                         f"{warm['layout']}); this run is {cfg.setup}, {cfg.layout}")
     cache = run_dir / "dagger_rollouts.json"
     order = np.random.default_rng([cfg.seed, 1]).permutation(len(train_eps))[:cfg.dagger_episodes]
     chosen = [train_eps[i] for i in order]
