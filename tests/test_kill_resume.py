@@ -109,3 +109,24 @@ def test_a_fresh_run_killed_before_its_first_checkpoint_cannot_be_resumed_as_the
     assert not (run / "results.json").exists() and not (run / "best").exists()  # the old run is gone
     r = _train(groups, tmp_path, run, "--resume", str(run))
     assert r.returncode == 2 and "nothing to resume" in r.stderr and "Traceback" not in r.stderr, r.stderr[-2000:]
+
+
+def test_a_copied_run_resumes_in_the_copy_and_leaves_the_original_alone(groups, tmp_path):
+    """A run folder copied elsewhere (a shipped resume folder, a backup) continues where it is
+    now, not in the folder its stored configuration names."""
+    import shutil
+
+    run = tmp_path / "first"
+    r = _train(groups, tmp_path, run, kill="step:6")
+    assert r.returncode == -signal.SIGKILL, r.stderr[-2000:]
+    step = json.loads((run / "checkpoints" / "latest.json").read_text())["step"]
+    copy = tmp_path / "elsewhere" / "copy"
+    shutil.copytree(run, copy)
+    before = sorted(p.name for p in (run / "checkpoints").iterdir())
+    r = _train(groups, tmp_path, copy, "--resume", str(copy))
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads((copy / "results.json").read_text())["global_step"] == 36
+    assert json.loads((copy / "config.json").read_text())["train"]["out"] == str(copy)
+    assert not (run / "results.json").exists() and not (run / "best").exists()
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == before
+    assert json.loads((run / "checkpoints" / "latest.json").read_text())["step"] == step

@@ -158,10 +158,22 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
     rolled = json.loads((tmp_path / "dag" / "dagger_rollouts.json").read_text())
     assert dag["global_step"] == 4 and len(rolled["episodes"]) == 3 and rolled["init_from"].endswith("best")
     assert all(len(r["actions"]) >= 1 for r in rolled["episodes"]) and "moved" in rolled["closed_loop"]
+    dag2 = main(["train-nav", "--setup", "bite", "--init-from", str(tmp_path / "dag" / "best"), "--dagger-episodes",
+                 "2", "--dagger-aggregate", str(tmp_path / "dag"), "--decisions-per-episode", "2", "--seed", "1",
+                 "--out", str(tmp_path / "dag2"), *common])  # round 2: round 1's rollouts join its own
+    rolled2 = json.loads((tmp_path / "dag2" / "dagger_rollouts.json").read_text())
+    assert dag2["global_step"] == 4 and len(rolled2["episodes"]) == 2
+    assert rolled2["earlier"] == [{"init_from": rolled["init_from"], "episodes": rolled["episodes"]}]
+    from bitnav.training.navigate import earlier_rollouts
+    assert [len(r["episodes"]) for r in earlier_rollouts(tmp_path / "dag2")] == [3, 2]  # round 3 gets both
     rolled["episodes"][0]["episode_id"] = "nope"  # a resumed run reads the rollouts it made, not new ones
     (tmp_path / "dag" / "dagger_rollouts.json").write_text(json.dumps(rolled))
     with pytest.raises(SystemExit):
         main(["train-nav", "--resume", str(tmp_path / "dag"), "--steps", "5", "--no-progress"])
+    for bad in (tmp_path / "dag", tmp_path / "nothing"):  # an unknown episode; no rollouts there
+        with pytest.raises(SystemExit):
+            main(["train-nav", "--setup", "bite", "--init-from", str(tmp_path / "dag" / "best"), "--dagger-episodes",
+                  "2", "--dagger-aggregate", str(bad), "--out", str(tmp_path / "x"), *common])
     with pytest.raises(SystemExit):  # DAgger rolls the navigator it starts from
         main(["train-nav", "--setup", "bite", "--dagger-episodes", "3", "--out", str(tmp_path / "x"), *common])
     with pytest.raises(SystemExit):  # ... as it was trained

@@ -122,7 +122,10 @@ def check_run_folder(path: str | None, what: str = "run folder") -> None:
 
 def stored_config(run_dir: str, section: str, given: dict, may_change: set, conflicting: bool) -> dict:
     """The configuration stored in ``RUN_DIR/config.json`` for ``--resume``, updated with the
-    few options that may change when a run continues (``given``, a dict of flag values)."""
+    few options that may change when a run continues (``given``, a dict of flag values).
+
+    The run goes on in ``RUN_DIR`` itself, whatever folder it was started in: a run copied
+    elsewhere (a shipped resume folder, a backup) continues in the copy."""
     from pathlib import Path
 
     stored = Path(run_dir) / "config.json"
@@ -134,4 +137,6 @@ def stored_config(run_dir: str, section: str, given: dict, may_change: set, conf
         raise InputError(f"--resume continues the stored configuration; only {', '.join(names)} may change")
     d = dict(read_json_section(stored, section, "run configuration"))
     d.update(given)
+    if "out" in d:
+        d["out"] = str(run_dir)
     return d

@@ -15,7 +15,7 @@ from .common import (
 )
 
 _FLAGS = ("setup", "layout", "decisions_per_episode", "lm", "checkpoint", "init_projector", "init_from", "lora_rank", "steps", "batch_size", "lr", "seed", "threads",
-          "class_balance", "expert_noise", "dagger_episodes", "dagger_share", "micro_tokens", "val_episodes", "val_every", "checkpoint_every", "max_train_episodes", "vlnce")
+          "class_balance", "expert_noise", "dagger_episodes", "dagger_share", "dagger_aggregate", "micro_tokens", "val_episodes", "val_every", "checkpoint_every", "max_train_episodes", "vlnce")
 
 
 def register(sub) -> None:
@@ -50,6 +50,7 @@ def register(sub) -> None:
     p.add_argument("--dagger-episodes", type=nonnegative_int, metavar="N",
                    help="DAgger: roll --init-from on N train episodes")
     p.add_argument("--dagger-share", type=probability, metavar="S", help="their share of each draw (default 0.5)")
+    p.add_argument("--dagger-aggregate", metavar="RUN", help="an earlier DAgger run: its rollouts join this round's")
     p.add_argument("--micro-tokens", type=positive_int, metavar="N",
                    help="micro-batches of about N prompt tokens, same step (default 4096)")
     p.add_argument("--val-episodes", type=nonnegative_int, metavar="N", help="val_unseen episodes to validate on (default 60)")

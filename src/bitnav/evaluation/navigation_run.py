@@ -130,7 +130,7 @@ def _label(cfg: dict, taken: set) -> str:
     if cfg.get("expert_noise") is not None:
         label += f", expert rollouts eps {cfg['expert_noise']:g}"
     if cfg.get("dagger_episodes"):
-        label += f", DAgger on {cfg['dagger_episodes']}"
+        label += f", DAgger on {cfg['dagger_episodes']}" + (" + earlier rounds" if cfg.get("dagger_aggregate") else "")
     return label if label not in taken else f"{label} [{Path(cfg['out']).name}]"
 
 

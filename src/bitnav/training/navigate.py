@@ -83,6 +83,9 @@ class NavConfig:
     # these decisions make dagger_share of every batch's draw (the rest: the episodes above)
     dagger_episodes: int = 0
     dagger_share: float = 0.5
+    # a DAgger run folder whose rollouts (all its rounds) join this round's: the aggregated data
+    # of DAgger's later rounds. They are copied into this run's dagger_rollouts.json
+    dagger_aggregate: str | None = None
     lr: float = 1e-3
     warmup_steps: int = 50
     min_lr_ratio: float = 0.1
@@ -113,6 +116,9 @@ class NavConfig:
         if self.dagger_episodes < 0 or (self.dagger_episodes and not self.init_from):
             raise InputError("DAgger rolls the navigator it starts from: dagger_episodes needs init_from "
                              f"(--init-from NAV), got {self.dagger_episodes} episodes")
+        if self.dagger_aggregate and not self.dagger_episodes:
+            raise InputError("dagger_aggregate adds earlier rounds to a DAgger round: give dagger_episodes "
+                             "(--dagger-episodes N) too")
         if not 0.0 < self.dagger_share < 1.0:
             raise InputError(f"dagger_share must lie in (0, 1), got {self.dagger_share}")
         for name in ("steps", "batch_size", "val_every", "checkpoint_every", "log_every", "micro_tokens"):
@@ -242,11 +248,13 @@ def mixed_step_weights(targets: np.ndarray, rolled: np.ndarray, balance: float, 
 
 def dagger_rollouts(tlm: TrajectoryLM, cfg: NavConfig, train_eps: list, run_dir: Path, resume: bool,
                     main_proc: bool) -> list:
-    """One DAgger round's episodes: ``tlm`` (the warm start, before any step of this run) rolled
+    """A DAgger round's episodes: ``tlm`` (the warm start, before any step of this run) rolled
     in free space (:func:`~bitnav.evaluation.navigation.closed_loop`, argmax) on
     ``cfg.dagger_episodes`` train episodes drawn with ``cfg.seed``, each state labelled by the
-    path expert. Written to ``run_dir/dagger_rollouts.json`` by the main process; a resumed run
-    (whose weights are no longer the warm start) and the other ranks read them from there."""
+    path expert; with ``cfg.dagger_aggregate``, every earlier round's rollouts too (DAgger's
+    aggregated data). Written to ``run_dir/dagger_rollouts.json`` by the main process (this
+    round's under ``episodes``, earlier ones under ``earlier``); a resumed run (whose weights
+    are no longer the warm start) and the other ranks read them from there."""
     warm = nav_config(cfg.init_from)
     if (warm["setup"], warm["layout"]) != (cfg.setup, cfg.layout):
         raise InputError(f"{cfg.init_from}: DAgger rolls the navigator as it was trained ({warm['setup']}, "
@@ -254,21 +262,52 @@ def dagger_rollouts(tlm: TrajectoryLM, cfg: NavConfig, train_eps: list, run_dir:
     cache = run_dir / "dagger_rollouts.json"
     order = np.random.default_rng([cfg.seed, 1]).permutation(len(train_eps))[:cfg.dagger_episodes]
     chosen = [train_eps[i] for i in order]
+    by_id = {ep.episode_id: ep for ep in train_eps}
+
+    def known(rounds: list[dict], where) -> list[dict]:
+        for r in (e for round_ in rounds for e in round_["episodes"]):
+            if r.get("episode_id") not in by_id:
+                raise InputError(f"{where}: an earlier round's episode {r.get('episode_id')!r} is not among "
+                                 "this run's train episodes")
+        return rounds
+
     if main_proc and not (resume and cache.exists()):
+        earlier = known(earlier_rollouts(cfg.dagger_aggregate), cfg.dagger_aggregate) if cfg.dagger_aggregate else []
         t0 = time.perf_counter()
         res = closed_loop(tlm, cfg.setup, chosen, progress=cfg.progress, bf16=cfg.bf16, keep_actions=True,
                           layout=cfg.layout)
         write_json(cache, {"init_from": cfg.init_from, "episodes": [
             {"episode_id": ep.episode_id, "actions": row["actions"]} for ep, row in zip(chosen, res["per_episode"])],
-            "closed_loop": {k: v for k, v in res.items() if k != "per_episode"}})
-        log.info("DAgger: rolled %d episodes in %.0f s (moved %.2f, stopped %.2f)", len(chosen),
-                 time.perf_counter() - t0, res["moved"], res["stopped"])
+            "closed_loop": {k: v for k, v in res.items() if k != "per_episode"}, "earlier": earlier})
+        log.info("DAgger: rolled %d episodes in %.0f s (moved %.2f, stopped %.2f)%s", len(chosen),
+                 time.perf_counter() - t0, res["moved"], res["stopped"],
+                 f"; {sum(len(r['episodes']) for r in earlier)} earlier rollouts join them" if earlier else "")
     barrier()
     stored = read_json(cache, "DAgger rollouts")
     rows = stored.get("episodes") if isinstance(stored, dict) else None
     if not isinstance(rows, list) or [r.get("episode_id") for r in rows] != [ep.episode_id for ep in chosen]:
         raise InputError(f"{cache}: rollouts of other episodes than this run draws")
-    return [expert_labelled_episode(ep, r["actions"]) for ep, r in zip(chosen, rows)]
+    out = [expert_labelled_episode(ep, r["actions"]) for ep, r in zip(chosen, rows)]
+    for k, round_ in enumerate(known(stored.get("earlier") or [], cache)):
+        out += [expert_labelled_episode(by_id[r["episode_id"]], r["actions"], tag=f"dagger-r{k}")
+                for r in round_["episodes"]]
+    return out
+
+
+def earlier_rollouts(run: str | Path) -> list[dict]:
+    """The rounds of a DAgger run folder's ``dagger_rollouts.json``, its earlier ones first:
+    ``[{"init_from": ..., "episodes": [{"episode_id", "actions"}, ...]}, ...]``."""
+    path = Path(run) / "dagger_rollouts.json" if Path(run).is_dir() else Path(run)
+    if not path.exists():
+        raise InputError(f"{run}: no DAgger rollouts (dagger_rollouts.json) to aggregate")
+    stored = read_json(path, "DAgger rollouts")
+    rounds = [*(stored.get("earlier") or []), {"init_from": stored.get("init_from"), "episodes": stored.get("episodes")}] \
+        if isinstance(stored, dict) else None
+    if not rounds or not all(isinstance(r.get("episodes"), list) and
+                             all(isinstance(e, dict) and "episode_id" in e and e.get("actions") for e in r["episodes"])
+                             for r in rounds):
+        raise InputError(f"{path}: not DAgger rollouts (rounds of episode_id and actions)")
+    return [{"init_from": r.get("init_from"), "episodes": r["episodes"]} for r in rounds]
 
 
 class DecisionDraw:

@@ -158,8 +158,10 @@ def check_resume_config(run_dir: Path, section: str, config: dict, may_change: s
 
     A key the stored configuration lacks (an option added to the project after the run
     started) counts as its value in ``defaults``: the run can go on if the new option is at
-    its default, which is how the run behaved.
+    its default, which is how the run behaved. ``out`` is where the run is now, not part of
+    what it is (a copied run folder resumes in the copy).
     """
+    may_change = set(may_change) | {"out"}
     stored = json.loads((run_dir / "config.json").read_text()).get(section)
     if stored is None:
         raise InputError(f"{run_dir}/config.json: no {section!r} configuration; not a run of this kind")
