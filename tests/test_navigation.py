@@ -186,8 +186,9 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
     assert main(["train-nav", "--resume", str(tmp_path / "text"), "--steps", "5", "--no-progress"])["global_step"] == 5
     r = main(["eval", "nav", "--run", str(tmp_path / "bite"), str(tmp_path / "text"), "--episodes", "3",
               "--closed-loop", "2", "--json", str(tmp_path / "nav.json"), "--vlnce", str(vlnce_root),
-              "--no-progress"])
+              "--no-progress", "--fp32"])
     saved = json.loads((tmp_path / "nav.json").read_text())
+    assert {row["precision"] for row in saved["setups"].values()} == {"float32"}
     bite_label = "bite, projector only, instruction first, expert rollouts eps 0.3"  # no LoRA: the paper's recipe
     assert set(saved["setups"]) == {bite_label, "text_history"} and saved["skipped_validation"] == 2
     assert not set(saved["episode_ids"]) & {e.episode_id for e in navigation_episodes(vlnce_root, "val_unseen",

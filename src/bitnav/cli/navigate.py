@@ -85,6 +85,9 @@ def register_eval(esub) -> None:
     e.add_argument("--no-floor", action="store_true",
                    help="skip the linear floor (class-balanced logistic regression on TF-IDF of the instruction, the "
                         "step and the memory, trained on R2R train decisions) on the same episodes")
+    e.add_argument("--fp32", action="store_true",
+                   help="score in float32 (default: each navigator's training precision; bfloat16 is emulated, "
+                        "and slow, on CPUs without it)")
     e.add_argument("--json", required=True, metavar="OUT.json")
     add_vlnce_arg(e)
     e.add_argument("--no-progress", action="store_true")
@@ -141,4 +144,4 @@ def cmd_eval_nav(args) -> dict:
     from ..evaluation.navigation_run import run_eval_nav
 
     return run_eval_nav(args.run, args.json, args.episodes, args.closed_loop, args.vlnce, not args.no_progress,
-                        args.localise, not args.no_floor, args.skip_first)
+                        args.localise, not args.no_floor, args.skip_first, args.fp32)

@@ -13,7 +13,7 @@ from typing import Sequence
 import numpy as np
 
 from ..bridge.alignment import TrajectoryLM, check_projector_encoder, load_trajectory_lm
-from ..bridge.backends import load_language_model
+from ..bridge.backends import load_language_model, warn_if_bf16_is_emulated
 from ..bridge.lora import load_lora
 from ..bridge.projector import TrajectoryProjector
 from ..bridge.prompts import NAV_LAYOUTS, nav_user_text, stored_layout
@@ -141,12 +141,15 @@ def trained_parts(cfg: dict) -> str:
 
 
 def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60, closed: int = 30, vlnce=None,
-                 progress: bool = True, localise: int = 3, floor: bool = True, skip_first: int | None = None) -> dict:
+                 progress: bool = True, localise: int = 3, floor: bool = True, skip_first: int | None = None,
+                 fp32: bool = False) -> dict:
     """Evaluate navigators side by side; writes ``out_json``, a Markdown table beside it and
     figures in ``<out_json stem>_figures/``. ``runs`` None: the shipped navigators. ``floor``:
     the linear floor (:mod:`bitnav.evaluation.nav_floor`) on the same episodes, in the table.
     ``skip_first``: leave out that many episodes (default: the most any run validated on), so
-    that results of separate calls share their episodes and can be merged (:func:`merge_nav_results`)."""
+    that results of separate calls share their episodes and can be merged (:func:`merge_nav_results`).
+    ``fp32``: score in float32, not in the bfloat16 autocast a navigator trained with (on a CPU
+    without bfloat16 instructions that autocast is emulated and several times slower)."""
     out_json = check_output_path(out_json, "--json")
     runs = list(runs) if runs else shipped_navigators()
     if not runs:
@@ -174,14 +177,16 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
     for run in runs:
         tlm, cfg = load_navigator(run)
         label = _label(cfg, set(result["setups"]))
-        bf16 = cfg.get("bf16", True)
+        bf16 = bool(cfg.get("bf16", True)) and not fp32
+        warn_if_bf16_is_emulated(bf16)
         prior = trained_class_prior(train_freq, float(cfg.get("class_balance", 0.5)))
         lay = cfg["layout"]
         ol = open_loop(tlm, cfg["setup"], chosen, progress=progress, bf16=bf16, keep_scores=True,
                        trained_prior=prior, layout=lay)
         scores, ep_idx, t = ol.pop("scores"), ol.pop("episode"), ol.pop("t")
         ol["repeats_last"] = share_repeating_last(chosen, ep_idx, t, np.asarray(NAV_IDS)[scores.argmax(1)])
-        res = {"run": str(run), "setup": cfg["setup"], "trains": trained_parts(cfg), "config": cfg, "open_loop": ol,
+        res = {"run": str(run), "setup": cfg["setup"], "trains": trained_parts(cfg), "config": cfg,
+               "precision": "bfloat16" if bf16 else "float32", "open_loop": ol,
                "tokens_per_decision": prompt_tokens(tlm, cfg["setup"], chosen[0].instruction, layout=lay),
                "localisation": localisation_traces(chosen, scores, ep_idx, t, localise)}
         if loop_eps:
