@@ -80,7 +80,8 @@ NAVIGATORS = sorted(p.name for p in MODELS.iterdir() if (p / "nav_config.json").
 
 
 def test_the_trained_navigators_are_shipped():
-    assert {"nav_smollm2_bite", "nav_smollm2_summary", "nav_smollm2_no_history", "nav_smollm2_bite_only"} \
+    assert {"nav_smollm2_bite", "nav_smollm2_summary", "nav_smollm2_no_history", "nav_smollm2_bite_only",
+            "nav_smollm2_text_history"} \
         <= set(NAVIGATORS)
 
 
