@@ -106,8 +106,11 @@ def test_eval_results_carry_the_baselines_through_a_merge_into_the_table():
     ids = [e.episode_id for e in test]
     a = {"episode_ids": ids, "setups": {"one": row}, "action_prior": base}
     b = {"episode_ids": ids, "setups": {"two": row}}
-    merged = merge_nav_results([b, a])
+    merged = merge_nav_results([{**b, "closed_loop_episodes": 0}, {**a, "closed_loop_episodes": 3}])
     assert merged["action_prior"] is base and set(merged["setups"]) == {"one", "two"}
+    assert merged["closed_loop_episodes"] == 3  # an open-loop-only result merges with a closed-loop one
+    with pytest.raises(InputError, match="closed_loop_episodes"):  # but not two closed loops of other episodes
+        merge_nav_results([{**b, "closed_loop_episodes": 2}, {**a, "closed_loop_episodes": 3}])
     table = nav_table(merged["setups"], None, merged["action_prior"])
     assert "| baseline: repeat last action |" in table and "| baseline: last-action bigram, balanced rule |" in table
     assert len({line.count("|") for line in table.strip().splitlines()}) == 1  # every row has every column

@@ -232,7 +232,8 @@ def add_reference_rows(result: dict, vlnce=None, progress: bool = True) -> dict:
 
 def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = None) -> dict:
     """One result from several ``run_eval_nav`` results on the same episodes (setups side by
-    side); ``names`` (their files, say) name a result that is not one in the error."""
+    side); ``names`` (their files, say) name a result that is not one in the error. A result
+    without a closed loop (``--closed-loop 0``) merges with one that has it: its rows have none."""
     if not results:
         raise InputError("nothing to merge")
     for i, r in enumerate(results):
@@ -243,8 +244,13 @@ def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = Non
     first = results[0]
     out = {k: v for k, v in first.items() if k not in ("setups", "figures", "linear_floor", "action_prior", "path_expert")}
     out["setups"] = {}
+    looped = {r.get("closed_loop_episodes") for r in results} - {0}  # 0: open loop only, rows without a closed loop
+    if len(looped) > 1:
+        raise InputError("the results differ in closed_loop_episodes: evaluate them on the same episodes "
+                         "(--closed-loop; 0, open loop only, merges with any)")
+    out["closed_loop_episodes"] = looped.pop() if looped else first.get("closed_loop_episodes")
     for r in results:
-        for key in ("episode_ids", "skipped_validation", "closed_loop_episodes"):
+        for key in ("episode_ids", "skipped_validation"):
             if r.get(key) != first.get(key):
                 raise InputError(f"the results differ in {key}: evaluate them on the same episodes (--skip-first, "
                                  "--episodes, --closed-loop)")
