@@ -109,6 +109,10 @@ def test_eval_results_carry_the_baselines_through_a_merge_into_the_table():
     merged = merge_nav_results([{**b, "closed_loop_episodes": 0}, {**a, "closed_loop_episodes": 3}])
     assert merged["action_prior"] is base and set(merged["setups"]) == {"one", "two"}
     assert merged["closed_loop_episodes"] == 3  # an open-loop-only result merges with a closed-loop one
+    open_only = action_prior_baselines(train, test, [])  # its references have no closed loop
+    merged = merge_nav_results([{**b, "action_prior": open_only, "closed_loop_episodes": 0},
+                                {**a, "closed_loop_episodes": 3}])
+    assert merged["action_prior"] is base  # whichever comes first, the references keep the closed loop
     with pytest.raises(InputError, match="closed_loop_episodes"):  # but not two closed loops of other episodes
         merge_nav_results([{**b, "closed_loop_episodes": 2}, {**a, "closed_loop_episodes": 3}])
     table = nav_table(merged["setups"], None, merged["action_prior"])

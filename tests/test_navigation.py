@@ -12,7 +12,13 @@ from bitnav.bridge.alignment import TrajectoryLM
 from bitnav.bridge.projector import projector_for
 from bitnav.bridge.prompts import TRAJ_TOKEN, nav_user_text
 from bitnav.cli.main import main
-from bitnav.data.navigation import NAV_ACTIONS, decision_steps, navigation_episodes, step_weights
+from bitnav.data.navigation import (
+    NAV_ACTIONS,
+    decision_steps,
+    expert_labelled_episode,
+    navigation_episodes,
+    step_weights,
+)
 from bitnav.errors import InputError
 from bitnav.evaluation.navigation import DecisionMemory, classification_report, use_layout
 from bitnav.models import EncoderConfig, TrajectoryEncoder
@@ -118,7 +124,7 @@ def test_decision_memory_is_the_memory_before_each_step(vlnce_root):
     np.testing.assert_allclose(got[3], ref3, atol=1e-5)
 
 
-def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
+def test_train_nav_then_eval_nav(vlnce_root, tmp_path, monkeypatch):
     enc = tmp_path / "enc"
     torch.manual_seed(0)
     TrajectoryEncoder(TINY).save_pretrained(enc)
@@ -158,9 +164,14 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path):
     rolled = json.loads((tmp_path / "dag" / "dagger_rollouts.json").read_text())
     assert dag["global_step"] == 4 and len(rolled["episodes"]) == 3 and rolled["init_from"].endswith("best")
     assert all(len(r["actions"]) >= 1 for r in rolled["episodes"]) and "moved" in rolled["closed_loop"]
+    import bitnav.training.navigate as navigate
+    labelled = []
+    monkeypatch.setattr(navigate, "expert_labelled_episode",
+                        lambda ep, *a, **k: labelled.append(ep.source) or expert_labelled_episode(ep, *a, **k))
     dag2 = main(["train-nav", "--setup", "bite", "--init-from", str(tmp_path / "dag" / "best"), "--dagger-episodes",
                  "2", "--dagger-aggregate", str(tmp_path / "dag"), "--decisions-per-episode", "2", "--seed", "1",
-                 "--out", str(tmp_path / "dag2"), *common])  # round 2: round 1's rollouts join its own
+                 "--expert-noise", "0.3", "--out", str(tmp_path / "dag2"), *common])  # round 2: round 1's join its own
+    assert labelled and set(labelled) == {"follower"}  # the expert aims at the paths, not at a noisy rollout
     rolled2 = json.loads((tmp_path / "dag2" / "dagger_rollouts.json").read_text())
     assert dag2["global_step"] == 4 and len(rolled2["episodes"]) == 2
     assert rolled2["earlier"] == [{"init_from": rolled["init_from"], "episodes": rolled["episodes"]}]

@@ -233,7 +233,8 @@ def add_reference_rows(result: dict, vlnce=None, progress: bool = True) -> dict:
 def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = None) -> dict:
     """One result from several ``run_eval_nav`` results on the same episodes (setups side by
     side); ``names`` (their files, say) name a result that is not one in the error. A result
-    without a closed loop (``--closed-loop 0``) merges with one that has it: its rows have none."""
+    without a closed loop (``--closed-loop 0``) merges with one that has it: its rows have none, and
+    the reference rows (floor, action priors, path expert) come from a result with the closed loop."""
     if not results:
         raise InputError("nothing to merge")
     for i, r in enumerate(results):
@@ -258,7 +259,9 @@ def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = Non
             if name in out["setups"]:
                 raise InputError(f"setup {name!r} is in more than one result")
             out["setups"][name] = row
-        for key in ("linear_floor", "action_prior", "path_expert"):  # computed on the shared episodes: any result's will do
+    # the reference rows are computed on the shared episodes; a result with the closed loop has them with it
+    for r in sorted(results, key=lambda r: not r.get("closed_loop_episodes")):
+        for key in ("linear_floor", "action_prior", "path_expert"):
             if r.get(key) and key not in out:
                 out[key] = r[key]
     return out

@@ -178,13 +178,14 @@ def _train_nav(cfg: NavConfig, resume: bool, rank: int, world: int, run_dir: Pat
     t0 = time.perf_counter()
     train_eps = navigation_episodes(cfg.vlnce, cfg.train_split, "follower", progress=cfg.progress and main_proc,
                                     limit=cfg.max_train_episodes)
+    path_eps = train_eps  # the follower's: the paths DAgger's expert is aimed at
     if cfg.expert_noise is not None:  # the same seed on every rank and on resume: the same rollouts
         train_eps = noisy_expert_episodes(train_eps, cfg.expert_noise, cfg.seed, progress=cfg.progress and main_proc)
     val_eps = navigation_episodes(cfg.vlnce, cfg.val_split, "gt", progress=False)[:cfg.val_episodes]
     tlm = build_navigator(cfg)
     n_base = len(train_eps)
     if cfg.dagger_episodes:
-        train_eps = train_eps + dagger_rollouts(tlm, cfg, train_eps, run_dir, resume, main_proc)
+        train_eps = train_eps + dagger_rollouts(tlm, cfg, path_eps, run_dir, resume, main_proc)
     projector_ids = {id(q) for q in tlm.projector.parameters()}
     params = [q for q in tlm.trainable_parameters() if cfg.token_setup or id(q) not in projector_ids]
     opt = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=0.0)
@@ -251,7 +252,8 @@ def dagger_rollouts(tlm: TrajectoryLM, cfg: NavConfig, train_eps: list, run_dir:
     """A DAgger round's episodes: ``tlm`` (the warm start, before any step of this run) rolled
     in free space (:func:`~bitnav.evaluation.navigation.closed_loop`, argmax) on
     ``cfg.dagger_episodes`` train episodes drawn with ``cfg.seed``, each state labelled by the
-    path expert; with ``cfg.dagger_aggregate``, every earlier round's rollouts too (DAgger's
+    path expert (``train_eps`` are the follower's episodes: their paths, not an expert-noise
+    rollout's, are the goals and the expert's path); with ``cfg.dagger_aggregate``, every earlier round's rollouts too (DAgger's
     aggregated data). Written to ``run_dir/dagger_rollouts.json`` by the main process (this
     round's under ``episodes``, earlier ones under ``earlier``); a resumed run (whose weights
     are no longer the warm start) and the other ranks read them from there."""
