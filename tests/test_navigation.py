@@ -160,9 +160,10 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path, monkeypatch):
     resumed = main(["train-nav", "--resume", str(tmp_path / "bite"), "--steps", "6", "--no-progress", "--fp32"])
     assert resumed["global_step"] == 6
     dag = main(["train-nav", "--setup", "bite", "--init-from", str(tmp_path / "bite" / "best"), "--dagger-episodes",
-                "3", "--decisions-per-episode", "2", "--out", str(tmp_path / "dag"), *common])
+                "3", "--dagger-beta", "0.5", "--decisions-per-episode", "2", "--out", str(tmp_path / "dag"), *common])
     rolled = json.loads((tmp_path / "dag" / "dagger_rollouts.json").read_text())
     assert dag["global_step"] == 4 and len(rolled["episodes"]) == 3 and rolled["init_from"].endswith("best")
+    assert rolled["beta"] == 0.5 and dag["config"]["dagger_beta"] == 0.5
     assert all(len(r["actions"]) >= 1 for r in rolled["episodes"]) and "moved" in rolled["closed_loop"]
     import bitnav.training.navigate as navigate
     labelled = []
@@ -174,7 +175,7 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path, monkeypatch):
     assert labelled and set(labelled) == {"follower"}  # the expert aims at the paths, not at a noisy rollout
     rolled2 = json.loads((tmp_path / "dag2" / "dagger_rollouts.json").read_text())
     assert dag2["global_step"] == 4 and len(rolled2["episodes"]) == 2
-    assert rolled2["earlier"] == [{"init_from": rolled["init_from"], "episodes": rolled["episodes"]}]
+    assert rolled2["earlier"] == [{"init_from": rolled["init_from"], "beta": 0.5, "episodes": rolled["episodes"]}]
     from bitnav.training.navigate import earlier_rollouts
     assert [len(r["episodes"]) for r in earlier_rollouts(tmp_path / "dag2")] == [3, 2]  # round 3 gets both
     rolled["episodes"][0]["episode_id"] = "nope"  # a resumed run reads the rollouts it made, not new ones
@@ -297,6 +298,28 @@ def test_batched_closed_loop_takes_the_actions_of_one_episode_at_a_time(vlnce_ro
     rare_stop = closed_loop(tlm, "bite", eps, max_ratio=0.5, progress=False, keep_actions=True,
                             trained_prior=np.array([0.5, 0.25, 0.25, 1e-30]))  # NAV_IDS order: stop last
     assert all(r["actions"] == [0] for r in rare_stop["per_episode"]) and rare_stop["stopped"] == 1.0
+    from bitnav.data.navigation import PathExpert
+    from bitnav.training.navigate import expert_mixture
+
+    assert expert_mixture(eps, 0.0, 0) is None  # beta 0: the navigator alone
+    experts = [PathExpert(ep.actions) for ep in eps]  # the expert executed at every step: it walks its path home
+    led = closed_loop(tlm, "bite", eps, progress=False, batch_size=3, keep_actions=True,
+                      executed=lambda k, history, choice: experts[k].next_action(history))
+    assert led["success"] == 1.0 and led["stopped"] == 1.0
+    mixed = expert_mixture(eps, 0.5, 0)  # beta 0.5: half the steps the expert's, half the navigator's
+    picks = []
+    for k in range(len(eps)):
+        twin, history = PathExpert(eps[k].actions), []
+        for _ in range(30):
+            want = twin.next_action(history)
+            choice = 2 if want != 2 else 3  # never the expert's action
+            a = mixed(k, history, choice)
+            assert a in (want, choice)
+            picks.append(a == want)
+            history.append(a)
+            if a == 0:
+                break
+    assert 0.3 < np.mean(picks) < 0.7
 
 
 def test_balanced_rule_divides_out_the_training_prior():

@@ -15,7 +15,7 @@ from .common import (
 )
 
 _FLAGS = ("setup", "layout", "decisions_per_episode", "lm", "checkpoint", "init_projector", "init_from", "lora_rank", "steps", "batch_size", "lr", "seed", "threads",
-          "class_balance", "expert_noise", "dagger_episodes", "dagger_share", "dagger_aggregate", "micro_tokens", "val_episodes", "val_every", "checkpoint_every", "max_train_episodes", "vlnce")
+          "class_balance", "expert_noise", "dagger_episodes", "dagger_share", "dagger_beta", "dagger_aggregate", "micro_tokens", "val_episodes", "val_every", "checkpoint_every", "max_train_episodes", "vlnce")
 
 
 def register(sub) -> None:
@@ -27,8 +27,8 @@ def register(sub) -> None:
                     "resumable; runs under torchrun.")
     p.add_argument("--setup", choices=NAV_SETUPS, metavar="SETUP", help=f"{', '.join(NAV_SETUPS)} (default bite)")
     p.add_argument("--layout", choices=NAV_LAYOUTS, metavar="LAYOUT",
-                   help="memory_first, instruction_first (default: memory last, cached) or "
-                   "instruction_first_no_action_line (no last action)")
+                   help="memory_first, instruction_first (default; memory last) or "
+                   "instruction_first_no_action_line")
     p.add_argument("--checkpoint", metavar="ENC", help="the frozen encoder (default: the shipped default)")
     p.add_argument("--lm", help="language model spec (default smollm2)")
     p.add_argument("--out", help="run folder (default runs/nav)")
@@ -50,9 +50,10 @@ def register(sub) -> None:
     p.add_argument("--dagger-episodes", type=nonnegative_int, metavar="N",
                    help="DAgger: roll --init-from on N train episodes")
     p.add_argument("--dagger-share", type=probability, metavar="S", help="their share of each draw (default 0.5)")
+    p.add_argument("--dagger-beta", type=probability, metavar="B", help="expert's action executed at a step w.p. B")
     p.add_argument("--dagger-aggregate", metavar="RUN", help="an earlier DAgger run: its rollouts join this round's")
     p.add_argument("--micro-tokens", type=positive_int, metavar="N",
-                   help="micro-batches of about N prompt tokens, same step (default 4096)")
+                   help="micro-batches of ~N prompt tokens (default 4096)")
     p.add_argument("--val-episodes", type=nonnegative_int, metavar="N", help="val_unseen episodes to validate on (default 60)")
     p.add_argument("--val-every", type=positive_int, metavar="N")
     p.add_argument("--checkpoint-every", type=positive_int, metavar="N")

@@ -16,7 +16,7 @@ efficiency (success x official length / max(official, taken)) and the share that
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import torch
@@ -163,12 +163,15 @@ def goal_in_start_frame(ep: NavEpisode) -> np.ndarray:
 def closed_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], max_ratio: float = 2.0,
                 progress: bool = True, bf16: bool = False, batch_size: int = 16,
                 keep_actions: bool = False, trained_prior: np.ndarray | None = None,
-                layout: str = "memory_first") -> dict:
+                layout: str = "memory_first",
+                executed: Callable[[int, list[int], int], int] | None = None) -> dict:
     """Execute the model's own actions in free space (no walls), one memory step per decision.
 
     Each decision is the argmax of the action scores, or with ``trained_prior`` the balanced
     rule (:func:`prior_corrected`), which stops more often where the training drew stops
-    rarely.
+    rarely. ``executed(k, history, choice)``, where given, is the action carried out in
+    ``episodes[k]`` after ``history`` instead of the navigator's ``choice`` (DAgger's mixture
+    with the expert); it is called once a decision, in step order.
 
     Up to ``batch_size`` episodes run side by side, each with its own
     :class:`~bitnav.memory.TrajectoryMemory` (one robot each); a decision is scored for all
@@ -205,7 +208,8 @@ def closed_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], m
                       else np.asarray(NAV_IDS)[scores.argmax(1)])
             still = []
             for i, a in zip(running, choice.tolist()):
-                taken[i].append(int(a))
+                a = int(a) if executed is None else int(executed(s + i, taken[i], int(a)))
+                taken[i].append(a)
                 if a == STOP or len(taken[i]) >= step_limit(chunk[i], max_ratio):
                     bar.update(1)
                     continue

@@ -32,6 +32,7 @@ from ..bridge.prompts import check_nav_setup, stored_layout
 from ..configs import field_defaults, from_known_keys
 from ..data.navigation import (
     NAV_ACTIONS,
+    PathExpert,
     action_word,
     decision_steps,
     expert_labelled_episode,
@@ -83,6 +84,9 @@ class NavConfig:
     # these decisions make dagger_share of every batch's draw (the rest: the episodes above)
     dagger_episodes: int = 0
     dagger_share: float = 0.5
+    # DAgger's beta: at each step of a rollout the path expert's action is executed instead of the
+    # navigator's with this probability (0: the navigator alone), so the states stay nearer the path
+    dagger_beta: float = 0.0
     # a DAgger run folder whose rollouts (all its rounds) join this round's: the aggregated data
     # of DAgger's later rounds. They are copied into this run's dagger_rollouts.json
     dagger_aggregate: str | None = None
@@ -119,6 +123,8 @@ class NavConfig:
         if self.dagger_aggregate and not self.dagger_episodes:
             raise InputError("dagger_aggregate adds earlier rounds to a DAgger round: give dagger_episodes "
                              "(--dagger-episodes N) too")
+        if not 0.0 <= self.dagger_beta < 1.0 or (self.dagger_beta and not self.dagger_episodes):
+            raise InputError(f"dagger_beta must lie in [0, 1) and needs dagger_episodes, got {self.dagger_beta}")
         if not 0.0 < self.dagger_share < 1.0:
             raise InputError(f"dagger_share must lie in (0, 1), got {self.dagger_share}")
         for name in ("steps", "batch_size", "val_every", "checkpoint_every", "log_every", "micro_tokens"):
@@ -277,8 +283,8 @@ def dagger_rollouts(tlm: TrajectoryLM, cfg: NavConfig, train_eps: list, run_dir:
         earlier = known(earlier_rollouts(cfg.dagger_aggregate), cfg.dagger_aggregate) if cfg.dagger_aggregate else []
         t0 = time.perf_counter()
         res = closed_loop(tlm, cfg.setup, chosen, progress=cfg.progress, bf16=cfg.bf16, keep_actions=True,
-                          layout=cfg.layout)
-        write_json(cache, {"init_from": cfg.init_from, "episodes": [
+                          layout=cfg.layout, executed=expert_mixture(chosen, cfg.dagger_beta, cfg.seed))
+        write_json(cache, {"init_from": cfg.init_from, "beta": cfg.dagger_beta, "episodes": [
             {"episode_id": ep.episode_id, "actions": row["actions"]} for ep, row in zip(chosen, res["per_episode"])],
             "closed_loop": {k: v for k, v in res.items() if k != "per_episode"}, "earlier": earlier})
         log.info("DAgger: rolled %d episodes in %.0f s (moved %.2f, stopped %.2f)%s", len(chosen),
@@ -296,20 +302,37 @@ def dagger_rollouts(tlm: TrajectoryLM, cfg: NavConfig, train_eps: list, run_dir:
     return out
 
 
+def expert_mixture(episodes: list, beta: float, seed: int):
+    """DAgger's mixed policy for :func:`closed_loop`'s ``executed``: in each episode the path
+    expert's action replaces the navigator's with probability ``beta`` at every step (one
+    random stream a run); None for ``beta`` 0, the navigator alone."""
+    if not beta:
+        return None
+    experts = [PathExpert(ep.actions) for ep in episodes]
+    rng = np.random.default_rng([seed, 2])
+
+    def executed(k: int, history: list[int], choice: int) -> int:
+        want = experts[k].next_action(history)  # every step, in order: the expert's progress follows the rollout
+        return want if rng.random() < beta else choice
+
+    return executed
+
+
 def earlier_rollouts(run: str | Path) -> list[dict]:
     """The rounds of a DAgger run folder's ``dagger_rollouts.json``, its earlier ones first:
-    ``[{"init_from": ..., "episodes": [{"episode_id", "actions"}, ...]}, ...]``."""
+    ``[{"init_from": ..., "beta": ..., "episodes": [{"episode_id", "actions"}, ...]}, ...]``
+    (``beta`` 0 for rounds rolled before it existed)."""
     path = Path(run) / "dagger_rollouts.json" if Path(run).is_dir() else Path(run)
     if not path.exists():
         raise InputError(f"{run}: no DAgger rollouts (dagger_rollouts.json) to aggregate")
     stored = read_json(path, "DAgger rollouts")
-    rounds = [*(stored.get("earlier") or []), {"init_from": stored.get("init_from"), "episodes": stored.get("episodes")}] \
-        if isinstance(stored, dict) else None
+    rounds = [*(stored.get("earlier") or []), {"init_from": stored.get("init_from"), "beta": stored.get("beta"),
+                                                 "episodes": stored.get("episodes")}] if isinstance(stored, dict) else None
     if not rounds or not all(isinstance(r.get("episodes"), list) and
                              all(isinstance(e, dict) and "episode_id" in e and e.get("actions") for e in r["episodes"])
                              for r in rounds):
         raise InputError(f"{path}: not DAgger rollouts (rounds of episode_id and actions)")
-    return [{"init_from": r.get("init_from"), "episodes": r["episodes"]} for r in rounds]
+    return [{"init_from": r.get("init_from"), "beta": r.get("beta") or 0.0, "episodes": r["episodes"]} for r in rounds]
 
 
 class DecisionDraw:
