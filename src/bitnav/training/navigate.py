@@ -32,6 +32,7 @@ from ..bridge.prompts import check_nav_setup, stored_layout
 from ..configs import field_defaults, from_known_keys
 from ..data.navigation import (
     NAV_ACTIONS,
+    NAV_IDS,
     PathExpert,
     action_word,
     decision_steps,
@@ -299,6 +300,10 @@ def dagger_rollouts(tlm: TrajectoryLM, cfg: NavConfig, train_eps: list, run_dir:
     for k, round_ in enumerate(known(stored.get("earlier") or [], cache)):
         out += [expert_labelled_episode(by_id[r["episode_id"]], r["actions"], tag=f"dagger-r{k}")
                 for r in round_["episodes"]]
+    if main_proc:  # a round whose labels are nearly all turns teaches turning (session 19)
+        labels = np.concatenate([ep.targets for ep in out])
+        log.info("DAgger: %d labelled decisions: %s", len(labels), ", ".join(
+            f"{w} {np.mean(labels == a):.3f}" for a, w in zip(NAV_IDS, NAV_ACTIONS)))
     return out
 
 
