@@ -260,8 +260,9 @@ def dagger_rollouts(tlm: TrajectoryLM, cfg: NavConfig, train_eps: list, run_dir:
     in free space (:func:`~bitnav.evaluation.navigation.closed_loop`, argmax) on
     ``cfg.dagger_episodes`` train episodes drawn with ``cfg.seed``, each state labelled by the
     path expert (``train_eps`` are the follower's episodes: their paths, not an expert-noise
-    rollout's, are the goals and the expert's path); with ``cfg.dagger_aggregate``, every earlier round's rollouts too (DAgger's
-    aggregated data). Written to ``run_dir/dagger_rollouts.json`` by the main process (this
+    rollout's, are the goals and the expert's path) and, with ``cfg.dagger_beta``, the expert's
+    action executed at a share of the steps (:func:`expert_mixture`); with
+    ``cfg.dagger_aggregate``, every earlier round's rollouts too (DAgger's aggregated data). Written to ``run_dir/dagger_rollouts.json`` by the main process (this
     round's under ``episodes``, earlier ones under ``earlier``); a resumed run (whose weights
     are no longer the warm start) and the other ranks read them from there."""
     warm = nav_config(cfg.init_from)
@@ -300,7 +301,7 @@ def dagger_rollouts(tlm: TrajectoryLM, cfg: NavConfig, train_eps: list, run_dir:
     for k, round_ in enumerate(known(stored.get("earlier") or [], cache)):
         out += [expert_labelled_episode(by_id[r["episode_id"]], r["actions"], tag=f"dagger-r{k}")
                 for r in round_["episodes"]]
-    if main_proc:  # a round whose labels are nearly all turns teaches turning (session 19)
+    if main_proc:  # a round whose labels are nearly all turns teaches turning
         labels = np.concatenate([ep.targets for ep in out])
         log.info("DAgger: %d labelled decisions: %s", len(labels), ", ".join(
             f"{w} {np.mean(labels == a):.3f}" for a, w in zip(NAV_IDS, NAV_ACTIONS)))
