@@ -10,6 +10,7 @@ from bitnav.data.navigation import (
     PathExpert,
     decision_steps,
     expert_labelled_episode,
+    major_turns,
     noisy_expert_episode,
     step_weights,
 )
@@ -21,8 +22,11 @@ from bitnav.evaluation.nav_baselines import (
     policy_table,
     run_policy,
     share_repeating_last,
+    turn_direction_report,
+    turn_words,
+    word_order_rule,
 )
-from bitnav.evaluation.nav_report import nav_table
+from bitnav.evaluation.nav_report import nav_table, turn_direction_table
 from bitnav.evaluation.navigation import closed_loop_row
 from bitnav.evaluation.navigation_run import merge_nav_results
 
@@ -189,3 +193,55 @@ def test_mixed_weights_give_the_rolled_decisions_their_share_and_keep_the_class_
     assert np.allclose(p[~rolled] / p[~rolled].sum(), step_weights(targets[~rolled], 0.5))
     assert np.allclose(p[rolled] / p[rolled].sum(), step_weights(targets[rolled], 0.5))
     assert np.array_equal(mixed_step_weights(targets, np.zeros(200, bool), 0.5, 0.3), step_weights(targets, 0.5))
+
+
+def test_major_turns_are_runs_of_three_or_more_turns_right_after_a_forward_step():
+    L, R, F, S = LEFT, RIGHT, FWD, STOP
+    acts = [L, L, L, F, L, L, L, F, R, R, F, R, R, R, R, L, L, L, F, F, L, L, L]
+    # the first orientation (t 0-2) comes before any forward step; R R is too short; the L run
+    # at t 15 follows a turn, not a forward step; the run at t 20 ends with the actions
+    assert major_turns(acts) == [(4, L), (11, R), (20, L)]
+    assert major_turns(acts + [S], min_run=2) == [(4, L), (8, R), (11, R), (20, L)]
+    assert major_turns([F, F, S]) == [] and major_turns([]) == []
+
+
+def test_turn_words_read_left_and_right_in_order_as_whole_words():
+    assert turn_words("Turn LEFT, then go right; the leftover righteous door is on your Left.") == [LEFT, RIGHT, LEFT]
+    assert turn_words("walk ahead") == []
+
+
+def test_the_word_order_rule_gives_the_jth_turn_the_jth_direction_word():
+    def ep(i, text, actions):
+        return NavEpisode(str(i), f"p{i}", "s", text, np.asarray(actions + [STOP], dtype=np.int8), "gt")
+    F, L, R = FWD, LEFT, RIGHT
+    train = [ep(0, "x", [F, R, R, R, F, R, R, R, F, L, L, L])]  # two rights to one left: right is commoner
+    test = [ep(1, "turn left then right", [F, L, L, L, F, L, L, L, F, R, R, R]),  # words L, R; the third uses R
+            ep(2, "go ahead", [F, L, L, L])]  # no word: the commoner direction (right)
+    got = word_order_rule(train, test)
+    words, common = got["instruction words in order"], got["commoner direction"]
+    # truth L, L, R (episode 1), L (episode 2); the rule says L, R, R (the last word again), R
+    assert words["n"] == 4 and words["accuracy"] == pytest.approx(2 / 4)
+    assert words["per_direction"] == {"turn left": pytest.approx(1 / 3), "turn right": 1.0}
+    assert words["balanced"] == pytest.approx((1 / 3 + 1.0) / 2)
+    assert common["accuracy"] == pytest.approx(1 / 4) and common["per_direction"] == {"turn left": 0.0, "turn right": 1.0}
+    with pytest.raises(InputError):
+        word_order_rule([ep(3, "x", [F, F])], test)
+
+
+def test_turn_direction_compares_the_two_turn_scores_at_major_turns_only():
+    F, L, R = FWD, LEFT, RIGHT
+    eps = [episode(0, [F, L, L, L, F, R, R, R, STOP]), episode(1, [F, F, R, R, R, R, STOP])]
+    ep_idx, t, _ = decision_steps(eps)
+    scores = np.zeros((len(t), 4))  # NAV_ACTIONS order: forward, turn left, turn right, stop
+    scores[:, 0] = 5.0  # forward scored highest everywhere: only left against right counts
+    onsets = {(0, 1): (1.0, 0.0), (0, 5): (1.0, 0.0), (1, 2): (0.0, 1.0)}  # right, wrong, right
+    for i, (e, s) in enumerate(zip(ep_idx, t)):
+        scores[i, 1:3] = onsets.get((int(e), int(s)), (0.0, 9.0))  # elsewhere: never read
+    got = turn_direction_report(eps, ep_idx, t, scores)
+    assert got["n"] == 3 and got["accuracy"] == pytest.approx(2 / 3)
+    assert got["per_direction"] == {"turn left": 1.0, "turn right": 0.5} and got["balanced"] == pytest.approx(0.75)
+    keep = ep_idx == 1  # only the scored decisions count
+    assert turn_direction_report(eps, ep_idx[keep], t[keep], scores[keep])["n"] == 1
+    table = turn_direction_table({"bite": {"turn_direction": got}, "x": {}}, {"commoner direction": got})
+    assert "| bite | 3 | 0.667 | 0.750 | 1.000 | 0.500 |" in table and "| reference: commoner direction |" in table
+    assert turn_direction_table({"x": {}}) == ""

@@ -16,10 +16,12 @@ from bitnav.data.navigation import (
     NAV_ACTIONS,
     decision_steps,
     expert_labelled_episode,
+    major_turns,
     navigation_episodes,
     step_weights,
 )
 from bitnav.errors import InputError
+from bitnav.evaluation.nav_baselines import turn_direction_report
 from bitnav.evaluation.navigation import DecisionMemory, classification_report, use_layout
 from bitnav.models import EncoderConfig, TrajectoryEncoder
 from bitnav.training.navigate import NavConfig
@@ -223,6 +225,11 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path, monkeypatch):
     floor = saved["linear_floor"]["results"]
     assert set(floor) == {"instruction", "instruction + step", "instruction + memory", "memory"}
     assert all(f["decisions"] == bite["open_loop"]["decisions"] for f in floor.values())  # the same decisions
+    held = [e for e in navigation_episodes(vlnce_root, "val_unseen", "gt", progress=False)[2:]]
+    assert saved["turn_episodes"] == len(held)  # by default the major turns of every held-out episode
+    turns = sum(len(major_turns(e.actions)) for e in held)
+    assert bite["turn_direction"]["n"] == turns == saved["turn_direction_references"]["commoner direction"]["n"]
+    assert (turns > 0) == ("Direction at the major turns" in md)
     assert {"by_step", "confusion", "closed_loop"} <= set(saved["figures"])
     assert all(Path(f).stat().st_size > 1000 for f in saved["figures"].values())
     # the same episodes in two calls merge into the table of one call
@@ -280,6 +287,22 @@ def test_eval_nav_refuses_a_navigator_for_another_encoder(vlnce_root, tmp_path, 
     monkeypatch.setattr(navigation_run, "load_language_model", lambda *a: pytest.fail("language model loaded"))
     with pytest.raises(InputError, match="different encoder"):
         navigation_run.load_navigator(tmp_path / "nav")
+
+
+def test_scores_at_the_major_turns_alone_equal_those_of_the_whole_open_loop(vlnce_root):
+    from bitnav.evaluation.navigation import decision_scores, open_loop
+    from bitnav.evaluation.navigation_run import major_turn_decisions, turn_direction
+
+    tlm = _tlm(seed=3)
+    eps = navigation_episodes(vlnce_root, "val_unseen", "gt", progress=False)[:4]
+    whole = open_loop(tlm, "bite", eps, batch_size=5, progress=False, keep_scores=True)
+    ep_idx, t = major_turn_decisions(eps)
+    assert len(t) == sum(len(major_turns(e.actions)) for e in eps) > 0
+    row = {(int(e), int(s)): i for i, (e, s) in enumerate(zip(whole["episode"], whole["t"]))}
+    alone = decision_scores(tlm, "bite", eps, ep_idx, t, batch_size=3, progress=False)  # other batches, fewer rows
+    np.testing.assert_allclose(alone, whole["scores"][[row[(int(e), int(s))] for e, s in zip(ep_idx, t)]], atol=1e-5)
+    got = turn_direction(tlm, "bite", eps, progress=False)
+    assert got == turn_direction_report(eps, whole["episode"], whole["t"], whole["scores"])
 
 
 def test_batched_closed_loop_takes_the_actions_of_one_episode_at_a_time(vlnce_root):

@@ -78,6 +78,10 @@ def register_eval(esub) -> None:
     e.add_argument("--episodes", type=positive_int, default=60,
                    help="held-out val_unseen episodes, every decision of each (default 60, the README table)")
     e.add_argument("--closed-loop", type=nonnegative_int, default=30, help="episodes for the closed loop (default 30)")
+    e.add_argument("--turn-episodes", type=nonnegative_int, metavar="N",
+                   help="held-out episodes whose major turns (45 degrees or more after a forward step) are scored "
+                        "for the turn-direction table, beside the instruction's direction words (default: all; 0: "
+                        "none)")
     e.add_argument("--localise", type=nonnegative_int, default=3,
                    help="episodes in the instruction-localisation figure (default 3)")
     e.add_argument("--skip-first", type=nonnegative_int, metavar="N",
@@ -145,4 +149,4 @@ def cmd_eval_nav(args) -> dict:
     from ..evaluation.navigation_run import run_eval_nav
 
     return run_eval_nav(args.run, args.json, args.episodes, args.closed_loop, args.vlnce, not args.no_progress,
-                        args.localise, not args.no_floor, args.skip_first, args.fp32)
+                        args.localise, not args.no_floor, args.skip_first, args.fp32, args.turn_episodes)

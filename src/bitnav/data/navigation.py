@@ -21,7 +21,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from ..errors import InputError
-from ..features.actions import ACTION_NAMES, STOP
+from ..features.actions import ACTION_NAMES, FORWARD, STOP, TURN_LEFT, TURN_RIGHT
 from ..features.motion import integrate_actions
 from .follower import FollowerConfig, follow_episode, follow_waypoints
 from .vlnce import load_episodes, load_ground_truth, split_files
@@ -107,6 +107,28 @@ def step_weights(targets: np.ndarray, balance: float) -> np.ndarray:
     w = np.where(counts > 0, counts, 1.0) ** -balance
     p = w[targets]
     return p / p.sum()
+
+
+def major_turns(actions, min_run: int = 3) -> list[tuple[int, int]]:
+    """``(t, direction)`` of every run of at least ``min_run`` same-direction turns (45 degrees
+    at 15 a turn) that begins right after a forward step: the turns of a walking robot, which
+    an instruction names ("turn left at the hallway"). The first orientation, before any
+    forward step, is left out: it depends on the start heading, which no instruction gives.
+    ``t`` is the decision of the run's first turn; ``direction`` is TURN_LEFT or TURN_RIGHT."""
+    a = np.asarray(actions, dtype=np.int64)
+    out = []
+    t = 1
+    while t < len(a):
+        if a[t] in (TURN_LEFT, TURN_RIGHT) and a[t - 1] == FORWARD:
+            end = t
+            while end < len(a) and a[end] == a[t]:
+                end += 1
+            if end - t >= min_run:
+                out.append((t, int(a[t])))
+            t = end
+        else:
+            t += 1
+    return out
 
 
 def class_counts(targets: np.ndarray) -> dict[str, int]:

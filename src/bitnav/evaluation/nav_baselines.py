@@ -19,16 +19,24 @@ Beside them, a ceiling that is no navigator: the path expert
 (:class:`bitnav.data.navigation.PathExpert`), which knows the episode's path and steers the
 follower along what is left of it. Open loop it shows how far two good executors of one path
 agree decision by decision; closed loop, what free space allows.
+
+And the direction of the walking robot's big turns (:func:`bitnav.data.navigation.major_turns`):
+whether a navigator ranks the official turn above the other way
+(:func:`turn_direction_report`), against the instruction's direction words read in order
+(:func:`word_order_rule`). Memory alone cannot tell which way the next corner goes; the
+instruction can, so this is where reading the instruction should show.
 """
 
 from __future__ import annotations
 
+import re
 from typing import Sequence
 
 import numpy as np
 
-from ..data.navigation import NavEpisode, PathExpert, decision_steps, rollout, step_limit
+from ..data.navigation import NAV_ACTIONS, NavEpisode, PathExpert, decision_steps, major_turns, rollout, step_limit
 from ..errors import InputError
+from ..features.actions import TURN_LEFT, TURN_RIGHT
 from .navigation import classification_report, closed_loop_row, closed_loop_summary
 
 ACTION_PRIOR_POLICIES = ("repeat last action", "last-action bigram, balanced rule")
@@ -116,5 +124,60 @@ def path_expert_ceiling(test: Sequence[NavEpisode], loop_episodes: Sequence[NavE
     return res
 
 
+_TURN_WORD = re.compile(r"\b(left|right)\b", re.IGNORECASE)
+_DIRECTIONS = {TURN_LEFT: "turn left", TURN_RIGHT: "turn right"}
+
+
+def turn_words(instruction: str) -> list[int]:
+    """The instruction's direction words in reading order, as TURN_LEFT / TURN_RIGHT."""
+    return [TURN_LEFT if m.lower() == "left" else TURN_RIGHT for m in _TURN_WORD.findall(instruction)]
+
+
+def direction_report(truth: Sequence[int], pred: Sequence[int]) -> dict:
+    """Accuracy of a left-or-right choice, per direction and balanced (their mean)."""
+    truth, pred = np.asarray(truth, dtype=np.int64), np.asarray(pred, dtype=np.int64)
+    per = {name: float((pred[truth == d] == d).mean()) for d, name in _DIRECTIONS.items() if (truth == d).any()}
+    return {"n": int(len(truth)), "accuracy": float((truth == pred).mean()) if len(truth) else float("nan"),
+            "balanced": float(np.mean(list(per.values()))) if per else float("nan"), "per_direction": per}
+
+
+def turn_direction_report(episodes: Sequence[NavEpisode], ep_idx, t, scores: np.ndarray) -> dict:
+    """At the first decision of every major turn among the scored decisions: the share where
+    the model scores the official direction above the other one (``scores`` (N, 4) in
+    NAV_ACTIONS order, one row per ``(ep_idx, t)``), whatever it scores forward or stop."""
+    row = {(int(e), int(s)): i for i, (e, s) in enumerate(zip(ep_idx, t))}
+    left, right = NAV_ACTIONS.index("turn left"), NAV_ACTIONS.index("turn right")
+    truth, pred = [], []
+    for e in sorted(set(int(x) for x in ep_idx)):
+        for s, d in major_turns(episodes[e].actions):
+            if (e, s) in row:
+                sc = scores[row[(e, s)]]
+                truth.append(d)
+                pred.append(TURN_LEFT if sc[left] > sc[right] else TURN_RIGHT)
+    return direction_report(truth, pred)
+
+
+def word_order_rule(train: Sequence[NavEpisode], test: Sequence[NavEpisode]) -> dict:
+    """Two references for :func:`turn_direction_report` that read no memory:
+
+    - ``instruction words in order``: the j-th major turn of an episode goes the way of the
+      j-th direction word of its instruction (the last word where it has fewer; the commoner
+      direction of the train episodes' major turns where it names none);
+    - ``commoner direction``: that direction, always."""
+    train_dirs = [d for ep in train for _, d in major_turns(ep.actions)]
+    if not train_dirs:
+        raise InputError("the word-order rule needs train episodes with major turns")
+    common = TURN_LEFT if train_dirs.count(TURN_LEFT) >= train_dirs.count(TURN_RIGHT) else TURN_RIGHT
+    truth, words_pred = [], []
+    for ep in test:
+        words = turn_words(ep.instruction)
+        for j, (_, d) in enumerate(major_turns(ep.actions)):
+            truth.append(d)
+            words_pred.append(words[min(j, len(words) - 1)] if words else common)
+    return {"instruction words in order": direction_report(truth, words_pred),
+            "commoner direction": direction_report(truth, [common] * len(truth))}
+
+
 __all__ = ["ACTION_PRIOR_POLICIES", "action_prior_baselines", "fit_action_bigram", "last_actions", "policy_table",
-           "path_expert_ceiling", "run_policy", "share_repeating_last"]
+           "path_expert_ceiling", "run_policy", "share_repeating_last", "direction_report", "turn_direction_report",
+           "turn_words", "word_order_rule"]

@@ -2,6 +2,8 @@
 
 - the table: a row per setup, open loop (accuracy, balanced, per class, stop P/R/F1), tokens
   per decision at step 124, and the free-space closed loop;
+- the turn-direction table: at the official path's major turns, how often each setup ranks the
+  official direction above the other, beside the instruction's direction words read in order;
 - ``by_step.png``: accuracy and balanced accuracy by step bin (Fig. 7's layout);
 - ``confusion.png``: a row-normalised confusion matrix per setup;
 - ``closed_loop.png``: success, SPL, the share that stop and the share that move, per setup
@@ -102,6 +104,22 @@ def nav_table(results: dict[str, dict], floor: dict[str, dict] | None = None,
                  "-", "-"]
         rows.append("| " + " | ".join(map(_cell, cells)) + " |")
     return "\n".join(rows) + "\n"
+
+
+def turn_direction_table(results: dict[str, dict], references: dict[str, dict] | None = None) -> str:
+    """One row per setup with a ``turn_direction`` figure, then the rules that read only the
+    instruction's words (:func:`bitnav.evaluation.nav_baselines.word_order_rule`); "" if none."""
+    rows = [(name, r["turn_direction"]) for name, r in results.items() if r.get("turn_direction")]
+    rows += [(f"reference: {name}", r) for name, r in (references or {}).items()]
+    if not rows:
+        return ""
+    out = ["| setup | major turns | direction right | balanced | turn left | turn right |", "|---|---|---|---|---|---|"]
+    for name, r in rows:
+        per = r.get("per_direction", {})
+        cells = [name, r["n"], r["accuracy"], r["balanced"], per.get("turn left", float("nan")),
+                 per.get("turn right", float("nan"))]
+        out.append("| " + " | ".join(map(_cell, cells)) + " |")
+    return "\n".join(out) + "\n"
 
 
 def _cell(v) -> str:

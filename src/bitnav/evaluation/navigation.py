@@ -111,6 +111,24 @@ def classification_report(y_true: np.ndarray, y_pred: np.ndarray, t: np.ndarray,
     return out
 
 
+def decision_scores(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], ep_idx, t,
+                    batch_size: int = 16, progress: bool = True, bf16: bool = False,
+                    layout: str = "memory_first", desc: str | None = None) -> np.ndarray:
+    """log p of each answer (N, 4) at the decisions ``(ep_idx, t)`` of ``episodes``, on the
+    official history, in batches (give them in episode order, so that a batch's decisions share
+    their episode's cached instruction)."""
+    use_layout(tlm, layout)
+    memory = DecisionMemory(tlm, [episodes[e] for e in sorted(set(int(x) for x in ep_idx))]) \
+        if setup in ("bite", "summary", "bite_only") else None
+    scores = np.empty((len(ep_idx), 4), dtype=np.float32)
+    for s in tqdm(range(0, len(ep_idx), batch_size), desc=desc or f"nav {setup}", unit="batch", disable=not progress):
+        sl = slice(s, s + batch_size)
+        prompts = nav_prompts(tlm, setup, episodes, ep_idx[sl], t[sl], layout=layout)
+        inputs = memory.get(episodes, ep_idx[sl], t[sl]) if memory is not None else None
+        scores[sl] = action_scores(tlm, setup, prompts, inputs, bf16)
+    return scores
+
+
 @torch.no_grad()
 def prior_corrected(scores: np.ndarray, trained_prior: np.ndarray) -> np.ndarray:
     """The balanced decision rule: argmax of log p(a | x) - log pi(a), in NAV_IDS order.
@@ -137,15 +155,8 @@ def open_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], bat
 
     With ``trained_prior`` (see :func:`trained_class_prior`) the result also holds
     ``prior_corrected``: the same figures under the balanced decision rule."""
-    use_layout(tlm, layout)
     ep_idx, t, y = decision_steps(list(episodes))
-    memory = DecisionMemory(tlm, episodes) if setup in ("bite", "summary", "bite_only") else None
-    scores = np.empty((len(y), 4), dtype=np.float32)
-    for s in tqdm(range(0, len(y), batch_size), desc=f"nav {setup}", unit="batch", disable=not progress):
-        sl = slice(s, s + batch_size)
-        prompts = nav_prompts(tlm, setup, episodes, ep_idx[sl], t[sl], layout=layout)
-        inputs = memory.get(episodes, ep_idx[sl], t[sl]) if memory is not None else None
-        scores[sl] = action_scores(tlm, setup, prompts, inputs, bf16)
+    scores = decision_scores(tlm, setup, episodes, ep_idx, t, batch_size, progress, bf16, layout)
     pred = np.asarray(NAV_IDS)[scores.argmax(1)]
     out = classification_report(y, pred, t)
     if trained_prior is not None:

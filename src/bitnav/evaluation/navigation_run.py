@@ -17,13 +17,19 @@ from ..bridge.backends import load_language_model, warn_if_bf16_is_emulated
 from ..bridge.lora import load_lora
 from ..bridge.projector import TrajectoryProjector
 from ..bridge.prompts import NAV_LAYOUTS, nav_user_text, stored_layout
-from ..data.navigation import NAV_ACTIONS, NAV_IDS, NavEpisode, decision_steps, navigation_episodes
+from ..data.navigation import NAV_ACTIONS, NAV_IDS, NavEpisode, decision_steps, major_turns, navigation_episodes
 from ..errors import InputError
 from ..io import check_output_path, read_json_section, write_json, write_text
 from ..models.api import shipped_model
-from .nav_baselines import action_prior_baselines, path_expert_ceiling, share_repeating_last
-from .nav_report import localisation_traces, nav_table, write_nav_figures
-from .navigation import closed_loop, open_loop, trained_class_prior, use_layout
+from .nav_baselines import (
+    action_prior_baselines,
+    path_expert_ceiling,
+    share_repeating_last,
+    turn_direction_report,
+    word_order_rule,
+)
+from .nav_report import localisation_traces, nav_table, turn_direction_table, write_nav_figures
+from .navigation import closed_loop, decision_scores, open_loop, trained_class_prior, use_layout
 
 NAV_MODELS = ("nav_smollm2_bite", "nav_smollm2_summary", "nav_smollm2_no_history", "nav_smollm2_text_history",
               "nav_smollm2_bite_only")  # the shipped navigators, under models/
@@ -115,6 +121,24 @@ def held_out_episodes(val: Sequence[NavEpisode], skip: int, n: int) -> list[NavE
     return [rest[i] for i in order[:n]]
 
 
+def major_turn_decisions(episodes: Sequence[NavEpisode]) -> tuple[np.ndarray, np.ndarray]:
+    """``(episode index, t)`` of the first decision of every major turn of ``episodes``
+    (:func:`bitnav.data.navigation.major_turns`), in episode order."""
+    pairs = [(i, t) for i, ep in enumerate(episodes) for t, _ in major_turns(ep.actions)]
+    ep_idx, t = (np.array(x, dtype=np.int64) for x in zip(*pairs)) if pairs else (np.zeros(0, np.int64),) * 2
+    return ep_idx, t
+
+
+def turn_direction(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], bf16: bool = False,
+                   layout: str = "memory_first", progress: bool = True) -> dict:
+    """:func:`~bitnav.evaluation.nav_baselines.turn_direction_report` of a navigator, scored at
+    the major turns of ``episodes`` only (a few percent of their decisions)."""
+    ep_idx, t = major_turn_decisions(episodes)
+    scores = decision_scores(tlm, setup, episodes, ep_idx, t, progress=progress, bf16=bf16, layout=layout,
+                             desc=f"major turns {setup}")
+    return turn_direction_report(episodes, ep_idx, t, scores)
+
+
 def _label(cfg: dict, taken: set) -> str:
     """The setup's name, marked where only its projector trained (the paper's recipe) and where
     the prompt puts the instruction before the memory, where it trained on noisy expert
@@ -142,14 +166,16 @@ def trained_parts(cfg: dict) -> str:
 
 def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60, closed: int = 30, vlnce=None,
                  progress: bool = True, localise: int = 3, floor: bool = True, skip_first: int | None = None,
-                 fp32: bool = False) -> dict:
+                 fp32: bool = False, turn_episodes: int | None = None) -> dict:
     """Evaluate navigators side by side; writes ``out_json``, a Markdown table beside it and
     figures in ``<out_json stem>_figures/``. ``runs`` None: the shipped navigators. ``floor``:
     the linear floor (:mod:`bitnav.evaluation.nav_floor`) on the same episodes, in the table.
     ``skip_first``: leave out that many episodes (default: the most any run validated on), so
     that results of separate calls share their episodes and can be merged (:func:`merge_nav_results`).
     ``fp32``: score in float32, not in the bfloat16 autocast a navigator trained with (on a CPU
-    without bfloat16 instructions that autocast is emulated and several times slower)."""
+    without bfloat16 instructions that autocast is emulated and several times slower).
+    ``turn_episodes``: the held-out episodes whose major turns are scored for the turn-direction
+    figure (:func:`turn_direction`; None: all of them, 0: none)."""
     out_json = check_output_path(out_json, "--json")
     runs = list(runs) if runs else shipped_navigators()
     if not runs:
@@ -169,11 +195,12 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
         raise InputError(f"val_unseen has {len(val)} episodes, {why}")
     chosen = held_out_episodes(val, skip, episodes)
     loop_eps = held_out_episodes(val, skip, closed)
+    turn_eps = held_out_episodes(val, skip, len(val) if turn_episodes is None else turn_episodes)
     train_eps = navigation_episodes(vlnce or cfgs[0].get("vlnce"), cfgs[0].get("train_split", "train"), "follower",
                                     progress=progress, limit=cfgs[0].get("max_train_episodes"))
     train_freq = class_frequency(train_eps)
     result = {"episodes": len(chosen), "train_class_frequency": train_freq, "episode_ids": [e.episode_id for e in chosen], "skipped_validation": skip,
-              "closed_loop_episodes": len(loop_eps), "free_space": True, "setups": {}}
+              "closed_loop_episodes": len(loop_eps), "turn_episodes": len(turn_eps), "free_space": True, "setups": {}}
     for run in runs:
         tlm, cfg = load_navigator(run)
         label = _label(cfg, set(result["setups"]))
@@ -189,13 +216,15 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
                "precision": "bfloat16" if bf16 else "float32", "open_loop": ol,
                "tokens_per_decision": prompt_tokens(tlm, cfg["setup"], chosen[0].instruction, layout=lay),
                "localisation": localisation_traces(chosen, scores, ep_idx, t, localise)}
+        if turn_eps:
+            res["turn_direction"] = turn_direction(tlm, cfg["setup"], turn_eps, bf16, lay, progress)
         if loop_eps:
             res["closed_loop"] = closed_loop(tlm, cfg["setup"], loop_eps, progress=progress, bf16=bf16, layout=lay)
             res["closed_loop_balanced"] = closed_loop(tlm, cfg["setup"], loop_eps, progress=progress, bf16=bf16,
                                                       trained_prior=prior, layout=lay)
         result["setups"][label] = res
         del tlm
-    _add_references(result, train_eps, chosen, loop_eps)
+    _add_references(result, train_eps, chosen, loop_eps, turn_eps)
     if floor:
         from ..models import TrajectoryEncoder
         from .nav_floor import linear_floor
@@ -207,10 +236,13 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
     return write_nav_report(result, out_json)
 
 
-def _add_references(result: dict, train_eps, chosen, loop_eps) -> dict:
-    """The rows that need no navigator: the action-prior baselines and the path expert."""
+def _add_references(result: dict, train_eps, chosen, loop_eps, turn_eps=()) -> dict:
+    """The rows that need no navigator: the action-prior baselines, the path expert and the
+    instruction's direction words at the major turns."""
     result["action_prior"] = action_prior_baselines(train_eps, chosen, loop_eps)
     result["path_expert"] = path_expert_ceiling(chosen, loop_eps)
+    if turn_eps:
+        result["turn_direction_references"] = word_order_rule(train_eps, turn_eps)
     return result
 
 
@@ -225,9 +257,10 @@ def add_reference_rows(result: dict, vlnce=None, progress: bool = True) -> dict:
     if [e.episode_id for e in chosen] != list(result.get("episode_ids", [])):
         raise InputError("the result's episodes are not the held-out episodes of this val_unseen (another data folder?)")
     loop_eps = held_out_episodes(val, skip, int(result.get("closed_loop_episodes", 0)))
+    turn_eps = held_out_episodes(val, skip, int(result.get("turn_episodes", 0)))
     train_eps = navigation_episodes(vlnce or cfg.get("vlnce"), cfg.get("train_split", "train"), "follower",
                                     progress=progress, limit=cfg.get("max_train_episodes"))
-    return _add_references(result, train_eps, chosen, loop_eps)
+    return _add_references(result, train_eps, chosen, loop_eps, turn_eps)
 
 
 def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = None) -> dict:
@@ -243,13 +276,19 @@ def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = Non
             name = names[i] if names else f"result {i + 1}"
             raise InputError(f"{name}: not a `bitnav eval nav` result (no 'setups' with open-loop scores)")
     first = results[0]
-    out = {k: v for k, v in first.items() if k not in ("setups", "figures", "linear_floor", "action_prior", "path_expert")}
+    refs = ("linear_floor", "action_prior", "path_expert", "turn_direction_references")
+    out = {k: v for k, v in first.items() if k not in ("setups", "figures", *refs)}
     out["setups"] = {}
     looped = {r.get("closed_loop_episodes") for r in results} - {0}  # 0: open loop only, rows without a closed loop
     if len(looped) > 1:
         raise InputError("the results differ in closed_loop_episodes: evaluate them on the same episodes "
                          "(--closed-loop; 0, open loop only, merges with any)")
     out["closed_loop_episodes"] = looped.pop() if looped else first.get("closed_loop_episodes")
+    turned = {r.get("turn_episodes") for r in results} - {0, None}  # None: a result from before the figure
+    if len(turned) > 1:
+        raise InputError("the results differ in turn_episodes: score the major turns of the same episodes "
+                         "(--turn-episodes; 0, none, merges with any)")
+    out["turn_episodes"] = turned.pop() if turned else first.get("turn_episodes", 0)
     for r in results:
         for key in ("episode_ids", "skipped_validation"):
             if r.get(key) != first.get(key):
@@ -260,8 +299,8 @@ def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = Non
                 raise InputError(f"setup {name!r} is in more than one result")
             out["setups"][name] = row
     # the reference rows are computed on the shared episodes; a result with the closed loop has them with it
-    for r in sorted(results, key=lambda r: not r.get("closed_loop_episodes")):
-        for key in ("linear_floor", "action_prior", "path_expert"):
+    for r in sorted(results, key=lambda r: (not r.get("closed_loop_episodes"), not r.get("turn_episodes"))):
+        for key in refs:
             if r.get(key) and key not in out:
                 out[key] = r[key]
     return out
@@ -274,6 +313,10 @@ def write_nav_report(result: dict, out_json) -> dict:
     write_json(out_json, result)
     table = nav_table(result["setups"], (result.get("linear_floor") or {}).get("results"), result.get("action_prior"),
                       result.get("path_expert"))
+    turns = turn_direction_table(result["setups"], result.get("turn_direction_references"))
+    if turns:
+        table += "\nDirection at the major turns (scored only where the official path turns 45 degrees or more " \
+                 f"after a forward step; {result.get('turn_episodes')} held-out episodes):\n\n" + turns
     write_text(Path(out_json).with_suffix(".md"), table)
     print(table)
     return result
