@@ -245,3 +245,22 @@ def test_turn_direction_compares_the_two_turn_scores_at_major_turns_only():
     table = turn_direction_table({"bite": {"turn_direction": got}, "x": {}}, {"commoner direction": got})
     assert "| bite | 3 | 0.667 | 0.750 | 1.000 | 0.500 |" in table and "| reference: commoner direction |" in table
     assert turn_direction_table({"x": {}}) == ""
+
+
+def test_major_turns_weigh_more_within_their_class_and_every_class_keeps_its_share():
+    from bitnav.training.navigate import major_turn_mask, weighted_within_class
+
+    F, L, R = FWD, LEFT, RIGHT
+    eps = [episode(0, [L, L, F, L, L, L, F, F, R, R, R, STOP]), episode(1, [F, L, L, L, L, F, STOP])]
+    ep_idx, t, y = decision_steps(eps)
+    mask = major_turn_mask(eps, ep_idx, t)
+    assert [(int(e), int(s)) for e, s in zip(ep_idx[mask], t[mask])] == [(0, 3), (0, 8), (1, 1)]
+    p = step_weights(y, 0.5)
+    q = weighted_within_class(p, y, mask, 4.0)
+    assert q.sum() == pytest.approx(1.0)
+    for c in (STOP, F, L, R):
+        assert q[y == c].sum() == pytest.approx(p[y == c].sum())  # the class shares, so the balanced rule's prior
+    for c in (L, R):  # the onsets weigh 4x the other turns of their direction
+        onset, other = q[(y == c) & mask], q[(y == c) & ~mask]
+        assert np.allclose(onset / other[0], 4.0) and np.allclose(other, other[0])
+    assert np.array_equal(weighted_within_class(p, y, mask, 1.0), p)

@@ -143,10 +143,10 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path, monkeypatch):
     assert s["config"]["expert_noise"] == 0.3
     with pytest.raises(SystemExit):  # nothing to train without a token or LoRA
         main(["train-nav", "--setup", "no_history", "--out", str(tmp_path / "x"), *common])
-    s2 = main(["train-nav", "--setup", "text_history", "--lora-rank", "2", "--layout", "memory_first", "--out",
-               str(tmp_path / "text"), *common])
+    s2 = main(["train-nav", "--setup", "text_history", "--lora-rank", "2", "--layout", "memory_first",
+               "--turn-weight", "3", "--out", str(tmp_path / "text"), *common])
     assert (tmp_path / "text" / "best" / "lora" / "adapter_config.json").exists() and s2["global_step"] == 4
-    assert s2["config"]["layout"] == "memory_first"
+    assert s2["config"]["layout"] == "memory_first" and s2["config"]["turn_weight"] == 3.0
     from safetensors.torch import load_file
 
     from bitnav.training.navigate import build_navigator

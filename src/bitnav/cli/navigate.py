@@ -15,16 +15,15 @@ from .common import (
 )
 
 _FLAGS = ("setup", "layout", "decisions_per_episode", "lm", "checkpoint", "init_projector", "init_from", "lora_rank", "steps", "batch_size", "lr", "seed", "threads",
-          "class_balance", "expert_noise", "dagger_episodes", "dagger_share", "dagger_beta", "dagger_aggregate", "micro_tokens", "val_episodes", "val_every", "checkpoint_every", "max_train_episodes", "vlnce")
+          "class_balance", "turn_weight", "expert_noise", "dagger_episodes", "dagger_share", "dagger_beta", "dagger_aggregate", "micro_tokens", "val_episodes", "val_every", "checkpoint_every", "max_train_episodes", "vlnce")
 
 
 def register(sub) -> None:
     p = sub.add_parser(
         "train-nav", help="train the navigator: next action from the instruction and the memory",
-        description="The next action as a word at decisions of every R2R train instruction (follower actions, "
-                    "or noisy path-expert rollouts), drawn with class weights. Setups: see --setup; bite_only has "
-                    "no instruction. The projector trains; --lora-rank adds LoRA. Validated on val_unseen; "
-                    "resumable; runs under torchrun.")
+        description="The next action as a word at decisions of R2R train instructions (follower actions or "
+                    "path-expert rollouts), drawn with class weights. The projector trains; --lora-rank adds "
+                    "LoRA. Validated on val_unseen; resumable; runs under torchrun.")
     p.add_argument("--setup", choices=NAV_SETUPS, metavar="SETUP", help=f"{', '.join(NAV_SETUPS)} (default bite)")
     p.add_argument("--layout", choices=NAV_LAYOUTS, metavar="LAYOUT",
                    help="memory_first, instruction_first (default; memory last) or "
@@ -45,6 +44,8 @@ def register(sub) -> None:
     p.add_argument("--seed", type=nonnegative_int)
     p.add_argument("--threads", type=positive_int)
     p.add_argument("--class-balance", type=probability, metavar="B", help="class weight frequency**-B (default 0.5)")
+    p.add_argument("--turn-weight", type=finite_positive_float, metavar="W",
+                   help="major turns drawn W x as often within their class")
     p.add_argument("--expert-noise", type=probability, metavar="EPS",
                    help="train on path-expert rollouts, EPS random actions")
     p.add_argument("--dagger-episodes", type=nonnegative_int, metavar="N",

@@ -18,6 +18,7 @@ everything else is the shared runner of :mod:`bitnav.training.runner`.
 from __future__ import annotations
 
 import logging
+import math
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -37,6 +38,7 @@ from ..data.navigation import (
     action_word,
     decision_steps,
     expert_labelled_episode,
+    major_turns,
     navigation_episodes,
     noisy_expert_episodes,
     step_weights,
@@ -73,6 +75,10 @@ class NavConfig:
     val_split: str = "val_unseen"  # official actions
     max_train_episodes: int | None = None
     class_balance: float = 0.5  # decisions drawn with class weight frequency ** -class_balance
+    # the first decision of each major turn (data.navigation.major_turns: where a walking robot turns
+    # 45 degrees or more, the turns an instruction names) drawn this many times as often as the
+    # other decisions of its class; each class keeps its share of the draw (and the balanced rule its prior)
+    turn_weight: float = 1.0
     steps: int = 1000
     batch_size: int = 16
     decisions_per_episode: int = 1  # a batch is batch_size / this episodes, this many decisions each
@@ -118,6 +124,8 @@ class NavConfig:
             raise InputError(f"expert_noise must lie in [0, 1), got {self.expert_noise}")
         if not 0.0 <= self.class_balance <= 1.0:
             raise InputError(f"class_balance must lie in [0, 1], got {self.class_balance}")
+        if not (math.isfinite(self.turn_weight) and self.turn_weight > 0):
+            raise InputError(f"turn_weight must be a positive number, got {self.turn_weight}")
         if self.dagger_episodes < 0 or (self.dagger_episodes and not self.init_from):
             raise InputError("DAgger rolls the navigator it starts from: dagger_episodes needs init_from "
                              f"(--init-from NAV), got {self.dagger_episodes} episodes")
@@ -205,6 +213,8 @@ def _train_nav(cfg: NavConfig, resume: bool, rank: int, world: int, run_dir: Pat
         tlm.projector.set_input_statistics(torch.from_numpy(all_vecs))
     ep_idx, steps_t, targets = decision_steps(train_eps)
     p = mixed_step_weights(targets, ep_idx >= n_base, cfg.class_balance, cfg.dagger_share)
+    if cfg.turn_weight != 1.0:
+        p = weighted_within_class(p, targets, major_turn_mask(train_eps, ep_idx, steps_t), cfg.turn_weight)
     draw = DecisionDraw(ep_idx, p, cfg.decisions_per_episode)
     log.info("navigator %s: %d train episodes, %d decisions, %d trainable parameters; ready in %.0f s",
              cfg.setup, len(train_eps), len(targets), sum(q.numel() for q in params), time.perf_counter() - t0)
@@ -252,6 +262,22 @@ def mixed_step_weights(targets: np.ndarray, rolled: np.ndarray, balance: float, 
     for part, mass in ((~rolled, 1.0 - share), (rolled, share)):
         p[part] = mass * step_weights(targets[part], balance)
     return p
+
+
+def major_turn_mask(episodes: list, ep_idx: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(N,) True at the first decision of every major turn (on the executed actions)."""
+    onsets = {(i, s) for i, ep in enumerate(episodes) for s, _ in major_turns(ep.actions)}
+    return np.array([(int(e), int(s)) in onsets for e, s in zip(ep_idx, t)], dtype=bool)
+
+
+def weighted_within_class(p: np.ndarray, targets: np.ndarray, mask: np.ndarray, weight: float) -> np.ndarray:
+    """``p`` with the ``mask``ed decisions weighted ``weight`` times the others of their class,
+    each class's total probability unchanged."""
+    q = p * np.where(mask, weight, 1.0)
+    for c in np.unique(targets):
+        sel = targets == c
+        q[sel] *= p[sel].sum() / q[sel].sum()
+    return q
 
 
 def dagger_rollouts(tlm: TrajectoryLM, cfg: NavConfig, train_eps: list, run_dir: Path, resume: bool,
