@@ -29,10 +29,12 @@ def embed(checkpoint, trajectories, output: str = "z") -> np.ndarray:
 # The shipped models live in the repository's models/ folder. ``default`` is the memory
 # encoder chosen on the cross-source benchmark (docs/encoder.md); ``projector_encoder`` is
 # the encoder the shipped projector was aligned to (a projector is tied to one encoder's
-# weights): since session 7 the default encoder itself. The first pair (the Bi-GRU and
-# ``projector_smollm2``) stays in models/ with its results in docs/qa/first_pair/.
-SHIPPED = {"default": "bite_r2r_7d_gru", "bigru": "bite_r2r_7d", "gru": "bite_r2r_7d_gru",
-           "projector": "projector_smollm2_gru", "projector_encoder": "bite_r2r_7d_gru",
+# weights): since session 7 the default encoder itself. Since session 20 the default is the
+# causal GRU trained with the wider range of follower executions and its projector; the
+# earlier pairs stay in models/ with their results in docs/qa/gru_pair/ (the causal GRU of
+# sessions 7-19, still ``gru``, which the shipped navigators read) and docs/qa/first_pair/.
+SHIPPED = {"default": "bite_r2r_7d_gru_wide", "bigru": "bite_r2r_7d", "gru": "bite_r2r_7d_gru",
+           "projector": "projector_smollm2_wide", "projector_encoder": "bite_r2r_7d_gru_wide",
            "summary_projector": "projector_smollm2_summary"}
 
 
