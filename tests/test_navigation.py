@@ -231,6 +231,7 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path, monkeypatch):
     assert bite["turn_direction"]["n"] == turns == saved["turn_direction_references"]["commoner direction"]["n"]
     assert (turns > 0) == ("Direction at the major turns" in md)
     assert {"by_step", "confusion", "closed_loop"} <= set(saved["figures"])
+    assert ("turn_direction" in saved["figures"]) == (turns > 0)
     assert all(Path(f).stat().st_size > 1000 for f in saved["figures"].values())
     # the same episodes in two calls merge into the table of one call
     for name, run in (("a", "bite"), ("b", "text")):
@@ -290,8 +291,9 @@ def test_eval_nav_refuses_a_navigator_for_another_encoder(vlnce_root, tmp_path, 
 
 
 def test_scores_at_the_major_turns_alone_equal_those_of_the_whole_open_loop(vlnce_root):
+    from bitnav.data.navigation import major_turn_decisions
     from bitnav.evaluation.navigation import decision_scores, open_loop
-    from bitnav.evaluation.navigation_run import major_turn_decisions, turn_direction
+    from bitnav.evaluation.navigation_run import turn_direction
 
     tlm = _tlm(seed=3)
     eps = navigation_episodes(vlnce_root, "val_unseen", "gt", progress=False)[:4]

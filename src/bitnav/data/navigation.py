@@ -131,6 +131,16 @@ def major_turns(actions, min_run: int = 3) -> list[tuple[int, int]]:
     return out
 
 
+def major_turn_decisions(episodes) -> tuple[np.ndarray, np.ndarray]:
+    """``(episode index, t)`` of the first decision of every major turn (:func:`major_turns`)
+    of ``episodes`` (anything with ``.actions``), in episode order."""
+    pairs = [(i, t) for i, ep in enumerate(episodes) for t, _ in major_turns(ep.actions)]
+    if not pairs:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    ep_idx, t = (np.array(x, dtype=np.int64) for x in zip(*pairs))
+    return ep_idx, t
+
+
 def class_counts(targets: np.ndarray) -> dict[str, int]:
     return {ACTION_NAMES[a]: int((targets == a).sum()) for a in range(4)}
 

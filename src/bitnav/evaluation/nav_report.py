@@ -134,7 +134,8 @@ def _at(d: dict, t: int):
 
 
 def write_nav_figures(result: dict, folder: Path) -> dict[str, str]:
-    """The four figures of a result into ``folder``; returns {name: path}."""
+    """The figures of a result into ``folder`` (by step, confusion, and where measured the
+    closed loop, the direction at the major turns and localisation); returns {name: path}."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     setups = result["setups"]
@@ -146,7 +147,8 @@ def write_nav_figures(result: dict, folder: Path) -> dict[str, str]:
         for ax, key in zip(axes, ("by_step", "by_step_balanced")):
             d = r["open_loop"].get(key) or {}
             if d:
-                ax.plot(range(len(d)), list(d.values()), marker="o", label=name)
+                ax.plot(range(len(d)), list(d.values()), marker="o",
+                        label=f"{name} ({r['open_loop'].get('decisions', '?')} decisions)")
                 ax.set_xticks(range(len(d)), list(d.keys()))
     for ax, title in zip(axes, ("accuracy", "balanced accuracy (mean over the four actions)")):
         ax.set_title(f"next action by step, val_unseen: {title}", fontsize=9)
@@ -196,6 +198,26 @@ def write_nav_figures(result: dict, folder: Path) -> dict[str, str]:
         ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
         save_figure(fig, folder / "closed_loop.png")
         out["closed_loop"] = str(folder / "closed_loop.png")
+    # direction at the major turns, beside the rules that read only the words
+    turns = {n: r["turn_direction"] for n, r in setups.items() if r.get("turn_direction")}
+    if turns:
+        refs = result.get("turn_direction_references") or {}
+        rows = list(turns.items()) + [(f"reference: {n}", r) for n, r in refs.items()]
+        fig, ax = plt.subplots(figsize=(8.5, 0.45 * len(rows) + 1.4))
+        y = np.arange(len(rows))[::-1]
+        ax.barh(y, [r["accuracy"] for _, r in rows], 0.6, color=["C0"] * len(turns) + ["0.75"] * len(refs))
+        for d, marker in (("turn left", "<"), ("turn right", ">")):
+            ax.scatter([r.get("per_direction", {}).get(d, np.nan) for _, r in rows], y, marker=marker,
+                       color="k", s=22, zorder=3, label=d)
+        ax.axvline(0.5, color="grey", lw=0.8, ls=":")
+        ax.set_yticks(y, [f"{n} (n={r['n']})" for n, r in rows], fontsize=7)
+        ax.set_xlim(0, 1)
+        ax.set_xlabel("direction right (the official direction scored above the other one)")
+        ax.set_title("direction at the major turns (>= 45 degrees after a forward step), val_unseen", fontsize=9)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="per direction", title_fontsize=7)
+        ax.grid(axis="x", alpha=0.3)
+        save_figure(fig, folder / "turn_direction.png")
+        out["turn_direction"] = str(folder / "turn_direction.png")
     # localisation: the first setup with traces, preferring bite
     name = next((n for n in setups if n == "bite"), next(iter(setups)))
     traces = setups[name].get("localisation") or []

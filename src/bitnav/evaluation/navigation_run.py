@@ -17,7 +17,14 @@ from ..bridge.backends import load_language_model, warn_if_bf16_is_emulated
 from ..bridge.lora import load_lora
 from ..bridge.projector import TrajectoryProjector
 from ..bridge.prompts import NAV_LAYOUTS, nav_user_text, stored_layout
-from ..data.navigation import NAV_ACTIONS, NAV_IDS, NavEpisode, decision_steps, major_turns, navigation_episodes
+from ..data.navigation import (
+    NAV_ACTIONS,
+    NAV_IDS,
+    NavEpisode,
+    decision_steps,
+    major_turn_decisions,
+    navigation_episodes,
+)
 from ..errors import InputError
 from ..io import check_output_path, read_json_section, write_json, write_text
 from ..models.api import shipped_model
@@ -119,14 +126,6 @@ def held_out_episodes(val: Sequence[NavEpisode], skip: int, n: int) -> list[NavE
     rest = list(val[skip:])
     order = np.random.default_rng(0).permutation(len(rest))
     return [rest[i] for i in order[:n]]
-
-
-def major_turn_decisions(episodes: Sequence[NavEpisode]) -> tuple[np.ndarray, np.ndarray]:
-    """``(episode index, t)`` of the first decision of every major turn of ``episodes``
-    (:func:`bitnav.data.navigation.major_turns`), in episode order."""
-    pairs = [(i, t) for i, ep in enumerate(episodes) for t, _ in major_turns(ep.actions)]
-    ep_idx, t = (np.array(x, dtype=np.int64) for x in zip(*pairs)) if pairs else (np.zeros(0, np.int64),) * 2
-    return ep_idx, t
 
 
 def turn_direction(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], bf16: bool = False,

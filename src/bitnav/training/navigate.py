@@ -38,7 +38,7 @@ from ..data.navigation import (
     action_word,
     decision_steps,
     expert_labelled_episode,
-    major_turns,
+    major_turn_decisions,
     navigation_episodes,
     noisy_expert_episodes,
     step_weights,
@@ -266,7 +266,7 @@ def mixed_step_weights(targets: np.ndarray, rolled: np.ndarray, balance: float, 
 
 def major_turn_mask(episodes: list, ep_idx: np.ndarray, t: np.ndarray) -> np.ndarray:
     """(N,) True at the first decision of every major turn (on the executed actions)."""
-    onsets = {(i, s) for i, ep in enumerate(episodes) for s, _ in major_turns(ep.actions)}
+    onsets = set(zip(*(x.tolist() for x in major_turn_decisions(episodes))))
     return np.array([(int(e), int(s)) in onsets for e, s in zip(ep_idx, t)], dtype=bool)
 
 
