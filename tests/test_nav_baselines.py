@@ -27,7 +27,7 @@ from bitnav.evaluation.nav_baselines import (
     word_order_rule,
 )
 from bitnav.evaluation.nav_report import nav_table, turn_direction_table
-from bitnav.evaluation.navigation import closed_loop_row
+from bitnav.evaluation.navigation import closed_loop_row, stop_ranking
 from bitnav.evaluation.navigation_run import merge_nav_results
 
 STOP, FWD, LEFT, RIGHT = 0, 1, 2, 3
@@ -264,3 +264,39 @@ def test_major_turns_weigh_more_within_their_class_and_every_class_keeps_its_sha
         onset, other = q[(y == c) & mask], q[(y == c) & ~mask]
         assert np.allclose(onset / other[0], 4.0) and np.allclose(other, other[0])
     assert np.array_equal(weighted_within_class(p, y, mask, 1.0), p)
+
+
+def _naive_average_precision(is_stop, score):
+    """Precision at each stop's rank, averaged over the stops; tied scores enter together."""
+    order = sorted(set(score), reverse=True)
+    ap, tp, seen, total = 0.0, 0, 0, sum(is_stop)
+    for s in order:  # every tied group is one threshold
+        group = [y for y, v in zip(is_stop, score) if v == s]
+        tp += sum(group)
+        seen += len(group)
+        ap += (tp / seen) * sum(group) / total
+    return ap
+
+
+def test_stop_ranking_equals_a_loop_over_thresholds_and_the_bigram_ranks_by_the_last_action():
+    rng = np.random.default_rng(4)
+    is_stop = rng.random(60) < 0.15
+    score = np.round(rng.random(60) + 0.4 * is_stop, 1)  # ties on purpose
+    got = stop_ranking(is_stop, score)
+    assert got["average_precision"] == pytest.approx(_naive_average_precision(list(is_stop), list(score)))
+    f1 = []
+    for thr in sorted(set(score)):  # predict stop at score >= thr
+        pred = score >= thr
+        tp = int((pred & is_stop).sum())
+        f1.append(2 * tp / (pred.sum() + is_stop.sum()))
+    assert got["best_f1"] == pytest.approx(max(f1)) and got["stops"] == is_stop.sum()
+    assert stop_ranking(is_stop, is_stop.astype(float))["average_precision"] == 1.0
+    assert np.isnan(stop_ranking(np.zeros(5, bool), np.arange(5.0))["average_precision"])
+    train, test = random_episodes(30, 3), random_episodes(5, 4)
+    rank = action_prior_baselines(train, test)["last-action bigram, balanced rule"]["open_loop"]["stop_ranking"]
+    assert rank["stops"] == 5 and rank["decisions"] == sum(len(e.actions) for e in test)
+    row = {"open_loop": {**action_prior_baselines(train, test)["repeat last action"]["open_loop"]}, "trains": "x",
+           "tokens_per_decision": {"prompt": {124: 10}, "memory": {124: 0}}}
+    row["open_loop"]["stop_ranking"] = rank
+    table = nav_table({"one": row})
+    assert f"| {rank['average_precision']:.3f} | {rank['best_f1']:.3f} |" in table

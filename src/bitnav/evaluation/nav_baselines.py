@@ -36,8 +36,8 @@ import numpy as np
 
 from ..data.navigation import NAV_ACTIONS, NavEpisode, PathExpert, decision_steps, major_turns, rollout, step_limit
 from ..errors import InputError
-from ..features.actions import TURN_LEFT, TURN_RIGHT
-from .navigation import classification_report, closed_loop_row, closed_loop_summary
+from ..features.actions import STOP, TURN_LEFT, TURN_RIGHT
+from .navigation import classification_report, closed_loop_row, closed_loop_summary, stop_ranking
 
 ACTION_PRIOR_POLICIES = ("repeat last action", "last-action bigram, balanced rule")
 _START = 4  # the "last action" of the first decision
@@ -96,6 +96,9 @@ def action_prior_baselines(train: Sequence[NavEpisode], test: Sequence[NavEpisod
         table = policy_table(counts, policy)
         res = {"open_loop": classification_report(y, table[last], t), "table": [int(a) for a in table]}
         res["open_loop"]["repeats_last"] = share_repeating_last(test, ep_idx, t, table[last])
+        if policy == "last-action bigram, balanced rule":  # its score: P(stop | last action)
+            cond = counts / np.maximum(counts.sum(1, keepdims=True), 1.0)
+            res["open_loop"]["stop_ranking"] = stop_ranking(y == STOP, cond[last, STOP])
         if loop_episodes:
             rows = [closed_loop_row(ep, run_policy(table, ep, max_ratio)) for ep in loop_episodes]
             res["closed_loop"] = closed_loop_summary(rows, max_ratio, policy)

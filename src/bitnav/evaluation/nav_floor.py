@@ -22,7 +22,8 @@ import numpy as np
 
 from ..data.navigation import NavEpisode, decision_steps
 from ..errors import InputError
-from .navigation import DecisionMemory, classification_report
+from ..features.actions import STOP
+from .navigation import DecisionMemory, classification_report, stop_ranking
 
 FLOOR_INPUTS = ("instruction", "instruction + step", "instruction + memory", "memory")
 
@@ -82,5 +83,6 @@ def linear_floor(encoder, train: Sequence[NavEpisode], test: Sequence[NavEpisode
         clf = LogisticRegression(class_weight="balanced", max_iter=max_iter, C=1.0)
         clf.fit(x_tr, tr[2])
         out[kind] = classification_report(te[2], clf.predict(x_te), te[1])
+        out[kind]["stop_ranking"] = stop_ranking(te[2] == STOP, clf.predict_proba(x_te)[:, list(clf.classes_).index(STOP)])
         out[kind]["train_decisions"] = int(len(tr[2]))
     return out

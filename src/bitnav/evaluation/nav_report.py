@@ -68,7 +68,8 @@ def nav_table(results: dict[str, dict], floor: dict[str, dict] | None = None,
     the first) whose argmax is the last official action. Then the linear floor and the action-prior
     baselines and the path expert's ceiling (:mod:`bitnav.evaluation.nav_baselines`) where given."""
     head = ["setup", "trains", "accuracy", "balanced", "forward", "turn left", "turn right", "stop", "stop P", "stop R",
-            "stop F1", "balanced (balanced rule)", "stop F1 (balanced rule)", "repeats last", "prompt tokens @124",
+            "stop F1", "balanced (balanced rule)", "stop F1 (balanced rule)", "stop AP", "stop F1 (oracle threshold)",
+            "repeats last", "prompt tokens @124",
             "memory tokens @124",
             "success (free space)", "SPL", "stopped", "moved", "median dist m", "success (balanced rule)",
             "stopped (balanced rule)"]
@@ -81,7 +82,7 @@ def nav_table(results: dict[str, dict], floor: dict[str, dict] | None = None,
         tok = r["tokens_per_decision"]
         cells = [setup, r.get("trains", ""), o["accuracy"], o["balanced"], *pc, o["stop"]["precision"], o["stop"]["recall"],
                  o["stop"]["f1"], pcr.get("balanced", float("nan")), pcr.get("stop", {}).get("f1", float("nan")),
-                 o.get("repeats_last", float("nan")), _at(tok["prompt"], 124), _at(tok["memory"], 124),
+                 *_ranking(o), o.get("repeats_last", float("nan")), _at(tok["prompt"], 124), _at(tok["memory"], 124),
                  c.get("success", float("nan")), c.get("spl", float("nan")), c.get("stopped", float("nan")),
                  c.get("moved", float("nan")), c.get("distance_m_median", float("nan")),
                  (r.get("closed_loop_balanced") or {}).get("success", float("nan")),
@@ -90,7 +91,7 @@ def nav_table(results: dict[str, dict], floor: dict[str, dict] | None = None,
     for kind, o in (floor or {}).items():  # the linear floor: already balanced by its class weights
         pc = [o["per_class"].get(c, {}).get("accuracy", float("nan")) for c in NAV_ACTIONS]
         cells = [f"linear floor: {kind}", "logistic regression", o["accuracy"], o["balanced"], *pc,
-                 o["stop"]["precision"], o["stop"]["recall"], o["stop"]["f1"], *["-"] * 12]
+                 o["stop"]["precision"], o["stop"]["recall"], o["stop"]["f1"], "-", "-", *_ranking(o), *["-"] * 10]
         rows.append("| " + " | ".join(map(_cell, cells)) + " |")
     others = [(f"baseline: {p}", "counts of R2R train", r) for p, r in (action_prior or {}).items()]
     if path_expert:
@@ -99,7 +100,8 @@ def nav_table(results: dict[str, dict], floor: dict[str, dict] | None = None,
         o, c = r["open_loop"], r.get("closed_loop") or {}
         pc = [o["per_class"].get(a, {}).get("accuracy", float("nan")) for a in NAV_ACTIONS]
         cells = [name, trains, o["accuracy"], o["balanced"], *pc,
-                 o["stop"]["precision"], o["stop"]["recall"], o["stop"]["f1"], "-", "-", o["repeats_last"], "-", "-",
+                 o["stop"]["precision"], o["stop"]["recall"], o["stop"]["f1"], "-", "-", *_ranking(o), o["repeats_last"],
+                 "-", "-",
                  *[c.get(k, float("nan")) for k in ("success", "spl", "stopped", "moved", "distance_m_median")],
                  "-", "-"]
         rows.append("| " + " | ".join(map(_cell, cells)) + " |")
@@ -120,6 +122,13 @@ def turn_direction_table(results: dict[str, dict], references: dict[str, dict] |
                  per.get("turn right", float("nan"))]
         out.append("| " + " | ".join(map(_cell, cells)) + " |")
     return "\n".join(out) + "\n"
+
+
+def _ranking(open_loop: dict) -> tuple:
+    """Stop average precision and oracle-threshold F1 (:func:`bitnav.evaluation.navigation.stop_ranking`);
+    '-' where the result has none (written before them, or a policy with no stop score)."""
+    r = open_loop.get("stop_ranking") or {}
+    return r.get("average_precision", "-"), r.get("best_f1", "-")
 
 
 def _cell(v) -> str:

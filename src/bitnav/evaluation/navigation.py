@@ -111,6 +111,32 @@ def classification_report(y_true: np.ndarray, y_pred: np.ndarray, t: np.ndarray,
     return out
 
 
+def stop_ranking(is_stop: np.ndarray, p_stop: np.ndarray) -> dict:
+    """How well a score ranks the official stops above every other decision, whatever the
+    decision rule: ``average_precision`` (scikit-learn's; the stops' share is chance), and
+    ``best_f1`` with its ``threshold``, the F1 of the best threshold picked on these very
+    decisions (an oracle: no rule that reads only training statistics does better)."""
+    from sklearn.metrics import average_precision_score, precision_recall_curve
+
+    is_stop, p_stop = np.asarray(is_stop, dtype=bool), np.asarray(p_stop, dtype=np.float64)
+    out = {"stops": int(is_stop.sum()), "decisions": int(len(is_stop)),
+           "chance": float(is_stop.mean()) if len(is_stop) else float("nan")}
+    if not is_stop.any() or is_stop.all():
+        return {**out, "average_precision": float("nan"), "best_f1": float("nan"), "threshold": float("nan")}
+    prec, rec, thr = precision_recall_curve(is_stop, p_stop)
+    f1 = 2 * prec[:-1] * rec[:-1] / np.maximum(prec[:-1] + rec[:-1], 1e-12)  # the last point has no threshold
+    k = int(np.argmax(f1))
+    return {**out, "average_precision": float(average_precision_score(is_stop, p_stop)), "best_f1": float(f1[k]),
+            "threshold": float(thr[k])}
+
+
+def answer_probabilities(scores: np.ndarray) -> np.ndarray:
+    """(N, 4) log p of the four answers -> their probabilities, renormalised over the four."""
+    z = scores - scores.max(1, keepdims=True)
+    e = np.exp(z)
+    return e / e.sum(1, keepdims=True)
+
+
 def decision_scores(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], ep_idx, t,
                     batch_size: int = 16, progress: bool = True, bf16: bool = False,
                     layout: str = "memory_first", desc: str | None = None) -> np.ndarray:
@@ -159,6 +185,7 @@ def open_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], bat
     scores = decision_scores(tlm, setup, episodes, ep_idx, t, batch_size, progress, bf16, layout)
     pred = np.asarray(NAV_IDS)[scores.argmax(1)]
     out = classification_report(y, pred, t)
+    out["stop_ranking"] = stop_ranking(y == STOP, answer_probabilities(scores)[:, NAV_IDS.index(STOP)])
     if trained_prior is not None:
         out["prior_corrected"] = classification_report(y, prior_corrected(scores, trained_prior), t)
     if keep_scores:

@@ -312,6 +312,9 @@ def write_nav_report(result: dict, out_json) -> dict:
     write_json(out_json, result)
     table = nav_table(result["setups"], (result.get("linear_floor") or {}).get("results"), result.get("action_prior"),
                       result.get("path_expert"))
+    table += ("\nstop AP: average precision of p(stop) over the decisions, whatever the rule (chance: the share "
+              "of stops); stop F1 (oracle threshold): the best F1 of any threshold on p(stop), picked on these very "
+              "decisions, so an upper bound for a rule that reads only training statistics.\n")
     turns = turn_direction_table(result["setups"], result.get("turn_direction_references"))
     if turns:
         table += "\nDirection at the major turns (scored only where the official path turns 45 degrees or more " \
