@@ -23,6 +23,7 @@ import numpy as np
 from ..data.navigation import NAV_ACTIONS, NAV_IDS, NavEpisode
 from ..features.actions import STOP, TURN_LEFT, TURN_RIGHT
 from ..plotting import pyplot, save_figure
+from .navigation import answer_probabilities
 
 COLOURS = {"forward": "tab:green", "turn left": "tab:blue", "turn right": "tab:orange", "stop": "tab:red"}
 
@@ -49,9 +50,7 @@ def localisation_traces(episodes: Sequence[NavEpisode], scores: np.ndarray, ep_i
     for i in localisation_episodes(episodes, n):
         sel = np.flatnonzero(ep_idx == i)
         sel = sel[np.argsort(t[sel])]
-        s = scores[sel].astype(np.float64)
-        p = np.exp(s - s.max(1, keepdims=True))
-        p /= p.sum(1, keepdims=True)
+        p = answer_probabilities(scores[sel])
         ep = episodes[i]
         out.append({"episode": ep.episode_id, "instruction": ep.instruction,
                     "actions": [int(a) for a in ep.actions], "answers": list(NAV_ACTIONS),

@@ -132,8 +132,8 @@ def stop_ranking(is_stop: np.ndarray, p_stop: np.ndarray) -> dict:
 
 def answer_probabilities(scores: np.ndarray) -> np.ndarray:
     """(N, 4) log p of the four answers -> their probabilities, renormalised over the four."""
-    z = scores - scores.max(1, keepdims=True)
-    e = np.exp(z)
+    s = np.asarray(scores, dtype=np.float64)
+    e = np.exp(s - s.max(1, keepdims=True))
     return e / e.sum(1, keepdims=True)
 
 
