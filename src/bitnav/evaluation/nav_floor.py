@@ -83,6 +83,8 @@ def linear_floor(encoder, train: Sequence[NavEpisode], test: Sequence[NavEpisode
         clf = LogisticRegression(class_weight="balanced", max_iter=max_iter, C=1.0)
         clf.fit(x_tr, tr[2])
         out[kind] = classification_report(te[2], clf.predict(x_te), te[1])
-        out[kind]["stop_ranking"] = stop_ranking(te[2] == STOP, clf.predict_proba(x_te)[:, list(clf.classes_).index(STOP)])
+        classes = list(clf.classes_)  # a small train sample may hold no stop: then p(stop) is 0 everywhere
+        p_stop = clf.predict_proba(x_te)[:, classes.index(STOP)] if STOP in classes else np.zeros(len(te[2]))
+        out[kind]["stop_ranking"] = stop_ranking(te[2] == STOP, p_stop)
         out[kind]["train_decisions"] = int(len(tr[2]))
     return out
