@@ -55,14 +55,18 @@ def fit_action_bigram(train: Sequence[NavEpisode]) -> np.ndarray:
     return counts
 
 
+def bigram_conditional(counts: np.ndarray) -> np.ndarray:
+    """P(next action | last action) (5, 4) from :func:`fit_action_bigram`'s counts."""
+    return counts / np.maximum(counts.sum(1, keepdims=True), 1.0)
+
+
 def policy_table(counts: np.ndarray, policy: str) -> np.ndarray:
     """The action each policy takes after each last action (5,) (index 4: the start)."""
     if policy == "repeat last action":
         return np.concatenate([np.arange(4), [counts[_START].argmax()]])
     if policy == "last-action bigram, balanced rule":
         prior = counts.sum(0) / counts.sum()
-        cond = counts / np.maximum(counts.sum(1, keepdims=True), 1.0)
-        return (cond / np.maximum(prior, 1e-12)[None]).argmax(1)
+        return (bigram_conditional(counts) / np.maximum(prior, 1e-12)[None]).argmax(1)
     raise InputError(f"unknown action-prior policy {policy!r} (choose from {', '.join(ACTION_PRIOR_POLICIES)})")
 
 
@@ -97,8 +101,7 @@ def action_prior_baselines(train: Sequence[NavEpisode], test: Sequence[NavEpisod
         res = {"open_loop": classification_report(y, table[last], t), "table": [int(a) for a in table]}
         res["open_loop"]["repeats_last"] = share_repeating_last(test, ep_idx, t, table[last])
         if policy == "last-action bigram, balanced rule":  # its score: P(stop | last action)
-            cond = counts / np.maximum(counts.sum(1, keepdims=True), 1.0)
-            res["open_loop"]["stop_ranking"] = stop_ranking(y == STOP, cond[last, STOP])
+            res["open_loop"]["stop_ranking"] = stop_ranking(y == STOP, bigram_conditional(counts)[last, STOP])
         if loop_episodes:
             rows = [closed_loop_row(ep, run_policy(table, ep, max_ratio)) for ep in loop_episodes]
             res["closed_loop"] = closed_loop_summary(rows, max_ratio, policy)
