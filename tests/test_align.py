@@ -252,22 +252,43 @@ def test_sampler_draws_queries_by_weight_and_classes_by_frequency_power():
     assert set(qs) == {"q1"}
 
 
+def test_sampler_draws_boundary_members_more_often_within_their_class():
+    from bitnav.training.align import BalancedQuerySampler
+
+    targets = {"q1": ["a"] * 900 + ["b"] * 100, "q2": ["c"] * 1000}
+    boundary = {"q1": np.arange(1000) % 10 == 0}  # 90 of class a, 10 of class b
+    sampler = BalancedQuerySampler(targets, 0.5, None, boundary, {"q1": 4.0})
+    qs, idx = sampler.draw(np.random.default_rng(1), 40000)
+    i1 = idx[np.array(qs) == "q1"]
+    a, b = i1[i1 < 900], i1[i1 >= 900]
+    assert abs(len(a) / len(i1) - 0.75) < 0.015  # the class shares of balance 0.5 stay
+    share = 4 * 90 / (4 * 90 + 810)  # boundary members of a drawn 4x as often as the others
+    assert abs(boundary["q1"][a].mean() - share) < 0.02
+    assert abs(boundary["q1"][b].mean() - 4 * 10 / (4 * 10 + 90)) < 0.04
+    assert len(np.unique(a)) > 850  # every member can still be drawn
+
+
 def test_align_init_from_starts_at_the_given_projector(parts, tmp_path):
     from safetensors.torch import load_file
 
     first = _projector(parts, tmp_path)
     main(_align_args(parts, tmp_path / "init", "--init-from", str(first), "--steps", "1", "--lr", "1e-12",
-                     "--warmup-steps", "0", "--val-trajectories", "0", "--query-weights", "q1=2", "net_turn=0"))
+                     "--warmup-steps", "0", "--val-trajectories", "0", "--query-weights", "q1=2", "net_turn=0",
+                     "--boundary-weights", "q1=3"))
     a, b = (load_file(str(d / "best" / "projector.safetensors")) for d in (first, tmp_path / "init"))
     assert _max_diff(a, b) < 1e-6  # mu, sigma and the weights all come from --init-from
     stored = json.loads((tmp_path / "init" / "config.json").read_text())["align"]
     assert stored["init_from"] == str(first) and stored["query_weights"] == {"q1": 2.0, "net_turn": 0.0}
+    assert stored["boundary_weights"] == {"q1": 3.0}
     summary = _align_args(parts, tmp_path / "bad", "--init-from", str(first), "--projector-input", "summary")
     r = subprocess.run([sys.executable, "-m", "bitnav", *summary], capture_output=True, text=True)
     assert r.returncode == 2 and "pooled projector" in r.stderr and "Traceback" not in r.stderr, r.stderr
     r = subprocess.run([sys.executable, "-m", "bitnav", *_align_args(parts, tmp_path / "bad2", "--query-weights", "q9=1")],
                        capture_output=True, text=True)
     assert r.returncode == 2 and "q9=1" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "bitnav", *_align_args(parts, tmp_path / "bad3", "--boundary-weights", "q1=0")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "boundary_weights must be finite and > 0" in r.stderr, r.stderr
 
 
 def test_align_init_from_a_projector_of_another_encoder_realigns_it(parts, tmp_path):

@@ -85,3 +85,20 @@ def test_q1_edge_distance_tool_against_a_heading_walk():
         wrapped = abs((deg + 180.0) % 360.0 - 180.0)  # |heading| in [0, 180]
         assert mod.edge_distance(a) == round(min(wrapped, 180.0 - wrapped) / 15.0)
     assert mod.edge_distance([TURN_LEFT] * 12) == 0 and mod.edge_distance([TURN_RIGHT] * 6) == 6
+
+
+def test_on_boundary_is_one_turn_from_an_edge_for_q1_and_a_near_tie_for_q2():
+    """queries.on_boundary against closed forms: Q1 within 15 degrees of 0 or 180; Q2 a tie or a
+    runner-up one count behind the most frequent action."""
+    from bitnav.queries import on_boundary
+
+    rng = np.random.default_rng(5)
+    trajs = [rng.integers(1, 4, size=int(rng.integers(1, 60))) for _ in range(400)]
+    flags = {q: on_boundary(q, trajs) for q in ("q1", "q2")}
+    for a, b1, b2 in zip(trajs, flags["q1"], flags["q2"]):
+        deg = 15.0 * (int((a == 2).sum()) - int((a == 3).sum()))
+        wrapped = abs((deg + 180.0) % 360.0 - 180.0)
+        assert b1 == (min(wrapped, 180.0 - wrapped) <= 15.0)
+        counts = sorted((int((a == x).sum()) for x in (1, 2, 3)), reverse=True)
+        assert b2 == (counts[0] - counts[1] <= 1)
+    assert 0.1 < flags["q1"].mean() < 0.5 and 0.1 < flags["q2"].mean() < 0.9

@@ -228,3 +228,21 @@ def answers(name: str, actions_list: Sequence[Sequence[int]],
     q = get_query(name)
     out = [q.answer(np.asarray(a), kin) for a in actions_list]
     return [c for c, _ in out], [s for _, s in out]
+
+
+def on_boundary(name: str, actions_list: Sequence[Sequence[int]], kin: Kinematics = Kinematics()) -> np.ndarray:
+    """Whether one more action (forward, turn left or turn right) would change a trajectory's
+    correct answers: the items that sit next to an answer boundary.
+
+    For ``q1`` these are the headings 0, 180 and the four one turn from them; for ``q2`` the
+    near-ties of the action counts. They are the answers a model gets wrong when it knows
+    the heading or the counts only roughly (``training.align`` draws them more often).
+    """
+    q = get_query(name)
+    out = np.zeros(len(actions_list), dtype=bool)
+    for j, a in enumerate(actions_list):
+        a = np.asarray(a)
+        correct = q.answer(a, kin)[1]
+        out[j] = any(q.answer(np.append(a, act).astype(a.dtype, copy=False), kin)[1] != correct
+                     for act in (FORWARD, TURN_LEFT, TURN_RIGHT))
+    return out

@@ -35,6 +35,9 @@ def register(sub) -> None:
                    help="queries to train on (default: all eleven, see bitnav.queries)")
     p.add_argument("--query-weights", nargs="+", metavar="QUERY=W", type=_query_weight,
                    help="relative chance of a query (others 1): q1=3 q2=3")
+    p.add_argument("--boundary-weights", nargs="+", metavar="QUERY=W", type=_query_weight,
+                   help="draw a query's items that one more action would give another answer W times as often "
+                        "within their class (Q1: headings 0, 180 and one turn from them; Q2: near-ties): q1=4 q2=4")
     p.add_argument("--init-from", metavar="PROJECTOR", help="start from this projector's weights (another encoder's: "
                    "re-standardised)")
     p.add_argument("--train-groups", help="R2R group file whose trajectories join the pool")
@@ -88,7 +91,7 @@ def cmd_align(args) -> dict:
     if args.resume:
         d = stored_config(args.resume, "align", given, RESUMABLE,
                           bool(args.checkpoint or args.lm or args.config or args.force or args.init_from
-                               or args.query_weights))
+                               or args.query_weights or args.boundary_weights))
         cfg, resume = AlignConfig.from_dict(d), True
     else:
         d = load_yaml(args.config) if args.config else {}
@@ -99,6 +102,8 @@ def cmd_align(args) -> dict:
                 d[k] = getattr(args, attr)
         if args.query_weights:
             d["query_weights"] = dict(args.query_weights)
+        if args.boundary_weights:
+            d["boundary_weights"] = dict(args.boundary_weights)
         d.update(given)
         if not d.get("checkpoint"):
             raise InputError("--checkpoint is required (the trained encoder)")

@@ -28,7 +28,7 @@ from ..data.procedural import random_trajectories
 from ..errors import InputError
 from ..evaluation.qa import evaluate_qa
 from ..io import write_json
-from ..queries import QUERIES, answers
+from ..queries import QUERIES, answers, on_boundary
 from .distributed import average_gradients, barrier, mean_scalar, sum_scalar
 from .runner import LoopSettings, lr_at, run_folder, run_loop, write_config
 
@@ -48,6 +48,7 @@ class AlignConfig:
     train_groups: str | None = None  # R2R group file for the trajectory pool
     group_prefix_prob: float = 0.5  # chance that a group trajectory is cut to a random prefix
     class_balance: float = 0.5  # answer classes drawn with p ~ frequency**class_balance (1: as they come, 0: uniform)
+    boundary_weights: dict[str, float] | None = None  # query -> weight, within its class, of items one action from another answer
     random_trajectories: int = 20000
     random_seed: int = 1000  # the evaluation set uses seed 0
     steps: int = 1500
@@ -75,18 +76,25 @@ class AlignConfig:
         unknown = [q for q in self.queries if q not in QUERIES]
         if unknown:
             raise InputError(f"unknown query {unknown[0]!r} (choose from {', '.join(QUERIES)})")
-        if self.query_weights is not None:
-            self.query_weights = {str(q): float(w) for q, w in dict(self.query_weights).items()}
-            bad = [q for q in self.query_weights if q not in self.queries]
-            if bad:
-                raise InputError(f"query_weights names {bad[0]!r}, which is not among the queries trained on")
-            if any(not np.isfinite(w) or w < 0 for w in self.query_weights.values()) or \
-                    not any(self.query_weights.get(q, 1.0) > 0 for q in self.queries):
-                raise InputError("query weights must be finite and >= 0, and not all 0")
+        self.query_weights = self._per_query("query_weights", self.query_weights, zero_ok=True)
+        if self.query_weights and not any(self.query_weights.get(q, 1.0) > 0 for q in self.queries):
+            raise InputError("query weights must not all be 0")
+        self.boundary_weights = self._per_query("boundary_weights", self.boundary_weights, zero_ok=False)
         if not 0.0 <= self.class_balance <= 1.0:
             raise InputError(f"class_balance must lie in [0, 1], got {self.class_balance}")
         if self.select_metric not in ("mean", "balanced_mean"):
             raise InputError(f"select_metric must be mean or balanced_mean, got {self.select_metric!r}")
+
+    def _per_query(self, field: str, weights, zero_ok: bool) -> dict[str, float] | None:
+        if weights is None:
+            return None
+        weights = {str(q): float(w) for q, w in dict(weights).items()}
+        bad = [q for q in weights if q not in self.queries]
+        if bad:
+            raise InputError(f"{field} names {bad[0]!r}, which is not among the queries trained on")
+        if any(not np.isfinite(w) or w < 0 or (w == 0 and not zero_ok) for w in weights.values()):
+            raise InputError(f"{field} must be finite and {'>= 0' if zero_ok else '> 0'}")
+        return weights
 
     @property
     def setup(self) -> str:
@@ -156,27 +164,43 @@ class BalancedQuerySampler:
     ``balance`` 1 draws trajectories as they come (rare answers stay rare), 0 makes every
     answer class equally likely; in between (0.5: square-root frequencies) rare answers such
     as Q1 ``behind`` are seen often enough to be learnt without trading the common ones away.
+
+    ``boundary`` (query -> bool per trajectory, see ``queries.on_boundary``) with
+    ``boundary_weights`` (query -> w) draws a class's boundary members w times as often as
+    its others; the class shares stay as they were.
     """
 
-    def __init__(self, targets: dict[str, list[str]], balance: float, query_weights: dict[str, float] | None = None):
+    def __init__(self, targets: dict[str, list[str]], balance: float, query_weights: dict[str, float] | None = None,
+                 boundary: dict[str, np.ndarray] | None = None, boundary_weights: dict[str, float] | None = None):
         self.queries = list(targets)
         w = np.array([(query_weights or {}).get(q, 1.0) for q in self.queries], dtype=np.float64)
         self.query_p = w / w.sum()
         self.classes = {}
+        self.member_cdf = {}  # (query, class) -> cumulative member weights, where they are not uniform
         for q, labels in targets.items():
             labels = np.asarray(labels)
             names, inverse = np.unique(labels, return_inverse=True)
             members = [np.flatnonzero(inverse == k) for k in range(len(names))]
             p = np.array([len(m) for m in members], dtype=np.float64) ** balance
             self.classes[q] = (members, p / p.sum())
+            bw = (boundary_weights or {}).get(q, 1.0)
+            if bw != 1.0:
+                if boundary is None or q not in boundary:
+                    raise ValueError(f"boundary weight for {q} without its boundary flags")
+                for k, m in enumerate(members):
+                    cdf = np.cumsum(np.where(boundary[q][m], bw, 1.0))
+                    self.member_cdf[q, k] = cdf / cdf[-1]
 
     def draw(self, rng: np.random.Generator, n: int) -> tuple[list[str], np.ndarray]:
         qs = rng.choice(self.queries, size=n, p=self.query_p)
         idx = np.empty(n, dtype=np.int64)
         for j, q in enumerate(qs):
             members, p = self.classes[q]
-            m = members[int(rng.choice(len(members), p=p))]
-            idx[j] = m[int(rng.integers(len(m)))]
+            k = int(rng.choice(len(members), p=p))
+            m, cdf = members[k], self.member_cdf.get((q, k))
+            pick = int(rng.integers(len(m))) if cdf is None else min(int(np.searchsorted(cdf, rng.random(), "right")),
+                                                                    len(m) - 1)
+            idx[j] = m[pick]
         return list(qs), idx
 
 
@@ -203,7 +227,8 @@ def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path)
     if not resume and (not cfg.init_from or restandardise):
         proj.set_input_statistics(feats)  # mu, sigma of the input standardisation; resumed/initialised runs have them
     targets = {q: answers(q, pool, tlm.encoder.kinematics)[0] for q in cfg.queries}
-    sampler = BalancedQuerySampler(targets, cfg.class_balance, cfg.query_weights)
+    boundary = {q: on_boundary(q, pool, tlm.encoder.kinematics) for q in (cfg.boundary_weights or {})}
+    sampler = BalancedQuerySampler(targets, cfg.class_balance, cfg.query_weights, boundary, cfg.boundary_weights)
     val = random_trajectories(cfg.val_trajectories, cfg.random_seed + 1) if cfg.val_trajectories else []
     log.info("alignment pool: %d trajectories embedded in %.0f s; projector %d parameters (%s input)",
              len(pool), time.perf_counter() - t0, proj.num_parameters(), proj.config.input)
