@@ -137,12 +137,15 @@ def _max_diff(a, b):
     return max(float((a[k].double() - b[k].double()).abs().max()) for k in a)
 
 
-def test_resumed_alignment_reaches_the_uninterrupted_weights(parts, tmp_path):
+@pytest.mark.parametrize("aux_weight", [0.0, 0.5])
+def test_resumed_alignment_reaches_the_uninterrupted_weights(parts, tmp_path, aux_weight):
+    """Also with the auxiliary answer heads, whose weights and moments live in the checkpoints."""
     from bitnav.training.align import AlignConfig, align
 
     kw = dict(checkpoint=str(parts / "enc"), lm="hf:" + str(parts / "lm"), steps=4, batch_size=4,
               random_trajectories=40, val_trajectories=0, checkpoint_every=2, train_groups=str(parts / "g.parquet"),
-              queries=("q1", "q2"), progress=False, threads=1, bf16=False)
+              queries=("q1", "q2"), progress=False, threads=1, bf16=False, aux_weight=aux_weight, aux_batch=16,
+              log_every=1)
     align(AlignConfig(out=str(tmp_path / "a"), **kw))
     align(AlignConfig(out=str(tmp_path / "b"), **kw))  # then pretend it died after step 2
     (tmp_path / "b" / "checkpoints" / "latest.json").write_text('{"step": 2, "path": "step-0000002"}')
@@ -150,6 +153,15 @@ def test_resumed_alignment_reaches_the_uninterrupted_weights(parts, tmp_path):
     a, b = _projector_weights(tmp_path / "a", 4), _projector_weights(tmp_path / "b", 4)
     assert _max_diff(a, b) == 0.0
     assert _max_diff(a, _projector_weights(tmp_path / "a", 2)) > 0  # it did learn between the two
+    rows = [json.loads(x) for x in (tmp_path / "a" / "metrics.jsonl").read_text().splitlines()]
+    assert all(("aux_loss" in r) == (aux_weight > 0) for r in rows if r["split"] == "train")
+    from safetensors.torch import load_file
+
+    best = load_file(str(tmp_path / "a" / "best" / "projector.safetensors"))
+    assert not any("answer_heads" in k for k in best)  # the heads are for training only
+    last = {k.removeprefix("projector."): v for k, v in a.items() if not k.startswith("answer_heads.")}
+    assert set(best) == set(last) and _max_diff(best, last) == 0.0
+    assert any(k.startswith("answer_heads.") for k in a) == (aux_weight > 0)
 
 
 def test_align_under_torchrun_two_processes_equals_one_process(parts, tmp_path):

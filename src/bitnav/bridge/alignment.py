@@ -271,8 +271,11 @@ class TrajectoryLM:
     def train_step(self, optimizer: torch.optim.Optimizer, prompts, answers, actions_list=None,
                    encoder_inputs=None, images=None, autocast_bf16: bool = False, grad_clip: float = 1.0,
                    before_step: Callable | None = None, loss_scale: Callable[[int], float] | None = None,
-                   prefix_cache: bool = True, micro_tokens: int | None = None) -> float:
-        """One optimiser step. The optimiser must hold projector parameters only.
+                   prefix_cache: bool = True, micro_tokens: int | None = None,
+                   extra_loss: Callable[[], torch.Tensor] | None = None,
+                   extra_parameters: Sequence[torch.nn.Parameter] = ()) -> float:
+        """One optimiser step. The optimiser must hold projector parameters only (and
+        ``extra_parameters``).
 
         ``before_step(parameters)`` runs between backward and the update: the hook where
         data-parallel training averages gradients over ranks. ``loss_scale(answer_tokens)``
@@ -280,9 +283,11 @@ class TrajectoryLM:
         token of the global batch equally with it). ``micro_tokens``: forward and backward
         the batch in micro-batches of about that many prompt tokens each, gradients summed,
         so that long prompts fit in memory; the step is the same (the loss is the mean over
-        every answer token of the batch either way). Returns the unscaled loss.
+        every answer token of the batch either way). ``extra_loss()``: a further loss whose
+        gradient joins the answer tokens' before the update (an auxiliary objective; its own
+        weights are ``extra_parameters``). Returns the unscaled answer-token loss.
         """
-        trainable = self.trainable_parameters()
+        trainable = self.trainable_parameters() + list(extra_parameters)
         own = {id(p) for p in trainable}
         if any(id(p) not in own for g in optimizer.param_groups for p in g["params"]):
             raise ValueError("the optimiser holds parameters outside the projector and the language model's "
@@ -311,6 +316,8 @@ class TrajectoryLM:
             del out, part
         if e_in is not e:
             e.backward(e_in.grad)
+        if extra_loss is not None:
+            extra_loss().backward()
         loss = torch.tensor(total)
         if before_step is not None:
             before_step(trainable)

@@ -17,7 +17,7 @@ from .common import (
 )
 
 _FLAGS = ("steps", "batch_size", "lr", "seed", "threads", "random_trajectories", "val_trajectories",
-          "val_every", "checkpoint_every", "warmup_steps", "class_balance", "select_metric")
+          "val_every", "checkpoint_every", "warmup_steps", "class_balance", "select_metric", "aux_weight", "aux_batch")
 
 
 def register(sub) -> None:
@@ -55,6 +55,11 @@ def register(sub) -> None:
     p.add_argument("--val-trajectories", type=nonnegative_int, metavar="N")
     p.add_argument("--class-balance", type=probability, metavar="B",
                    help="answer classes drawn with p ~ frequency**B: 1 as they come, 0 uniform (default 0.5)")
+    p.add_argument("--aux-weight", type=nonnegative_float, metavar="W",
+                   help="auxiliary loss: linear heads read every query's answer from the memory token "
+                        "(projector only, --aux-batch trajectories a step; default 0: off)")
+    p.add_argument("--aux-batch", type=positive_int, metavar="N", help="trajectories of the auxiliary loss a step "
+                                                                       "(default 256)")
     p.add_argument("--select-metric", choices=("mean", "balanced_mean"),
                    help="validation figure that picks best/ (default mean)")
     p.add_argument("--val-every", type=positive_int, metavar="N")

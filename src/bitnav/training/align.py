@@ -14,6 +14,7 @@ import logging
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -49,6 +50,11 @@ class AlignConfig:
     group_prefix_prob: float = 0.5  # chance that a group trajectory is cut to a random prefix
     class_balance: float = 0.5  # answer classes drawn with p ~ frequency**class_balance (1: as they come, 0: uniform)
     boundary_weights: dict[str, float] | None = None  # query -> weight, within its class, of items one action from another answer
+    # > 0: an auxiliary loss of this weight: linear heads read every query's answer from the memory
+    # token, on aux_batch pool trajectories a step, through the projector alone (the heads are
+    # dropped when the projector is saved)
+    aux_weight: float = 0.0
+    aux_batch: int = 256
     random_trajectories: int = 20000
     random_seed: int = 1000  # the evaluation set uses seed 0
     steps: int = 1500
@@ -80,6 +86,9 @@ class AlignConfig:
         if self.query_weights and not any(self.query_weights.get(q, 1.0) > 0 for q in self.queries):
             raise InputError("query weights must not all be 0")
         self.boundary_weights = self._per_query("boundary_weights", self.boundary_weights, zero_ok=False)
+        if not (np.isfinite(self.aux_weight) and self.aux_weight >= 0) or self.aux_batch < 1:
+            raise InputError(f"aux_weight must be finite and >= 0 and aux_batch >= 1, got {self.aux_weight} "
+                             f"and {self.aux_batch}")
         if not 0.0 <= self.class_balance <= 1.0:
             raise InputError(f"class_balance must lie in [0, 1], got {self.class_balance}")
         if self.select_metric not in ("mean", "balanced_mean"):
@@ -204,6 +213,21 @@ class BalancedQuerySampler:
         return list(qs), idx
 
 
+class AnswerHeads(torch.nn.Module):
+    """One linear read-out per query, from the memory token to the query's answer classes:
+    an auxiliary objective that asks the token to carry each answer in a linearly readable
+    form (the language model reads the token through linear maps too)."""
+
+    def __init__(self, dim: int, queries: Sequence[str]):
+        super().__init__()
+        self.heads = torch.nn.ModuleDict({q: torch.nn.Linear(dim, len(QUERIES[q].choices)) for q in queries})
+
+    def loss(self, tokens: torch.Tensor, labels: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Mean over queries of the cross-entropy of each head's answer (class indices)."""
+        return torch.stack([torch.nn.functional.cross_entropy(head(tokens), labels[q])
+                            for q, head in self.heads.items()]).mean()
+
+
 def align(cfg: AlignConfig, resume: bool = False, force: bool = False) -> dict:
     """Train the projector; returns the summary written to ``out/results.json``."""
     with run_folder(cfg.out, resume, force, cfg.threads, "align", cfg.to_dict(), RESUMABLE,
@@ -217,7 +241,10 @@ def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path)
     tlm = build_model(cfg, projector)
     warn_if_bf16_is_emulated(cfg.bf16, tlm.device.type)
     proj = tlm.projector
-    opt = torch.optim.AdamW(proj.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    heads = AnswerHeads(proj.config.out_dim, cfg.queries).to(tlm.device) if cfg.aux_weight > 0 else None
+    extra = list(heads.parameters()) if heads is not None else []
+    opt = torch.optim.AdamW(list(proj.parameters()) + extra, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    trained = proj if heads is None else torch.nn.ModuleDict({"projector": proj, "answer_heads": heads})
     write_config(run_dir, main_proc, {"align": cfg.to_dict(), "world_size": world,
                                       "projector": proj.config.to_dict(),
                                       "projector_parameters": proj.num_parameters()})
@@ -229,6 +256,7 @@ def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path)
     targets = {q: answers(q, pool, tlm.encoder.kinematics)[0] for q in cfg.queries}
     boundary = {q: on_boundary(q, pool, tlm.encoder.kinematics) for q in (cfg.boundary_weights or {})}
     sampler = BalancedQuerySampler(targets, cfg.class_balance, cfg.query_weights, boundary, cfg.boundary_weights)
+    labels = {q: torch.as_tensor([QUERIES[q].choices.index(t) for t in targets[q]]) for q in cfg.queries}
     val = random_trajectories(cfg.val_trajectories, cfg.random_seed + 1) if cfg.val_trajectories else []
     log.info("alignment pool: %d trajectories embedded in %.0f s; projector %d parameters (%s input)",
              len(pool), time.perf_counter() - t0, proj.num_parameters(), proj.config.input)
@@ -244,11 +272,22 @@ def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path)
         # each rank's mean over its answer tokens, re-weighted so that the averaged gradient is
         # the gradient of the mean over all answer tokens of the global batch (= one process)
         scale = lambda n: n * world / sum_scalar(n)  # noqa: E731
+        aux = {}
+
+        def aux_loss() -> torch.Tensor:  # this rank's slice of the step's global draw, as for the prompts
+            j = np.random.default_rng([cfg.seed, global_step, 1]).integers(len(pool), size=cfg.aux_batch * world)
+            j = torch.as_tensor(j[rank * cfg.aux_batch:(rank + 1) * cfg.aux_batch])
+            value = heads.loss(tlm.trajectory_vectors(encoder_inputs=feats[j]).float(),
+                               {q: y[j] for q, y in labels.items()})
+            aux["aux_loss"] = float(value.detach())
+            return cfg.aux_weight * value
+
         loss = tlm.train_step(opt, prompts, [targets[q][i] for q, i in zip(qs, idx)],
                               encoder_inputs=feats[torch.as_tensor(idx)], autocast_bf16=cfg.bf16,
                               grad_clip=cfg.grad_clip, before_step=average_gradients, loss_scale=scale,
-                              prefix_cache=cfg.prefix_cache)
-        return {"loss": mean_scalar(loss)}
+                              prefix_cache=cfg.prefix_cache, extra_loss=aux_loss if heads is not None else None,
+                              extra_parameters=extra)
+        return {"loss": mean_scalar(loss), **{k: mean_scalar(v) for k, v in aux.items()}}
 
     def validate() -> dict:
         res = evaluate_qa({cfg.setup: tlm}, val, cfg.queries, setups=(cfg.setup,), progress=False,
@@ -265,7 +304,7 @@ def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path)
 
     settings = LoopSettings(cfg.steps, cfg.log_every, cfg.checkpoint_every, cfg.keep_checkpoints,
                             cfg.select_metric, cfg.progress, f"align {cfg.setup}")
-    state = run_loop(run_dir, main_proc, proj, opt, settings, cfg.to_dict(), step,
+    state = run_loop(run_dir, main_proc, trained, opt, settings, cfg.to_dict(), step,
                      lambda s: lr_at(s, cfg.steps, cfg.lr, cfg.warmup_steps, cfg.schedule, cfg.min_lr_ratio),
                      validate if val else None, save_best, resume,
                      validate_at=lambda done: done % cfg.val_every == 0)
