@@ -102,3 +102,22 @@ def test_on_boundary_is_one_turn_from_an_edge_for_q1_and_a_near_tie_for_q2():
         counts = sorted((int((a == x).sum()) for x in (1, 2, 3)), reverse=True)
         assert b2 == (counts[0] - counts[1] <= 1)
     assert 0.1 < flags["q1"].mean() < 0.5 and 0.1 < flags["q2"].mean() < 0.9
+
+
+def test_heading_probe_classes_agree_with_q1_and_the_edge_tool():
+    """tools/heading_probe.py: its 24 heading classes refine Q1, and its edge distance is q1_edges.py's."""
+    import importlib.util
+    from pathlib import Path
+
+    def load(name):
+        spec = importlib.util.spec_from_file_location(name, Path(__file__).parents[1] / "tools" / f"{name}.py")
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        return mod
+
+    probe, edges = load("heading_probe"), load("q1_edges")
+    for k in range(-30, 30):
+        a = np.array([1] + ([2] * k if k >= 0 else [3] * -k), dtype=np.int8)
+        c = probe.heading_class(a)
+        assert 0 <= c < 24 and probe.q1_of_class(np.array([c]))[0] == answers("q1", [a])[0][0]
+        assert probe.edge_turns(np.array([c]))[0] == edges.edge_distance(a)
