@@ -145,7 +145,7 @@ def test_resumed_alignment_reaches_the_uninterrupted_weights(parts, tmp_path, au
     kw = dict(checkpoint=str(parts / "enc"), lm="hf:" + str(parts / "lm"), steps=4, batch_size=4,
               random_trajectories=40, val_trajectories=0, checkpoint_every=2, train_groups=str(parts / "g.parquet"),
               queries=("q1", "q2"), progress=False, threads=1, bf16=False, aux_weight=aux_weight, aux_batch=16,
-              log_every=1)
+              aux_heading=aux_weight > 0, log_every=1)
     align(AlignConfig(out=str(tmp_path / "a"), **kw))
     align(AlignConfig(out=str(tmp_path / "b"), **kw))  # then pretend it died after step 2
     (tmp_path / "b" / "checkpoints" / "latest.json").write_text('{"step": 2, "path": "step-0000002"}')

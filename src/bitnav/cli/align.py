@@ -60,6 +60,8 @@ def register(sub) -> None:
                         "(projector only, --aux-batch trajectories a step; default 0: off)")
     p.add_argument("--aux-batch", type=positive_int, metavar="N", help="trajectories of the auxiliary loss a step "
                                                                        "(default 256)")
+    p.add_argument("--aux-heading", action="store_true",
+                   help="with --aux-weight, one more head reads the net heading on the turn lattice (24 classes)")
     p.add_argument("--select-metric", choices=("mean", "balanced_mean"),
                    help="validation figure that picks best/ (default mean)")
     p.add_argument("--val-every", type=positive_int, metavar="N")
@@ -89,6 +91,8 @@ def cmd_align(args) -> dict:
     given = {k: getattr(args, k) for k in _FLAGS if getattr(args, k) is not None}
     if args.fp32:
         given["bf16"] = False
+    if args.aux_heading:
+        given["aux_heading"] = True
     if args.no_prefix_cache:
         given["prefix_cache"] = False
     if args.no_progress:

@@ -28,6 +28,7 @@ from ..data.groups import read_groups
 from ..data.procedural import random_trajectories
 from ..errors import InputError
 from ..evaluation.qa import evaluate_qa
+from ..features.actions import turn_units
 from ..io import write_json
 from ..queries import QUERIES, answers, on_boundary
 from .distributed import average_gradients, barrier, mean_scalar, sum_scalar
@@ -55,6 +56,9 @@ class AlignConfig:
     # dropped when the projector is saved)
     aux_weight: float = 0.0
     aux_batch: int = 256
+    # with aux_weight: one more head reads the net heading on the turn lattice (24 classes at 15
+    # degrees; Q1 lumps 11 of them into `left`), its cross-entropy added to the queries' mean
+    aux_heading: bool = False
     random_trajectories: int = 20000
     random_seed: int = 1000  # the evaluation set uses seed 0
     steps: int = 1500
@@ -216,16 +220,20 @@ class BalancedQuerySampler:
 class AnswerHeads(torch.nn.Module):
     """One linear read-out per query, from the memory token to the query's answer classes:
     an auxiliary objective that asks the token to carry each answer in a linearly readable
-    form (the language model reads the token through linear maps too)."""
+    form (the language model reads the token through linear maps too). With
+    ``heading_classes`` one more head reads the net heading on the turn lattice."""
 
-    def __init__(self, dim: int, queries: Sequence[str]):
+    def __init__(self, dim: int, queries: Sequence[str], heading_classes: int = 0):
         super().__init__()
         self.heads = torch.nn.ModuleDict({q: torch.nn.Linear(dim, len(QUERIES[q].choices)) for q in queries})
+        self.heading = torch.nn.Linear(dim, heading_classes) if heading_classes else None
 
     def loss(self, tokens: torch.Tensor, labels: dict[str, torch.Tensor]) -> torch.Tensor:
-        """Mean over queries of the cross-entropy of each head's answer (class indices)."""
-        return torch.stack([torch.nn.functional.cross_entropy(head(tokens), labels[q])
-                            for q, head in self.heads.items()]).mean()
+        """Mean over queries of the cross-entropy of each head's answer (class indices), plus
+        the heading head's cross-entropy (``labels["heading"]``) where there is one."""
+        ce = torch.nn.functional.cross_entropy
+        out = torch.stack([ce(head(tokens), labels[q]) for q, head in self.heads.items()]).mean()
+        return out if self.heading is None else out + ce(self.heading(tokens), labels["heading"])
 
 
 def align(cfg: AlignConfig, resume: bool = False, force: bool = False) -> dict:
@@ -241,7 +249,9 @@ def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path)
     tlm = build_model(cfg, projector)
     warn_if_bf16_is_emulated(cfg.bf16, tlm.device.type)
     proj = tlm.projector
-    heads = AnswerHeads(proj.config.out_dim, cfg.queries).to(tlm.device) if cfg.aux_weight > 0 else None
+    units = round(360.0 / tlm.encoder.kinematics.turn_angle_deg)  # headings on the turn lattice
+    heads = (AnswerHeads(proj.config.out_dim, cfg.queries, units if cfg.aux_heading else 0).to(tlm.device)
+             if cfg.aux_weight > 0 else None)
     extra = list(heads.parameters()) if heads is not None else []
     opt = torch.optim.AdamW(list(proj.parameters()) + extra, lr=cfg.lr, weight_decay=cfg.weight_decay)
     trained = proj if heads is None else torch.nn.ModuleDict({"projector": proj, "answer_heads": heads})
@@ -257,6 +267,8 @@ def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path)
     boundary = {q: on_boundary(q, pool, tlm.encoder.kinematics) for q in (cfg.boundary_weights or {})}
     sampler = BalancedQuerySampler(targets, cfg.class_balance, cfg.query_weights, boundary, cfg.boundary_weights)
     labels = {q: torch.as_tensor([QUERIES[q].choices.index(t) for t in targets[q]]) for q in cfg.queries}
+    if cfg.aux_heading:
+        labels["heading"] = torch.as_tensor([int(turn_units(np.asarray(a)).sum()) % units for a in pool])
     val = random_trajectories(cfg.val_trajectories, cfg.random_seed + 1) if cfg.val_trajectories else []
     log.info("alignment pool: %d trajectories embedded in %.0f s; projector %d parameters (%s input)",
              len(pool), time.perf_counter() - t0, proj.num_parameters(), proj.config.input)
