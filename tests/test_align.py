@@ -301,6 +301,9 @@ def test_align_init_from_starts_at_the_given_projector(parts, tmp_path):
     r = subprocess.run([sys.executable, "-m", "bitnav", *_align_args(parts, tmp_path / "bad3", "--boundary-weights", "q1=0")],
                        capture_output=True, text=True)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "boundary_weights must be finite and > 0" in r.stderr, r.stderr
+    r = subprocess.run([sys.executable, "-m", "bitnav", *_align_args(parts, tmp_path / "bad4", "--aux-heading")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "aux_heading needs aux_weight > 0" in r.stderr, r.stderr
 
 
 def test_align_init_from_a_projector_of_another_encoder_realigns_it(parts, tmp_path):

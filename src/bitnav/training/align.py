@@ -93,6 +93,8 @@ class AlignConfig:
         if not (np.isfinite(self.aux_weight) and self.aux_weight >= 0) or self.aux_batch < 1:
             raise InputError(f"aux_weight must be finite and >= 0 and aux_batch >= 1, got {self.aux_weight} "
                              f"and {self.aux_batch}")
+        if self.aux_heading and self.aux_weight == 0:
+            raise InputError("aux_heading needs aux_weight > 0 (the heading head is part of the auxiliary loss)")
         if not 0.0 <= self.class_balance <= 1.0:
             raise InputError(f"class_balance must lie in [0, 1], got {self.class_balance}")
         if self.select_metric not in ("mean", "balanced_mean"):
@@ -266,7 +268,8 @@ def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path)
     targets = {q: answers(q, pool, tlm.encoder.kinematics)[0] for q in cfg.queries}
     boundary = {q: on_boundary(q, pool, tlm.encoder.kinematics) for q in (cfg.boundary_weights or {})}
     sampler = BalancedQuerySampler(targets, cfg.class_balance, cfg.query_weights, boundary, cfg.boundary_weights)
-    labels = {q: torch.as_tensor([QUERIES[q].choices.index(t) for t in targets[q]]) for q in cfg.queries}
+    labels = ({q: torch.as_tensor([QUERIES[q].choices.index(t) for t in targets[q]]) for q in cfg.queries}
+              if heads is not None else {})
     if cfg.aux_heading:
         labels["heading"] = torch.as_tensor([int(turn_units(np.asarray(a)).sum()) % units for a in pool])
     val = random_trajectories(cfg.val_trajectories, cfg.random_seed + 1) if cfg.val_trajectories else []
