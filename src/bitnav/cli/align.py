@@ -23,24 +23,21 @@ _FLAGS = ("steps", "batch_size", "lr", "seed", "threads", "random_trajectories",
 def register(sub) -> None:
     p = sub.add_parser(
         "align", help="train the projector (encoder and language model stay frozen)",
-        description="Trains the projector of Eq. (16) on trajectory questions with exact answers, loss on the "
-                    "answer tokens only. The run folder gets config.json, train.log, metrics.jsonl, "
-                    "TensorBoard events, resumable checkpoints/ and best/ (projector_config.json + "
-                    "projector.safetensors). Runs under torchrun (gloo).")
-    p.add_argument("--checkpoint", help="frozen encoder: run folder or saved encoder folder")
-    p.add_argument("--lm", help="smollm2 (default), qwen3-vl:PATH_OR_ID or hf:PATH_OR_ID")
+        description="Trains the projector of Eq. (16) on questions with exact answers (loss on the answer "
+                    "tokens). The run folder gets config.json, metrics.jsonl, resumable checkpoints/ and best/.")
+    p.add_argument("--checkpoint", metavar="DIR", help="frozen encoder: run or saved encoder folder")
+    p.add_argument("--lm", help="smollm2 (default), qwen3-vl:PATH or hf:PATH")
     p.add_argument("--out", help="run folder (default runs/align)")
     p.add_argument("--projector-input", choices=PROJECTOR_INPUTS, help="encoder output fed to the projector")
     p.add_argument("--queries", nargs="+", choices=list(QUERIES), metavar="QUERY",
-                   help="queries to train on (default: all eleven, see bitnav.queries)")
-    p.add_argument("--query-weights", nargs="+", metavar="QUERY=W", type=_query_weight,
+                   help="queries to train on (default: all eleven)")
+    p.add_argument("--query-weights", nargs="+", metavar="Q=W", type=_query_weight,
                    help="relative chance of a query (others 1): q1=3 q2=3")
-    p.add_argument("--boundary-weights", nargs="+", metavar="QUERY=W", type=_query_weight,
-                   help="draw a query's items that one more action would give another answer W times as often "
-                        "within their class (Q1: headings 0, 180 and one turn from them; Q2: near-ties): q1=4 q2=4")
+    p.add_argument("--boundary-weights", nargs="+", metavar="Q=W", type=_query_weight,
+                   help="items one action from another answer drawn W x as often in their class")
     p.add_argument("--init-from", metavar="PROJECTOR", help="start from this projector's weights (another encoder's: "
                    "re-standardised)")
-    p.add_argument("--train-groups", help="R2R group file whose trajectories join the pool")
+    p.add_argument("--train-groups", metavar="FILE", help="R2R groups whose trajectories join the pool")
     p.add_argument("--config", metavar="YAML", help="options from a YAML file (AlignConfig fields)")
     p.add_argument("--resume", metavar="RUN_DIR", help="continue from the latest checkpoint (--steps, --val-every "
                                                        "and --threads may change)")
@@ -54,21 +51,18 @@ def register(sub) -> None:
     p.add_argument("--random-trajectories", type=nonnegative_int, metavar="N")
     p.add_argument("--val-trajectories", type=nonnegative_int, metavar="N")
     p.add_argument("--class-balance", type=probability, metavar="B",
-                   help="answer classes drawn with p ~ frequency**B: 1 as they come, 0 uniform (default 0.5)")
+                   help="classes drawn with p ~ frequency**B (default 0.5)")
     p.add_argument("--aux-weight", type=nonnegative_float, metavar="W",
-                   help="auxiliary loss: linear heads read every query's answer from the memory token "
-                        "(projector only, --aux-batch trajectories a step; default 0: off)")
-    p.add_argument("--aux-batch", type=positive_int, metavar="N", help="trajectories of the auxiliary loss a step "
-                                                                       "(default 256)")
-    p.add_argument("--aux-heading", action="store_true",
-                   help="with --aux-weight, one more head reads the net heading on the turn lattice (24 classes)")
+                   help="weight of linear answer heads on the token (default 0)")
+    p.add_argument("--aux-batch", type=positive_int, metavar="N", help="their trajectories a step (256)")
+    p.add_argument("--aux-heading", action="store_true", help="and a head for the 24 headings")
     p.add_argument("--select-metric", choices=("mean", "balanced_mean"),
                    help="validation figure that picks best/ (default mean)")
     p.add_argument("--val-every", type=positive_int, metavar="N")
     p.add_argument("--checkpoint-every", type=positive_int, metavar="N")
     p.add_argument("--fp32", action="store_true", help="no bfloat16 autocast")
     p.add_argument("--no-prefix-cache", action="store_true",
-                   help="recompute the shared chat header every step (for timing the cache; same loss)")
+                   help="recompute the chat header each step (timing)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=cmd_align)
 
