@@ -66,25 +66,27 @@ def test_path_shape_queries_are_listed_and_answerable():
         assert QUERIES[q].question.endswith(".") and len(QUERIES[q].choices) >= 2
 
 
-def test_q1_edge_distance_tool_against_a_heading_walk():
-    """tools/q1_edges.py: turns from the nearest Q1 edge, against a walk in degrees."""
-    import importlib.util
-    from pathlib import Path
+def test_heading_class_and_edge_turns_against_a_heading_walk():
+    """queries.heading_class / heading_edge_turns (read by the alignment's heading head and the
+    Q1 edge tools) against a walk in degrees, wrapped by hand."""
+    from bitnav.errors import InputError
+    from bitnav.features.actions import TURN_LEFT, TURN_RIGHT, Kinematics
+    from bitnav.queries import heading_class, heading_edge_turns, lattice_headings
 
-    from bitnav.features.actions import TURN_LEFT, TURN_RIGHT
-
-    spec = importlib.util.spec_from_file_location("q1_edges", Path(__file__).parents[1] / "tools" / "q1_edges.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
     rng = np.random.default_rng(3)
     for _ in range(300):
         a = rng.integers(1, 4, size=int(rng.integers(1, 80)))
         deg = 0.0
         for x in a:
             deg += 15.0 if x == TURN_LEFT else -15.0 if x == TURN_RIGHT else 0.0
+        assert heading_class(a) * 15.0 == deg % 360.0  # [0, 360): left positive
         wrapped = abs((deg + 180.0) % 360.0 - 180.0)  # |heading| in [0, 180]
-        assert mod.edge_distance(a) == round(min(wrapped, 180.0 - wrapped) / 15.0)
-    assert mod.edge_distance([TURN_LEFT] * 12) == 0 and mod.edge_distance([TURN_RIGHT] * 6) == 6
+        assert heading_edge_turns(a) == round(min(wrapped, 180.0 - wrapped) / 15.0)
+    assert heading_edge_turns([TURN_LEFT] * 12) == 0 and heading_edge_turns([TURN_RIGHT] * 6) == 6
+    assert heading_class([TURN_RIGHT]) == 23 and heading_class([TURN_LEFT] * 36) == 12
+    assert lattice_headings(Kinematics(turn_angle_deg=30.0)) == 12
+    with pytest.raises(InputError, match="does not divide the circle"):
+        lattice_headings(Kinematics(turn_angle_deg=7.0))
 
 
 def test_on_boundary_is_one_turn_from_an_edge_for_q1_and_a_near_tie_for_q2():
@@ -105,7 +107,7 @@ def test_on_boundary_is_one_turn_from_an_edge_for_q1_and_a_near_tie_for_q2():
 
 
 def test_heading_probe_classes_agree_with_q1_and_the_edge_tool():
-    """tools/heading_probe.py: its 24 heading classes refine Q1, and its edge distance is q1_edges.py's."""
+    """tools/heading_probe.py: Q1 read from the 24 heading classes is Q1."""
     import importlib.util
     from pathlib import Path
 
@@ -115,9 +117,11 @@ def test_heading_probe_classes_agree_with_q1_and_the_edge_tool():
         spec.loader.exec_module(mod)
         return mod
 
-    probe, edges = load("heading_probe"), load("q1_edges")
+    from bitnav.queries import heading_class
+
+    probe = load("heading_probe")
+    load("q1_edges")  # imports
     for k in range(-30, 30):
         a = np.array([1] + ([2] * k if k >= 0 else [3] * -k), dtype=np.int8)
-        c = probe.heading_class(a)
+        c = heading_class(a)
         assert 0 <= c < 24 and probe.q1_of_class(np.array([c]))[0] == answers("q1", [a])[0][0]
-        assert probe.edge_turns(np.array([c]))[0] == edges.edge_distance(a)

@@ -20,27 +20,15 @@ import sys
 import numpy as np
 
 from bitnav.data.procedural import evaluation_trajectories, random_trajectories
-from bitnav.features.actions import turn_units
 from bitnav.io import write_json
 from bitnav.models.encoder import TrajectoryEncoder
-from bitnav.queries import answers
+from bitnav.queries import answers, heading_class, heading_edge_turns
 
 UNITS = 24  # headings on the 15 degree lattice
 
 
-def heading_class(actions) -> int:
-    """Net heading in 15 degree units, in [0, 24): 0 is ``same``, 12 ``behind``."""
-    return int(turn_units(np.asarray(actions)).sum()) % UNITS
-
-
 def q1_of_class(k: np.ndarray) -> np.ndarray:
     return np.where(k == 0, "same", np.where(k == 12, "behind", np.where(k < 12, "left", "right")))
-
-
-def edge_turns(k: np.ndarray) -> np.ndarray:
-    """Turns from the heading class to the nearest of 0 and 12."""
-    d = np.minimum(k, UNITS - k)  # turns from 0, in [0, 12]
-    return np.minimum(d, 12 - d)
 
 
 def probe(encoder: TrajectoryEncoder, output: str = "pooled", n_train: int = 20000, seed: int = 1000,
@@ -56,6 +44,7 @@ def probe(encoder: TrajectoryEncoder, output: str = "pooled", n_train: int = 200
     y_train = np.array([heading_class(a) for a in train])
     y_test = np.array([heading_class(a) for a in test])
     q1 = np.asarray(answers("q1", test)[0])
+    edge = np.array([heading_edge_turns(a) for a in test])
     assert (q1_of_class(y_test) == q1).all()  # the classes are Q1's answers, refined
     probes = {"linear": LogisticRegression(max_iter=3000),
               f"mlp{hidden}": MLPClassifier(hidden_layer_sizes=(hidden,), max_iter=200, early_stopping=True,
@@ -70,7 +59,7 @@ def probe(encoder: TrajectoryEncoder, output: str = "pooled", n_train: int = 200
             "q1": float((~wrong).mean()),
             "q1_per_class": {c: {"accuracy": float((p1[q1 == c] == c).mean()), "n": int((q1 == c).sum())}
                              for c in ("left", "right", "same", "behind")},
-            "q1_wrong_by_edge_turns": {int(t): int((wrong & (edge_turns(y_test) == t)).sum()) for t in range(7)},
+            "q1_wrong_by_edge_turns": {int(t): int((wrong & (edge == t)).sum()) for t in range(7)},
         }
     return out
 

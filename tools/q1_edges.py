@@ -17,19 +17,9 @@ import json
 import sys
 from collections import Counter
 
-import numpy as np
-
 from bitnav.evaluation.qa_run import QAConfig, protocol_trajectories
-from bitnav.features.actions import turn_units
 from bitnav.io import write_json
-
-UNITS_PER_TURN = 24  # 360 / 15
-
-
-def edge_distance(actions) -> int:
-    """Turns of 15 degrees from the net heading to the nearest of 0 and 180 degrees."""
-    m = int(turn_units(np.asarray(actions)).sum()) % UNITS_PER_TURN
-    return min(m, UNITS_PER_TURN - m, abs(m - UNITS_PER_TURN // 2))
+from bitnav.queries import heading_edge_turns
 
 
 def q1_edges(result: dict) -> dict:
@@ -43,7 +33,7 @@ def q1_edges(result: dict) -> dict:
             continue
         n, wrong = Counter(), Counter()
         for i, ok in zip(items["index"], items["q1"]):
-            d = edge_distance(trajs[i])
+            d = heading_edge_turns(trajs[i])
             n[d] += 1
             wrong[d] += not ok
         out[setup] = {str(d): {"n": n[d], "wrong": wrong[d], "error_rate": wrong[d] / n[d]} for d in sorted(n)}

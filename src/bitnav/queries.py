@@ -55,12 +55,34 @@ class Query:
     answer: Callable[[np.ndarray, Kinematics], tuple[str, frozenset]]  # (actions, lattice) -> (canonical, all correct)
 
 
-def _net_turn_units(a: np.ndarray) -> int:
-    return int(turn_units(a).sum())
+def net_turn_units(a) -> int:
+    """Net turning in turns of the lattice, left positive (unbounded: two full circles left is
+    ``2 * lattice_headings``)."""
+    return int(turn_units(np.asarray(a)).sum())
+
+
+def lattice_headings(kin: Kinematics = Kinematics()) -> int:
+    """Headings on the turn lattice: 24 for 15-degree turns."""
+    n = 360.0 / kin.turn_angle_deg
+    if abs(n - round(n)) > 1e-9:
+        raise InputError(f"turn angle {kin.turn_angle_deg} degrees does not divide the circle into a lattice")
+    return round(n)
+
+
+def heading_class(a, kin: Kinematics = Kinematics()) -> int:
+    """The net heading as a class of the turn lattice, in [0, lattice_headings): 0 is Q1's
+    ``same``, half of the lattice its ``behind``, below half ``left``."""
+    return net_turn_units(a) % lattice_headings(kin)
+
+
+def heading_edge_turns(a, kin: Kinematics = Kinematics()) -> int:
+    """Turns from the net heading to the nearer of 0 and 180 degrees (Q1's point classes)."""
+    n, k = lattice_headings(kin), heading_class(a, kin)
+    return min(k, n - k, abs(k - n // 2))
 
 
 def _q1(a, kin):
-    deg = (_net_turn_units(a) * kin.turn_angle_deg) % 360.0  # [0, 360)
+    deg = (net_turn_units(a) * kin.turn_angle_deg) % 360.0  # [0, 360)
     if deg == 0:
         ans = "same"
     elif deg == 180:
@@ -79,7 +101,7 @@ def _q2(a, kin):
 
 
 def _net_turn(a, kin):
-    n = _net_turn_units(a)
+    n = net_turn_units(a)
     ans = "balanced" if n == 0 else ("left" if n > 0 else "right")
     return ans, frozenset([ans])
 

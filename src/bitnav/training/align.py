@@ -28,9 +28,8 @@ from ..data.groups import read_groups
 from ..data.procedural import random_trajectories
 from ..errors import InputError
 from ..evaluation.qa import evaluate_qa
-from ..features.actions import turn_units
 from ..io import write_json
-from ..queries import QUERIES, answers, on_boundary
+from ..queries import QUERIES, answers, heading_class, lattice_headings, on_boundary
 from .distributed import average_gradients, barrier, mean_scalar, sum_scalar
 from .runner import LoopSettings, lr_at, run_folder, run_loop, write_config
 
@@ -251,7 +250,7 @@ def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path)
     tlm = build_model(cfg, projector)
     warn_if_bf16_is_emulated(cfg.bf16, tlm.device.type)
     proj = tlm.projector
-    units = round(360.0 / tlm.encoder.kinematics.turn_angle_deg)  # headings on the turn lattice
+    units = lattice_headings(tlm.encoder.kinematics)
     heads = (AnswerHeads(proj.config.out_dim, cfg.queries, units if cfg.aux_heading else 0).to(tlm.device)
              if cfg.aux_weight > 0 else None)
     extra = list(heads.parameters()) if heads is not None else []
@@ -271,7 +270,7 @@ def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path)
     labels = ({q: torch.as_tensor([QUERIES[q].choices.index(t) for t in targets[q]]) for q in cfg.queries}
               if heads is not None else {})
     if cfg.aux_heading:
-        labels["heading"] = torch.as_tensor([int(turn_units(np.asarray(a)).sum()) % units for a in pool])
+        labels["heading"] = torch.as_tensor([heading_class(a, tlm.encoder.kinematics) for a in pool])
     val = random_trajectories(cfg.val_trajectories, cfg.random_seed + 1) if cfg.val_trajectories else []
     log.info("alignment pool: %d trajectories embedded in %.0f s; projector %d parameters (%s input)",
              len(pool), time.perf_counter() - t0, proj.num_parameters(), proj.config.input)
