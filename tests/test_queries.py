@@ -106,7 +106,7 @@ def test_on_boundary_is_one_turn_from_an_edge_for_q1_and_a_near_tie_for_q2():
     assert 0.1 < flags["q1"].mean() < 0.5 and 0.1 < flags["q2"].mean() < 0.9
 
 
-def test_heading_probe_classes_agree_with_q1_and_the_edge_tool():
+def test_heading_probe_reads_q1_from_the_heading_classes():
     """tools/heading_probe.py: Q1 read from the 24 heading classes is Q1."""
     import importlib.util
     from pathlib import Path

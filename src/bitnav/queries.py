@@ -76,7 +76,8 @@ def heading_class(a, kin: Kinematics = Kinematics()) -> int:
 
 
 def heading_edge_turns(a, kin: Kinematics = Kinematics()) -> int:
-    """Turns from the net heading to the nearer of 0 and 180 degrees (Q1's point classes)."""
+    """Turns from the net heading to the nearer of 0 and 180 degrees (Q1's point classes; a
+    lattice of an odd number of headings has no 180, and its half-way class stands for it)."""
     n, k = lattice_headings(kin), heading_class(a, kin)
     return min(k, n - k, abs(k - n // 2))
 
