@@ -24,8 +24,6 @@ from bitnav.io import write_json
 from bitnav.models.encoder import TrajectoryEncoder
 from bitnav.queries import answers, heading_class, heading_edge_turns
 
-UNITS = 24  # headings on the 15 degree lattice
-
 
 def q1_of_class(k: np.ndarray) -> np.ndarray:
     return np.where(k == 0, "same", np.where(k == 12, "behind", np.where(k < 12, "left", "right")))
