@@ -88,6 +88,22 @@ def test_align_then_eval_qa(parts, tmp_path):
 
     with pytest.raises(InputError, match="more than one"):
         merge_qa_results([on_disk, on_disk])
+    # --replace: a newer run of one setup listed first updates the merged table, the rest stay
+    newer = {k: ({"bite": v["bite"]} if k in ("precision", "answered", "accuracy", "per_item") else v)
+             for k, v in on_disk.items()}
+    newer["accuracy"] = {"bite": {q: dict(a, newer=True) for q, a in on_disk["accuracy"]["bite"].items()}}
+    newer["config"] = dict(on_disk["config"], setups=["bite"], json="newer.json")
+    (tmp_path / "newer.json").write_text(json.dumps(newer))
+    main(["eval", "qa-report", str(tmp_path / "newer.json"), str(tmp_path / "merged" / "qa.json"), "--replace",
+          "--out", str(tmp_path / "updated" / "qa.json")])
+    updated = json.loads((tmp_path / "updated" / "qa.json").read_text())
+    assert updated["accuracy"]["bite"] == newer["accuracy"]["bite"]
+    assert {s: updated["accuracy"][s] for s in ("no_history", "summary", "text_history")} == \
+        {s: on_disk["accuracy"][s] for s in ("no_history", "summary", "text_history")}
+    assert list(updated["accuracy"]) == list(merged["accuracy"])  # the table keeps its row order
+    gave = [(c.get("json"), c["setups"]) for c in updated["merged_from"]]
+    assert gave[0] == ("newer.json", ["bite"])  # each run's config with the setups it still gives
+    assert sorted(s for _, ss in gave[1:] for s in ss) == ["no_history", "summary", "text_history"]
     other = dict(json.loads(halves[1].read_text()), lengths=on_disk["lengths"] + [1])
     with pytest.raises(InputError, match="lengths"):
         merge_qa_results([json.loads(halves[0].read_text()), other])

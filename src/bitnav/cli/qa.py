@@ -55,6 +55,8 @@ def register(esub) -> None:
                                     "say) are merged into --out first.")
     r.add_argument("json", metavar="QA.json", nargs="+")
     r.add_argument("--out", metavar="MERGED.json", help="with several results: the merged result to write")
+    r.add_argument("--replace", action="store_true",
+                   help="a setup in several results keeps the first one's rows (a new run first, the table it updates after)")
     r.set_defaults(func=cmd_qa_report)
 
 
@@ -81,7 +83,7 @@ def cmd_qa_report(args) -> dict:
     if args.out:
         target = Path(check_output_path(args.out, "merged QA result"))
         try:
-            merged = merge_qa_results(results)
+            merged = merge_qa_results(results, replace=args.replace)
         except (AttributeError, KeyError, StopIteration, TypeError) as e:
             raise InputError(f"{', '.join(args.json)}: not `bitnav eval qa` results to merge "
                              f"({type(e).__name__}: {e})") from None

@@ -146,32 +146,43 @@ def write_report(result: dict, folder: Path) -> str:
 _PER_SETUP = ("precision", "answered", "accuracy", "per_item")
 
 
-def merge_qa_results(results) -> dict:
+def merge_qa_results(results, replace: bool = False) -> dict:
     """One QA result from several runs of the same protocol that asked different setups (for
     example text history run on its own): their setups side by side.
 
     The runs must have asked the same trajectories (source and lengths), the same queries and
-    the same language model, and no setup may appear twice; ``merged_from`` keeps each run's
-    config. Raises :class:`InputError` otherwise.
+    the same language model. A setup that appears in more than one run raises, unless
+    ``replace``: then the first run's rows are kept and the later ones dropped, so a new run
+    listed first updates an older merged table. ``merged_from`` keeps the config of every run
+    whose rows are in the result (a merged input contributes its own ``merged_from``), each
+    with the setups it gave. Raises :class:`InputError` otherwise.
     """
     results = list(results)
     if not results:
         raise InputError("nothing to merge")
     first = results[0]
-    out = {k: v for k, v in first.items() if k not in _PER_SETUP + ("config", "projectors", "table")}
+    out = {k: v for k, v in first.items() if k not in _PER_SETUP + ("config", "projectors", "table", "merged_from")}
     out.update({k: {} for k in _PER_SETUP}, projectors={}, merged_from=[])
     queries = list(next(iter(first["accuracy"].values())))
     for i, r in enumerate(results):
         for key in ("source", "lengths", "lm", "bins", "max_new_tokens"):
             if r.get(key) != first.get(key):
                 raise InputError(f"result {i + 1} differs from the first in {key!r}: they did not ask the same questions")
+        kept = []
         for setup, acc in r["accuracy"].items():
             if setup in out["accuracy"]:
+                if replace:
+                    continue
                 raise InputError(f"setup {setup!r} is in more than one result")
             if list(acc) != queries:
                 raise InputError(f"result {i + 1} asked other queries ({', '.join(acc)}) than the first ({', '.join(queries)})")
             for k in _PER_SETUP:
                 out[k][setup] = r[k][setup]
-        out["projectors"].update(r.get("projectors", {}))
-        out["merged_from"].append(r.get("config", {}))
+            if setup in r.get("projectors", {}):
+                out["projectors"][setup] = r["projectors"][setup]
+            kept.append(setup)
+        for cfg in r.get("merged_from") or [r.get("config", {})]:
+            gave = [s for s in cfg.get("setups", kept) if s in kept]
+            if gave:
+                out["merged_from"].append(dict(cfg, setups=gave))
     return out
