@@ -2,6 +2,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -46,7 +47,20 @@ def test_align_then_eval_qa(parts, tmp_path):
     resumed = main(["align", "--resume", str(tmp_path / "run"), "--steps", "6", "--no-progress"])
     assert resumed["global_step"] == 6
     summ = main(_align_args(parts, tmp_path / "summary", "--projector-input", "summary", "--steps", "2"))
-    assert summ["global_step"] == 2
+    assert summ["global_step"] == 2 and summ["best_step"] == 2
+    # tools/ship_projector.py --step: the projector half of a checkpoint is the projector best/ saved at that step
+    sys.path.insert(0, str(Path(__file__).parents[1] / "tools"))
+    try:
+        from ship_projector import export_step
+    finally:
+        sys.path.pop(0)
+    from safetensors.torch import load_file
+
+    exported = export_step(tmp_path / "summary", 2)
+    best = load_file(str(tmp_path / "summary" / "best" / "projector.safetensors"))
+    got = load_file(str(exported / "projector.safetensors"))
+    assert set(got) == set(best) and all(torch.equal(got[k], best[k]) for k in best)
+    assert json.loads((exported / "projector_config.json").read_text())["step"] == 2
     out = tmp_path / "qa" / "qa.json"
     r = main(["eval", "qa", "--checkpoint", str(parts / "enc"), "--projector", str(tmp_path / "run"),
               "--summary-projector", str(tmp_path / "summary"),

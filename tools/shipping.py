@@ -28,3 +28,12 @@ def encoder_weights(file: Path) -> dict:
     if any(k.startswith("encoder.") for k in state):
         state = {k.removeprefix("encoder."): v for k, v in state.items() if k.startswith("encoder.")}
     return state
+
+
+def projector_weights(file: Path) -> dict:
+    """The projector's weights in an alignment checkpoint ``file``: as they are, or, where answer
+    heads trained beside it, its ``projector.`` entries without the prefix (the heads dropped)."""
+    state = load_file(str(file))
+    if any(k.startswith("projector.") for k in state):
+        state = {k.removeprefix("projector."): v for k, v in state.items() if k.startswith("projector.")}
+    return state

@@ -101,9 +101,10 @@ def encoder_card(folder: str | Path, train_command: str) -> Path:
 
 
 def projector_card(folder: str | Path, align_command: str, qa_json: str | Path | None = None,
-                   encoder: str = "models/bite_r2r_7d_gru") -> Path:
+                   encoder: str = "models/bite_r2r_7d_gru", step: int | None = None) -> Path:
     """The card of a shipped projector folder, from ``projector_config.json``,
-    ``align_results.json`` and (optionally) a QA result."""
+    ``align_results.json`` and (optionally) a QA result. ``step``: the folder holds the
+    checkpoint of that step rather than the run's best/."""
     import json
 
     folder = Path(folder)
@@ -115,6 +116,11 @@ def projector_card(folder: str | Path, align_command: str, qa_json: str | Path |
                              f"at step {res.get('best_step', '?')}: "
                              + ", ".join(f"{k} {v:.3f}" for k, v in (res.get("best") or {}).items()
                                          if not k.endswith("_balanced"))}
+    if step is not None:
+        val = meta.get("val") or {}
+        sections["Alignment"] += (f". Shipped: the checkpoint of step {step}, not best/"
+                                  + (": " + ", ".join(f"{k} {val[k]:.3f}" for k in ("q1", "q2", "mean") if k in val)
+                                     if val else ""))
     if qa_json and Path(qa_json).exists():
         qa = json.loads(Path(qa_json).read_text())
         setups = list(qa["accuracy"])
