@@ -310,6 +310,27 @@ def test_sampler_draws_boundary_members_more_often_within_their_class():
     assert len(np.unique(a)) > 850  # every member can still be drawn
 
 
+def test_source_classes_draw_an_answer_of_each_source_in_its_own_share():
+    from bitnav.training.align import AlignConfig, BalancedQuerySampler, draw_classes
+
+    # 1,000 random trajectories (350 answer f, 650 answer l), then 9,000 R2R ones, all f
+    targets = {"q2": ["f"] * 350 + ["l"] * 650 + ["f"] * 9000, "q1": ["a"] * 10000}
+    classes = draw_classes(targets, ["q2"], 1000)
+    assert classes["q1"] is targets["q1"]
+    assert classes["q2"][0] == "random|f" and classes["q2"][400] == "random|l" and classes["q2"][-1] == "r2r|f"
+
+    def random_f_per_random_l(by):
+        qs, idx = BalancedQuerySampler(by, 0.5, {"q1": 0.0}).draw(np.random.default_rng(2), 40000)
+        return np.sum(idx < 350) / np.sum((idx >= 350) & (idx < 1000))
+
+    # pooled by answer, f is one class of 9,350, so a random f is drawn sqrt(9350)*350/9350 : sqrt(650)
+    plain = np.sqrt(9350) * 350 / 9350 / np.sqrt(650)
+    assert abs(random_f_per_random_l(targets) - plain) < 0.02  # 0.14: close random f cases are rarely seen
+    assert abs(random_f_per_random_l(classes) - np.sqrt(350) / np.sqrt(650)) < 0.05  # 0.73 with the split
+    with pytest.raises(InputError, match="source_classes names 'q3'"):
+        AlignConfig(queries=("q1", "q2"), source_classes=("q3",))
+
+
 def test_align_init_from_starts_at_the_given_projector(parts, tmp_path):
     from safetensors.torch import load_file
 

@@ -34,13 +34,13 @@ def register(sub) -> None:
     p.add_argument("--query-weights", nargs="+", metavar="Q=W", type=_query_weight,
                    help="relative chance of a query (others 1): q1=3 q2=3")
     p.add_argument("--boundary-weights", nargs="+", metavar="Q=W", type=_query_weight,
-                   help="items one action from another answer drawn W x as often in their class")
-    p.add_argument("--init-from", metavar="PROJECTOR", help="start from this projector's weights (another encoder's: "
-                   "re-standardised)")
+                   help="near-tie items drawn W x as often in their class")
+    p.add_argument("--source-classes", nargs="+", choices=list(QUERIES), metavar="QUERY",
+                   help="draw these queries' answers per source (random, R2R)")
+    p.add_argument("--init-from", metavar="DIR", help="a projector to start from (another encoder's too)")
     p.add_argument("--train-groups", metavar="FILE", help="R2R groups whose trajectories join the pool")
     p.add_argument("--config", metavar="YAML", help="options from a YAML file (AlignConfig fields)")
-    p.add_argument("--resume", metavar="RUN_DIR", help="continue from the latest checkpoint (--steps, --val-every "
-                                                       "and --threads may change)")
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue it; --steps/--val-every/--threads may change")
     p.add_argument("--force", action="store_true", help="clear --out if it holds another run")
     p.add_argument("--steps", type=positive_int, metavar="N")
     p.add_argument("--batch-size", type=positive_int, metavar="N")
@@ -56,8 +56,8 @@ def register(sub) -> None:
                    help="weight of linear answer heads on the token (default 0)")
     p.add_argument("--aux-batch", type=positive_int, metavar="N", help="their trajectories a step (256)")
     p.add_argument("--aux-heading", action="store_true", help="and a head for the 24 headings")
-    p.add_argument("--select-metric", choices=("mean", "balanced_mean"),
-                   help="validation figure that picks best/ (default mean)")
+    p.add_argument("--select-metric", choices=("mean", "balanced_mean"), metavar="M",
+                   help="mean (default) or balanced_mean: picks best/")
     p.add_argument("--val-every", type=positive_int, metavar="N")
     p.add_argument("--checkpoint-every", type=positive_int, metavar="N")
     p.add_argument("--fp32", action="store_true", help="no bfloat16 autocast")
@@ -94,13 +94,14 @@ def cmd_align(args) -> dict:
     if args.resume:
         d = stored_config(args.resume, "align", given, RESUMABLE,
                           bool(args.checkpoint or args.lm or args.config or args.force or args.init_from
-                               or args.query_weights or args.boundary_weights))
+                               or args.query_weights or args.boundary_weights or args.source_classes))
         cfg, resume = AlignConfig.from_dict(d), True
     else:
         d = load_yaml(args.config) if args.config else {}
         for k, attr in (("checkpoint", "checkpoint"), ("lm", "lm"), ("out", "out"),
                         ("projector_input", "projector_input"), ("queries", "queries"),
-                        ("train_groups", "train_groups"), ("init_from", "init_from")):
+                        ("train_groups", "train_groups"), ("init_from", "init_from"),
+                        ("source_classes", "source_classes")):
             if getattr(args, attr):
                 d[k] = getattr(args, attr)
         if args.query_weights:

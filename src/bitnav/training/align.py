@@ -50,6 +50,10 @@ class AlignConfig:
     group_prefix_prob: float = 0.5  # chance that a group trajectory is cut to a random prefix
     class_balance: float = 0.5  # answer classes drawn with p ~ frequency**class_balance (1: as they come, 0: uniform)
     boundary_weights: dict[str, float] | None = None  # query -> weight, within its class, of items one action from another answer
+    # queries whose answer classes are drawn within each source of the pool (random trajectories,
+    # R2R groups): each (source, answer) pair is a class of the draw, so an answer common in one
+    # source (Q2 `forward` on R2R) does not stand in for the same answer from the other
+    source_classes: tuple[str, ...] = ()
     # > 0: an auxiliary loss of this weight: linear heads read every query's answer from the memory
     # token, on aux_batch pool trajectories a step, through the projector alone (the heads are
     # dropped when the projector is saved)
@@ -82,9 +86,13 @@ class AlignConfig:
 
     def __post_init__(self):
         self.queries = tuple(self.queries)
+        self.source_classes = tuple(self.source_classes)
         unknown = [q for q in self.queries if q not in QUERIES]
         if unknown:
             raise InputError(f"unknown query {unknown[0]!r} (choose from {', '.join(QUERIES)})")
+        untrained = [q for q in self.source_classes if q not in self.queries]
+        if untrained:
+            raise InputError(f"source_classes names {untrained[0]!r}, which is not among the queries trained on")
         self.query_weights = self._per_query("query_weights", self.query_weights, zero_ok=True)
         if self.query_weights and not any(self.query_weights.get(q, 1.0) > 0 for q in self.queries):
             raise InputError("query weights must not all be 0")
@@ -169,6 +177,14 @@ def build_model(cfg: AlignConfig, projector=None) -> TrajectoryLM:
 
 
 RESUMABLE = {"steps", "threads", "progress", "val_every"}
+
+
+def draw_classes(targets: dict[str, list[str]], source_classes: Sequence[str], n_random: int) -> dict[str, list[str]]:
+    """The classes the sampler draws by: each query's answers, split by source (the pool's
+    first ``n_random`` trajectories are random, the rest R2R) for the queries in
+    ``source_classes``. The answers the model is trained to give are unchanged."""
+    return {q: ([f"{'random' if i < n_random else 'r2r'}|{t}" for i, t in enumerate(labels)]
+                if q in source_classes else labels) for q, labels in targets.items()}
 
 
 class BalancedQuerySampler:
@@ -266,7 +282,8 @@ def _align(cfg: AlignConfig, resume: bool, rank: int, world: int, run_dir: Path)
         proj.set_input_statistics(feats)  # mu, sigma of the input standardisation; resumed/initialised runs have them
     targets = {q: answers(q, pool, tlm.encoder.kinematics)[0] for q in cfg.queries}
     boundary = {q: on_boundary(q, pool, tlm.encoder.kinematics) for q in (cfg.boundary_weights or {})}
-    sampler = BalancedQuerySampler(targets, cfg.class_balance, cfg.query_weights, boundary, cfg.boundary_weights)
+    sampler = BalancedQuerySampler(draw_classes(targets, cfg.source_classes, cfg.random_trajectories),
+                                   cfg.class_balance, cfg.query_weights, boundary, cfg.boundary_weights)
     labels = ({q: torch.as_tensor([QUERIES[q].choices.index(t) for t in targets[q]]) for q in cfg.queries}
               if heads is not None else {})
     if cfg.aux_heading:
