@@ -125,3 +125,25 @@ def test_heading_probe_reads_q1_from_the_heading_classes():
         a = np.array([1] + ([2] * k if k >= 0 else [3] * -k), dtype=np.int8)
         c = heading_class(a)
         assert 0 <= c < 24 and probe.q1_of_class(np.array([c]))[0] == answers("q1", [a])[0][0]
+
+
+def test_q2_margins_answer_is_q2_and_its_lead_is_the_count_gap():
+    """tools/q2_margins.py: outside ties its answer is Q2's, its margin the gap of the two top counts."""
+    import importlib.util
+    from pathlib import Path
+
+    spec = importlib.util.spec_from_file_location("q2_margins", Path(__file__).parents[1] / "tools" / "q2_margins.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    rng = np.random.default_rng(8)
+    seen = set()
+    for _ in range(300):
+        a = rng.integers(1, 4, size=int(rng.integers(1, 40))).astype(np.int8)
+        answer, margin = mod.q2_margin(a)
+        counts = sorted((int((a == x).sum()) for x in (1, 2, 3)), reverse=True)
+        if counts[0] == counts[1]:
+            assert (answer, margin) == (None, 0)
+        else:
+            assert answer == answers("q2", [a])[0][0] and margin == counts[0] - counts[1] > 0
+            seen.add(answer)
+    assert seen == {"forward", "turn left", "turn right"}
