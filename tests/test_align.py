@@ -143,6 +143,10 @@ def test_real_path_protocol_asks_along_each_path(parts, tmp_path, vlnce_root):
               "--vlnce", str(vlnce_root), "--every", "20", "--max-paths", "3", "--queries", "q1", "home_direction",
               "--setups", "bite", "no_history", "--no-progress"])
     assert r["trajectories"] == len(prefixes) and r["bins"][0] == [1, 35]
+    from bitnav.evaluation.qa_run import result_trajectories
+
+    rebuilt = result_trajectories(json.loads((tmp_path / "r2r" / "qa.json").read_text()))
+    assert len(rebuilt) == len(prefixes) and all(np.array_equal(a, b) for a, b in zip(rebuilt, prefixes))
 
 
 def _projector(parts, tmp_path):

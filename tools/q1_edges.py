@@ -17,16 +17,13 @@ import json
 import sys
 from collections import Counter
 
-from bitnav.evaluation.qa_run import QAConfig, protocol_trajectories
+from bitnav.evaluation.qa_run import result_trajectories
 from bitnav.io import write_json
 from bitnav.queries import heading_edge_turns
 
 
 def q1_edges(result: dict) -> dict:
-    known = set(QAConfig.__dataclass_fields__)
-    config = result["config"] if "config" in result else result["merged_from"][0]  # merged: the runs' configs
-    cfg = QAConfig(**{k: v for k, v in config.items() if k in known})
-    trajs, _, _ = protocol_trajectories(cfg)
+    trajs = result_trajectories(result)
     out = {}
     for setup, items in result["per_item"].items():
         if "q1" not in items:

@@ -19,7 +19,7 @@ from collections import Counter
 
 import numpy as np
 
-from bitnav.evaluation.qa_run import QAConfig, protocol_trajectories
+from bitnav.evaluation.qa_run import result_trajectories
 from bitnav.features.actions import FORWARD, TURN_LEFT, TURN_RIGHT
 from bitnav.io import write_json
 
@@ -37,10 +37,7 @@ def q2_margin(actions) -> tuple[str | None, int]:
 
 
 def q2_margins(result: dict) -> dict:
-    known = set(QAConfig.__dataclass_fields__)
-    config = result["config"] if "config" in result else result["merged_from"][0]
-    cfg = QAConfig(**{k: v for k, v in config.items() if k in known})
-    trajs, _, _ = protocol_trajectories(cfg)
+    trajs = result_trajectories(result)
     out = {}
     for setup, items in result["per_item"].items():
         if "q2" not in items:

@@ -118,6 +118,15 @@ def protocol_trajectories(cfg: QAConfig) -> tuple[list[np.ndarray], str, tuple]:
     return trajs, f"r2r {cfg.split}: {paths} paths, prefixes every {cfg.every} steps and the end", R2R_BINS
 
 
+def result_trajectories(result: dict) -> list[np.ndarray]:
+    """The trajectories a saved ``bitnav eval qa`` result asked about, in its order, rebuilt
+    from the result's own config (a merged result: its first run's; all runs of one protocol
+    ask the same trajectories)."""
+    config = result["config"] if "config" in result else result["merged_from"][0]
+    known = set(QAConfig.__dataclass_fields__)
+    return protocol_trajectories(QAConfig(**{k: v for k, v in config.items() if k in known}))[0]
+
+
 def load_qa_models(cfg: QAConfig) -> dict[str, TrajectoryLM]:
     """One TrajectoryLM per token setup, all on one language model; projectors are checked
     against the encoder before the language model loads."""
