@@ -143,10 +143,17 @@ def test_real_path_protocol_asks_along_each_path(parts, tmp_path, vlnce_root):
               "--vlnce", str(vlnce_root), "--every", "20", "--max-paths", "3", "--queries", "q1", "home_direction",
               "--setups", "bite", "no_history", "--no-progress"])
     assert r["trajectories"] == len(prefixes) and r["bins"][0] == [1, 35]
-    from bitnav.evaluation.qa_run import result_trajectories
+    from bitnav.evaluation.qa_run import errors_by, result_trajectories
 
-    rebuilt = result_trajectories(json.loads((tmp_path / "r2r" / "qa.json").read_text()))
+    saved = json.loads((tmp_path / "r2r" / "qa.json").read_text())
+    rebuilt = result_trajectories(saved)
     assert len(rebuilt) == len(prefixes) and all(np.array_equal(a, b) for a, b in zip(rebuilt, prefixes))
+    by_length = errors_by(saved, "q1", lambda a: "long" if len(a) > 20 else None)
+    assert set(by_length) == {"bite", "no_history"}
+    for setup, (n, wrong) in by_length.items():  # against a loop over the saved items
+        items = saved["per_item"][setup]
+        long = [ok for i, ok in zip(items["index"], items["q1"]) if len(prefixes[i]) > 20]
+        assert (n["long"], wrong["long"]) == (len(long), long.count(False)) and set(n) <= {"long"}
 
 
 def _projector(parts, tmp_path):

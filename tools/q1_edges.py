@@ -15,26 +15,15 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections import Counter
 
-from bitnav.evaluation.qa_run import result_trajectories
+from bitnav.evaluation.qa_run import errors_by
 from bitnav.io import write_json
 from bitnav.queries import heading_edge_turns
 
 
 def q1_edges(result: dict) -> dict:
-    trajs = result_trajectories(result)
-    out = {}
-    for setup, items in result["per_item"].items():
-        if "q1" not in items:
-            continue
-        n, wrong = Counter(), Counter()
-        for i, ok in zip(items["index"], items["q1"]):
-            d = heading_edge_turns(trajs[i])
-            n[d] += 1
-            wrong[d] += not ok
-        out[setup] = {str(d): {"n": n[d], "wrong": wrong[d], "error_rate": wrong[d] / n[d]} for d in sorted(n)}
-    return out
+    return {setup: {str(d): {"n": n[d], "wrong": wrong[d], "error_rate": wrong[d] / n[d]} for d in sorted(n)}
+            for setup, (n, wrong) in errors_by(result, "q1", heading_edge_turns).items()}
 
 
 def main(argv=None) -> int:

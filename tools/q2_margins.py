@@ -15,11 +15,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections import Counter
 
 import numpy as np
 
-from bitnav.evaluation.qa_run import result_trajectories
+from bitnav.evaluation.qa_run import errors_by
 from bitnav.features.actions import FORWARD, TURN_LEFT, TURN_RIGHT
 from bitnav.io import write_json
 
@@ -37,20 +36,13 @@ def q2_margin(actions) -> tuple[str | None, int]:
 
 
 def q2_margins(result: dict) -> dict:
-    trajs = result_trajectories(result)
-    out = {}
-    for setup, items in result["per_item"].items():
-        if "q2" not in items:
-            continue
-        n, wrong = Counter(), Counter()
-        for i, ok in zip(items["index"], items["q2"]):
-            answer, margin = q2_margin(trajs[i])
-            if answer is not None:
-                n[answer, min(margin, TOP)] += 1
-                wrong[answer, min(margin, TOP)] += not ok
-        out[setup] = {a: {str(m): {"n": n[a, m], "wrong": wrong[a, m]} for m in range(1, TOP + 1) if n[a, m]}
-                      for a in ANSWERS.values()}
-    return out
+    def key(actions):
+        answer, margin = q2_margin(actions)
+        return None if answer is None else (answer, min(margin, TOP))
+
+    return {setup: {a: {str(m): {"n": n[a, m], "wrong": wrong[a, m]} for m in range(1, TOP + 1) if n[a, m]}
+                    for a in ANSWERS.values()}
+            for setup, (n, wrong) in errors_by(result, "q2", key).items()}
 
 
 def main(argv=None) -> int:

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import logging
 import os
+from collections import Counter
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -125,6 +126,24 @@ def result_trajectories(result: dict) -> list[np.ndarray]:
     config = result["config"] if "config" in result else result["merged_from"][0]
     known = set(QAConfig.__dataclass_fields__)
     return protocol_trajectories(QAConfig(**{k: v for k, v in config.items() if k in known}))[0]
+
+
+def errors_by(result: dict, query: str, key) -> dict[str, tuple[Counter, Counter]]:
+    """A saved result's replies to ``query``, counted by ``key(trajectory)``: per setup that
+    asked it, (items, wrong items) per key. Items whose key is None are left out."""
+    trajs = result_trajectories(result)
+    out = {}
+    for setup, items in result["per_item"].items():
+        if query not in items:
+            continue
+        n, wrong = Counter(), Counter()
+        for i, ok in zip(items["index"], items[query]):
+            k = key(trajs[i])
+            if k is not None:
+                n[k] += 1
+                wrong[k] += not ok
+        out[setup] = (n, wrong)
+    return out
 
 
 def load_qa_models(cfg: QAConfig) -> dict[str, TrajectoryLM]:
