@@ -134,6 +134,44 @@ def test_a_wider_pooling_fine_tunes_from_a_mean_pooled_encoder_at_the_same_z(arc
                      start, "start")
 
 
+@pytest.mark.parametrize("slot", [0, 6])
+def test_a_bigru_fine_tunes_from_a_causal_gru_at_the_same_z(slot):
+    """``init_from`` a causal mean_last GRU into a mean_ends Bi-GRU: z is the GRU's at the
+    start (trajectories of different lengths in one batch), the backward direction is the
+    GRU run over the path's features from the end (its output at the first step is the GRU's
+    last output on the reversed features), and its parts of h-bar are read by zero columns. A GRU with
+    another pooling or another width is refused."""
+    torch.manual_seed(0)
+    extra = {"heading_dims": slot, "heading_hidden": 8} if slot else {}
+    gru = TrajectoryEncoder(EncoderConfig(arch="gru", pooling="mean_last", **TINY, **extra)).eval()
+    model = TrajectoryEncoder(EncoderConfig(arch="bigru", pooling="mean_ends", **TINY, **extra)).eval()
+    init_weights(model, gru, "gru")
+    trajs = [np.random.default_rng(i).integers(0, 4, size=n) for i, n in enumerate((3, 30, 12))]
+    np.testing.assert_allclose(model.embed_actions(trajs), gru.embed_actions(trajs), atol=1e-6)
+    H = TINY["hidden_size"]
+    with torch.no_grad():
+        x, lengths = model.featurize(trajs)
+        h = model.backbone(x, lengths)  # (B, T, 2H)
+        for i, actions in enumerate(trajs):  # the backward direction at step 0 has read the path from its end
+            xr, lr = gru.featurize([actions])
+            ref = gru.backbone(xr.flip(1), lr)[0, -1]
+            torch.testing.assert_close(h[i, 0, H:], ref, atol=1e-5, rtol=1e-5)
+    W1 = model.head.fc1.weight
+    assert torch.count_nonzero(W1[:, H:2 * H]) == 0 and torch.count_nonzero(W1[:, 3 * H:]) == 0
+    fresh = TrajectoryEncoder(EncoderConfig(arch="bigru", pooling="mean_ends", **TINY, **extra)).eval()
+    init_weights(fresh, gru, "gru", backward_init=0.5)  # the backward reads start at half their fresh init
+    W1 = fresh.head.fc1.weight
+    assert torch.count_nonzero(W1[:, H:2 * H]) == W1[:, H:2 * H].numel()
+    torch.testing.assert_close(W1[:, :H], gru.head.fc1.weight[:, :H], rtol=0, atol=0)
+    assert not np.allclose(fresh.embed_actions(trajs), gru.embed_actions(trajs), atol=1e-3)
+    with pytest.raises(InputError, match="backward_init is for a Bi-GRU run"):
+        init_weights(TrajectoryEncoder(gru.config), gru, "gru", backward_init=0.5)
+    for bad in (EncoderConfig(arch="gru", pooling="mean", **TINY, **extra),
+                EncoderConfig(arch="gru", pooling="mean_last", **{**TINY, "embed_dim": 4}, **extra)):
+        with pytest.raises(InputError, match="starts from a causal GRU only"):
+            init_weights(model, TrajectoryEncoder(bad), "gru")
+
+
 def test_a_heading_slot_fine_tunes_from_an_encoder_without_one(groups, tmp_path):
     """``init_from`` a slotless encoder into a run that adds the slot: every shared weight
     starts as the source's, the slot's read-out trains (its cross-entropy falls), ``freeze``

@@ -37,7 +37,8 @@ class TrainConfig:
     hard_negative_ratio: float = 0.0  # share of batches built around the nearest end poses
     summary_weight: float = 0.0  # >0: add this times the summary read-out MSE (losses/summary.py; 7d only)
     summary_targets: str = "all"  # the read-out's targets: "all" (SUMMARY_TARGETS), "end_pose" (first 4), "heading_class"
-    init_from: str | None = None  # start from this encoder's weights (fine-tuning); same architecture
+    init_from: str | None = None  # start from this encoder's weights (fine-tuning); same architecture, or a causal GRU into a Bi-GRU
+    backward_init: float = 0.0  # init_from a causal GRU into a Bi-GRU: the weights that read the backward direction start at this times their fresh init (0: zero, z starts at the GRU's)
     freeze: list[str] = field(default_factory=list)  # parameter-name prefixes kept fixed (e.g. backbone, head.fc1)
     heading_grad: float = 0.0  # share of the heading slot's gradient let through to h-bar (0: stop-gradient)
     distill_from: str | None = None  # a frozen teacher encoder (folder) whose batch neighbourhoods z should copy
@@ -104,7 +105,7 @@ class TrainConfig:
         check_int("training", "seed", self.seed, low=0)  # numpy refuses negative seeds
         for name in ("lr", "tau"):
             check_float("training", name, getattr(self, name), low=0, low_open=True)
-        for name in ("weight_decay", "grad_clip", "summary_weight", "distill_weight"):
+        for name in ("weight_decay", "grad_clip", "summary_weight", "distill_weight", "backward_init"):
             check_float("training", name, getattr(self, name), low=0)
         for name in ("momentum", "min_lr_ratio", "hard_negative_ratio", "heading_grad"):
             check_float("training", name, getattr(self, name), low=0, high=1)

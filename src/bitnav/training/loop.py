@@ -36,13 +36,18 @@ def build_optimizer(cfg: TrainConfig, params) -> torch.optim.Optimizer:
     return torch.optim.SGD(params, lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
 
 
-def init_weights(model: TrajectoryEncoder, start: TrajectoryEncoder, name: str) -> None:
+def init_weights(model: TrajectoryEncoder, start: TrajectoryEncoder, name: str, backward_init: float = 0.0) -> None:
     """Fine-tuning's start: ``start``'s weights into ``model``. The configs must be equal,
     except that the run may add a heading slot the start lacks (its W_3, W_4 keep their random
     init) and may widen a ``mean`` pooling to ``mean_last`` or ``mean_ends``: the columns of W_1
     (and W_3) that read the new part of h-bar start at zero, so the run starts from exactly
     the start's z."""
     cfg, src = model.config, start.config
+    if src.arch == "gru" and cfg.arch == "bigru":
+        return _init_bigru_from_gru(model, start, name, backward_init)
+    if backward_init:
+        raise InputError(f"training option backward_init is for a Bi-GRU run that starts from a causal GRU; "
+                         f"{name} is a {src.arch} and the run a {cfg.arch}")
     bare, adds_slot = cfg, bool(cfg.heading_dims and not src.heading_dims)
     if adds_slot:
         bare = dataclasses.replace(bare, heading_dims=0, heading_hidden=src.heading_hidden,
@@ -66,6 +71,46 @@ def init_weights(model: TrajectoryEncoder, start: TrajectoryEncoder, name: str) 
     assert not unexpected and all(k.startswith(("head.fc3.", "head.fc4.")) for k in missing), (missing, unexpected)
     log.info("%s has no heading slot: the slot's %d weights start at random", name,
              sum(model.state_dict()[k].numel() for k in missing))
+
+
+def _init_bigru_from_gru(model: TrajectoryEncoder, start: TrajectoryEncoder, name: str, backward_init: float) -> None:
+    """A Bi-GRU with ``mean_ends`` pooling that starts at a causal ``mean_last`` GRU's z.
+
+    Each direction gets the GRU's weights (the backward one runs them from the path's end).
+    A second layer reads both directions of the first, so the columns of its input weights
+    that read the other direction start at zero, and each direction stays a copy of the GRU
+    on its own chain. The GRU's h-bar is [mean; last]; the Bi-GRU's is [mean forward; mean
+    backward; forward's last; backward's first]: W_1 and W_3 keep the GRU's columns for the
+    forward parts and start at zero on the backward ones, so z is the GRU's at the start and
+    the backward direction enters as those columns grow. ``backward_init`` > 0 starts those
+    columns (and the second layer's cross-direction ones) at that times the model's own fresh
+    init instead: z then starts near the GRU's, and the backward direction is read from the
+    first step (zero columns grow slowly, so the direction may end up carrying little)."""
+    cfg, src = model.config, start.config
+    if (src.pooling, cfg.pooling) != ("mean_last", "mean_ends") or dataclasses.replace(
+            src, arch="bigru", pooling="mean_ends") != cfg:
+        raise InputError(f"{name}: a Bi-GRU starts from a causal GRU only with the GRU's mean_last pooling widened to "
+                         f"mean_ends and every other option equal; the GRU has {src.to_dict()}, the run {cfg.to_dict()}")
+    H, ref, state = cfg.hidden_size, start.state_dict(), model.state_dict()
+    for layer in range(cfg.num_layers):
+        for side, d in (("fwd", 0), ("bwd", 1)):
+            for w in ("weight_ih", "weight_hh", "bias_ih", "bias_hh"):
+                v = ref[f"backbone.rnn.{w}_l{layer}"]
+                if w == "weight_ih" and layer > 0:  # [forward | backward] of the layer below
+                    key = f"backbone.layers.{layer}.{side}.{w}_l0"
+                    cross = backward_init * state[key][:, H:] if d == 0 else backward_init * state[key][:, :H]
+                    v = torch.cat([v, cross] if d == 0 else [cross, v], dim=1)
+                state[f"backbone.layers.{layer}.{side}.{w}_l0"] = v.clone()
+    for key in ("head.fc1.weight", "head.fc3.weight"):
+        if key in ref:
+            mean, last, fresh = ref[key][:, :H], ref[key][:, H:], backward_init * state[key]
+            state[key] = torch.cat([mean, fresh[:, H:2 * H], last, fresh[:, 3 * H:]], dim=1)
+    for key, v in ref.items():
+        if not key.startswith("backbone.") and key not in ("head.fc1.weight", "head.fc3.weight"):
+            state[key] = v.clone()
+    model.load_state_dict(state)
+    log.info("%s is a causal GRU: both directions start from its weights, the backward ones read by columns of "
+             "W_1 at %g times their fresh init%s", name, backward_init, "" if backward_init else ", so the run starts at its z")
 
 
 def freeze(model: TrajectoryEncoder, prefixes: list[str]) -> None:
@@ -109,7 +154,7 @@ def _train(cfg: TrainConfig, resume: bool, interrupt_after, rank: int, world: in
     _seed_everything(cfg.seed)
     model = TrajectoryEncoder(cfg.encoder)
     if cfg.init_from and not resume:
-        init_weights(model, TrajectoryEncoder.from_pretrained(cfg.init_from), cfg.init_from)
+        init_weights(model, TrajectoryEncoder.from_pretrained(cfg.init_from), cfg.init_from, cfg.backward_init)
     freeze(model, cfg.freeze)
     model.head.slot_grad = cfg.heading_grad
     # the summary read-out trains with the encoder and is checkpointed with it, never shipped;
