@@ -3,11 +3,10 @@
     python tools/direction_share.py models/bite_r2r_7d_bigru_from_gru [MORE ...] --json OUT.json
 
 For each encoder, on the official actions of every val_unseen path: the cosine of z with z
-recomputed after the backward direction's parts of h-bar are set to zero (with
-``mean`` pooling the backward half of the mean; with ``mean_ends`` also the backward output
-at the first step), and the norms of the columns of W_1 that read each part. A Bi-GRU whose z
-barely moves without its backward direction is a causal encoder in all but name. The same
-numbers for the forward direction are beside them.
+recomputed after one direction's outputs are set to zero at every layer (so neither the layer
+above nor h-bar reads them; with ``mean_ends`` pooling that takes the direction's end output
+too), and the norms of the columns of W_1 that read that direction's parts of h-bar. A Bi-GRU
+whose z barely moves without its backward direction is a causal encoder in all but name.
 """
 
 from __future__ import annotations
@@ -20,6 +19,18 @@ import torch
 from bitnav.evaluation.cross_source import real_executions
 from bitnav.io import write_json
 from bitnav.models import TrajectoryEncoder
+from bitnav.models.backbones import reverse_within_length
+
+
+def backbone_without(model: TrajectoryEncoder, x: torch.Tensor, lengths: torch.Tensor, drop: str) -> torch.Tensor:
+    """The Bi-GRU's per-step outputs (B, T, 2H) with direction ``drop``'s outputs zero at
+    every layer (the plain nn.GRU path of ``BiGRU``, tested equal to the scan)."""
+    for layer in model.backbone.layers:
+        fwd, _ = layer["fwd"](x)
+        bwd, _ = layer["bwd"](reverse_within_length(x, lengths))
+        bwd = reverse_within_length(bwd, lengths)
+        x = torch.cat([fwd * (drop != "forward"), bwd * (drop != "backward")], dim=-1)
+    return x
 
 
 def direction_share(model: TrajectoryEncoder, trajectories, batch_size: int = 256) -> dict:
@@ -27,28 +38,26 @@ def direction_share(model: TrajectoryEncoder, trajectories, batch_size: int = 25
     if cfg.arch != "bigru":
         raise SystemExit(f"direction_share: {cfg.arch} has one direction")
     H = cfg.hidden_size
-    parts = {"forward": [slice(0, H)], "backward": [slice(H, 2 * H)]}
+    cols = {"forward": [slice(0, H)], "backward": [slice(H, 2 * H)]}
     if cfg.pooling == "mean_ends":
-        parts["forward"].append(slice(2 * H, 3 * H))
-        parts["backward"].append(slice(3 * H, 4 * H))
-    cos = {k: [] for k in parts}
+        cols["forward"].append(slice(2 * H, 3 * H))
+        cols["backward"].append(slice(3 * H, 4 * H))
+    cos = {k: [] for k in cols}
     model.eval()
     with torch.no_grad():
         for i in range(0, len(trajectories), batch_size):
             x, lengths = model.featurize(trajectories[i:i + batch_size])
-            out = model(x, lengths)
-            for name, cols in parts.items():
-                pooled = out.pooled.clone()
-                for c in cols:
-                    pooled[:, c] = 0
-                cos[name].append((out.z * model.head_outputs(pooled).z).sum(-1).numpy())
+            z = model(x, lengths).z
+            for name in cols:
+                h = backbone_without(model, x, lengths, name)
+                cos[name].append((z * model.head_outputs(model.pool(h, lengths)).z).sum(-1).numpy())
     W1 = model.head.fc1.weight.detach()
     res = {}
-    for name, cols in parts.items():
+    for name, parts in cols.items():
         c = np.concatenate(cos[name])
         res[f"without_{name}"] = {"cos_median": float(np.median(c)), "cos_p10": float(np.quantile(c, 0.1)),
                                   "cos_min": float(c.min())}
-        res[f"W1_norm_{name}"] = float(torch.cat([W1[:, s] for s in cols], dim=1).norm())
+        res[f"W1_norm_{name}"] = float(torch.cat([W1[:, s] for s in parts], dim=1).norm())
     return res
 
 

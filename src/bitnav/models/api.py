@@ -33,7 +33,9 @@ def embed(checkpoint, trajectories, output: str = "z") -> np.ndarray:
 # causal GRU trained with the wider range of follower executions and its projector; the
 # earlier pairs stay in models/ with their results in docs/qa/gru_pair/ (the causal GRU of
 # sessions 7-19, still ``gru``, which the shipped navigators read) and docs/qa/first_pair/.
-SHIPPED = {"default": "bite_r2r_7d_gru_wide", "bigru": "bite_r2r_7d", "gru": "bite_r2r_7d_gru",
+# ``bigru`` (the paper's BITE) is since session 27 the Bi-GRU started from the default GRU;
+# the first Bi-GRU, models/bite_r2r_7d, stays in models/ as the first projector's pair.
+SHIPPED = {"default": "bite_r2r_7d_gru_wide", "bigru": "bite_r2r_7d_bigru_from_gru", "gru": "bite_r2r_7d_gru",
            "projector": "projector_smollm2_wide", "projector_encoder": "bite_r2r_7d_gru_wide",
            "summary_projector": "projector_smollm2_summary"}
 
