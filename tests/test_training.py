@@ -164,6 +164,8 @@ def test_a_bigru_fine_tunes_from_a_causal_gru_at_the_same_z(slot):
     assert torch.count_nonzero(W1[:, H:2 * H]) == W1[:, H:2 * H].numel()
     torch.testing.assert_close(W1[:, :H], gru.head.fc1.weight[:, :H], rtol=0, atol=0)
     assert not np.allclose(fresh.embed_actions(trajs), gru.embed_actions(trajs), atol=1e-3)
+    with pytest.raises(InputError, match="backward_init needs init_from"):
+        TrainConfig(data="x.parquet", backward_init=0.5)
     with pytest.raises(InputError, match="backward_init is for a Bi-GRU run"):
         init_weights(TrajectoryEncoder(gru.config), gru, "gru", backward_init=0.5)
     for bad in (EncoderConfig(arch="gru", pooling="mean", **TINY, **extra),

@@ -78,6 +78,8 @@ class TrainConfig:
                              f"{HEADING_CLASSES}, one dimension per end-heading class (the slot holds their scores)")
         if self.groups_per_batch < 2:
             raise InputError("groups_per_batch must be at least 2: negatives come from other groups")
+        if self.backward_init and not self.init_from:
+            raise InputError("training option backward_init needs init_from (a causal GRU the Bi-GRU starts from)")
         if bool(self.distill_weight) != bool(self.distill_from):
             raise InputError("training options distill_from and distill_weight go together: a teacher encoder "
                              "folder and a weight > 0")

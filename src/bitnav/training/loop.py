@@ -41,7 +41,7 @@ def init_weights(model: TrajectoryEncoder, start: TrajectoryEncoder, name: str, 
     except that the run may add a heading slot the start lacks (its W_3, W_4 keep their random
     init) and may widen a ``mean`` pooling to ``mean_last`` or ``mean_ends``: the columns of W_1
     (and W_3) that read the new part of h-bar start at zero, so the run starts from exactly
-    the start's z."""
+    the start's z. A Bi-GRU run may also start from a causal GRU (``_init_bigru_from_gru``)."""
     cfg, src = model.config, start.config
     if src.arch == "gru" and cfg.arch == "bigru":
         return _init_bigru_from_gru(model, start, name, backward_init)
