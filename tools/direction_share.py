@@ -12,6 +12,7 @@ whose z barely moves without its backward direction is a causal encoder in all b
 from __future__ import annotations
 
 import argparse
+from contextlib import contextmanager
 
 import numpy as np
 import torch
@@ -19,18 +20,22 @@ import torch
 from bitnav.evaluation.cross_source import real_executions
 from bitnav.io import write_json
 from bitnav.models import TrajectoryEncoder
-from bitnav.models.backbones import reverse_within_length
 
 
-def backbone_without(model: TrajectoryEncoder, x: torch.Tensor, lengths: torch.Tensor, drop: str) -> torch.Tensor:
-    """The Bi-GRU's per-step outputs (B, T, 2H) with direction ``drop``'s outputs zero at
-    every layer (the plain nn.GRU path of ``BiGRU``, tested equal to the scan)."""
-    for layer in model.backbone.layers:
-        fwd, _ = layer["fwd"](x)
-        bwd, _ = layer["bwd"](reverse_within_length(x, lengths))
-        bwd = reverse_within_length(bwd, lengths)
-        x = torch.cat([fwd * (drop != "forward"), bwd * (drop != "backward")], dim=-1)
-    return x
+@contextmanager
+def without(model: TrajectoryEncoder, drop: str):
+    """Run the Bi-GRU's own ``nn.GRU`` path (``impl="nn"``, tested equal to the scan) with
+    direction ``drop``'s outputs zeroed at every layer by forward hooks."""
+    side = {"forward": "fwd", "backward": "bwd"}[drop]
+    hooks = [layer[side].register_forward_hook(lambda m, i, out: (torch.zeros_like(out[0]), out[1]))
+             for layer in model.backbone.layers]
+    impl, model.backbone.impl = model.backbone.impl, "nn"
+    try:
+        yield model
+    finally:
+        model.backbone.impl = impl
+        for h in hooks:
+            h.remove()
 
 
 def direction_share(model: TrajectoryEncoder, trajectories, batch_size: int = 256) -> dict:
@@ -49,8 +54,8 @@ def direction_share(model: TrajectoryEncoder, trajectories, batch_size: int = 25
             x, lengths = model.featurize(trajectories[i:i + batch_size])
             z = model(x, lengths).z
             for name in cols:
-                h = backbone_without(model, x, lengths, name)
-                cos[name].append((z * model.head_outputs(model.pool(h, lengths)).z).sum(-1).numpy())
+                with without(model, name):
+                    cos[name].append((z * model(x, lengths).z).sum(-1).numpy())
     W1 = model.head.fc1.weight.detach()
     res = {}
     for name, parts in cols.items():
@@ -69,7 +74,7 @@ def main() -> None:
     a = p.parse_args()
     gt = real_executions(a.vlnce, "val_unseen", ["greedy"], progress=False)["gt"]
     out = {"split": "val_unseen", "trajectories": len(gt), "encoders": {}}
-    print(f"z without one direction's parts of h-bar, {len(gt)} val_unseen official paths")
+    print(f"z against z with one direction's outputs zeroed at every layer, {len(gt)} val_unseen official paths")
     print(f"  {'encoder':40s} {'drop':9s} {'cos median':>10s} {'p10':>7s} {'min':>7s} {'|W1 cols|':>9s}")
     for ck in a.checkpoints:
         res = direction_share(TrajectoryEncoder.from_pretrained(ck), gt)
