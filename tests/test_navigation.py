@@ -10,7 +10,7 @@ from lm_helpers import tiny_llama
 
 from bitnav.bridge.alignment import TrajectoryLM
 from bitnav.bridge.projector import projector_for
-from bitnav.bridge.prompts import TRAJ_TOKEN, nav_user_text
+from bitnav.bridge.prompts import TRAJ_TOKEN, chat, nav_user_text
 from bitnav.cli.main import main
 from bitnav.data.navigation import (
     NAV_ACTIONS,
@@ -65,11 +65,41 @@ def test_instruction_first_prompts_share_what_comes_before_the_memory():
         NavConfig(setup="no_history", lora_rank=8, layout="instruction_first_no_action_line")
 
 
+def test_terse_prompts_are_short_and_carry_the_past_in_the_memory_alone():
+    text = nav_user_text("bite", "Go left.", [1, 2], "terse")
+    assert text == "Instruction: Go left.\nNext action?\n" + TRAJ_TOKEN == nav_user_text("bite", "Go left.", [], "terse")
+    assert nav_user_text("bite_only", "Go left.", [1], "terse") == "Next action?\n" + TRAJ_TOKEN
+    assert nav_user_text("text_history", "Go.", [1, 2], "terse") == "Instruction: Go.\nNext action?\n" + \
+        "[Action 1] forward\n[Action 2] turn left"
+    with pytest.raises(InputError, match="nothing of the past"):
+        nav_user_text("no_history", "Go.", [1], "terse")
+
+
+def test_an_empty_system_turn_is_the_shortest_the_template_allows():
+    import copy
+
+    from bitnav.bridge.backends import qwen3_tokenizer
+
+    qwen = qwen3_tokenizer()  # its template adds no system turn of its own: "" keeps none
+    assert chat(qwen, "hi", "") == chat(qwen, "hi") and "system" not in chat(qwen, "hi")
+    assert chat(qwen, "hi", "Be brief.").count("Be brief.") == 1
+    smol_like = copy.deepcopy(qwen)  # a template that adds a default system turn, as SmolLM2's does
+    smol_like.chat_template = (
+        "{% if messages[0]['role'] != 'system' %}<|im_start|>system\nYou are a helpful assistant.<|im_end|>\n"
+        "{% endif %}{% for m in messages %}<|im_start|>{{ m['role'] }}\n{{ m['content'] }}<|im_end|>\n{% endfor %}"
+        "{% if add_generation_prompt %}<|im_start|>assistant\n{% endif %}")
+    assert "helpful" in chat(smol_like, "hi")
+    assert chat(smol_like, "hi", "") == "<|im_start|>system\n<|im_end|>\n<|im_start|>user\nhi<|im_end|>\n<|im_start|>assistant\n"
+    tlm = use_layout(_tlm(), "terse")
+    tlm.lm.tokenizer = smol_like
+    assert "helpful" not in tlm.format_prompt("hi") and "helpful" in use_layout(tlm, "instruction_first").format_prompt("hi")
+
+
 _EPISODES = [("Walk to the door.", [1, 1, 2]), ("Turn around, walk past the sofa and stop.", [3]), ("Walk to the door.", [1]),
              ("Turn around, walk past the sofa and stop.", [])]
 
 
-@pytest.mark.parametrize("layout", ["memory_first", "instruction_first"])
+@pytest.mark.parametrize("layout", ["memory_first", "instruction_first", "terse"])
 @pytest.mark.parametrize("cached,shared", [(False, False), (True, False), (False, True), (True, True)])
 def test_candidate_scores_equal_a_manual_forward(cached, shared, layout):
     tlm = use_layout(_tlm(), layout)
@@ -79,7 +109,7 @@ def test_candidate_scores_equal_a_manual_forward(cached, shared, layout):
     tok = tlm.lm.tokenizer
     rows, n_pre = tlm._tokenize_rows(prompts)
     assert rows == [tok(p, add_special_tokens=False)["input_ids"] for p in prompts]  # the cut changes no token
-    if layout == "instruction_first":  # the instruction is cached: two prefixes of different lengths
+    if layout != "memory_first":  # the instruction is cached: two prefixes of different lengths
         assert n_pre[0] == n_pre[2] != n_pre[1] == n_pre[3]
     else:
         assert len(set(n_pre)) == 1  # the chat header
@@ -510,3 +540,14 @@ def test_a_navigator_saved_before_layouts_reads_memory_first():
     old = {k: v for k, v in NavConfig().to_dict().items() if k not in ("layout", "decisions_per_episode")}
     assert NavConfig.from_dict(old).layout == "memory_first"
     assert NavConfig.from_dict({"setup": "bite"}).layout == "instruction_first"  # a new run's default
+
+
+def test_prompt_tokens_in_the_terse_layout():
+    from bitnav.evaluation.navigation_run import prompt_tokens
+
+    tlm = use_layout(_tlm(), "terse")
+    bite = prompt_tokens(tlm, "bite", "Walk to the door and stop.", layout="terse")
+    assert len(set(bite["prompt"].values())) == 1 and bite["memory"] == {1: 1, 62: 1, 124: 1}  # no action line
+    text = prompt_tokens(tlm, "text_history", "Walk to the door and stop.", layout="terse")
+    assert 0 < text["memory"][1] < text["memory"][62] < text["memory"][124]
+    assert text["prompt"][124] - text["memory"][124] == bite["prompt"][124] - 1  # the same prompt but for the memory

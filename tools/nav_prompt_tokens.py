@@ -5,7 +5,8 @@
 For each episode's instruction: the tokens of the ``bite`` prompt and of the ``text_history``
 prompt after ``--step`` actions (the layout of the shipped navigators, chat-formatted as
 `TrajectoryLM.format_prompt` does for SmolLM2), their ratio, and where BITE's tokens go: the
-chat template (SmolLM2's adds a default system turn), the question, the instruction and the
+chat template (SmolLM2's adds a default system turn unless the layout, like ``terse``, gives an
+empty one), the question, the instruction and the
 rest (labels, the action line, the memory token). The README's "prompt tokens @124" is one
 instruction's figure; this is the spread over all of them.
 """
@@ -17,7 +18,7 @@ import argparse
 import numpy as np
 
 from bitnav.bridge.backends import load_language_model
-from bitnav.bridge.prompts import NAV_QUESTION, chat, nav_user_text
+from bitnav.bridge.prompts import chat, nav_question, nav_system, nav_user_text
 from bitnav.data.navigation import navigation_episodes
 from bitnav.data.procedural import random_trajectories
 from bitnav.io import write_json
@@ -42,10 +43,10 @@ def main() -> None:
     acts = random_trajectories(1, 0, a.step, a.step)[0]
 
     def n(text: str, formatted: bool = True) -> int:
-        return len(tok(chat(tok, text) if formatted else text, add_special_tokens=False)["input_ids"])
+        return len(tok(chat(tok, text, nav_system(a.layout)) if formatted else text, add_special_tokens=False)["input_ids"])
 
     template = n("X") - n("X", formatted=False)  # what the chat format adds around a user turn
-    question = n(NAV_QUESTION, formatted=False)
+    question = n(nav_question(a.layout), formatted=False)
     bite, text, instr = [], [], []
     for ep in eps:
         bite.append(n(nav_user_text("bite", ep.instruction, acts, a.layout)))

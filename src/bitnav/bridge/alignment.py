@@ -42,6 +42,8 @@ class TrajectoryLM:
         # a text whose end also closes a prompt's cached prefix when it comes before <traj>
         # (the navigator's instruction-first layout: instruction and question are read once per episode)
         self.cache_through: str | None = None
+        # the chat prompt's system turn (None: the template's default; the navigator's terse layout: "")
+        self.system: str | None = None
         self.projector.to(self.device)  # the encoder stays on the CPU: it is small and sequential
 
     # ---------------------------------------------------------------- vectors
@@ -80,7 +82,7 @@ class TrajectoryLM:
                 raise InputError(f"{self.lm.name} takes no images")
             segs = IMAGE_SEGMENT * n_images
             text = text.replace(TRAJ_TOKEN, TRAJ_TOKEN + segs, 1) if TRAJ_TOKEN in text else segs + text
-        return chat(self.lm.tokenizer, text)
+        return chat(self.lm.tokenizer, text, self.system)
 
     def _encode(self, prompts: Sequence[str], images=None, prefix_cache: bool = True):
         """Token rows of ``prompts``, per row the number of leading tokens whose keys and

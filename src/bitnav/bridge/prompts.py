@@ -56,10 +56,32 @@ def user_text(setup: str, question: str, actions: Sequence[int] | None = None,
 
 # The navigator (Fig. 1): the next action from the instruction and the memory.
 NAV_QUESTION = "What is the next action? Answer forward, turn left, turn right or stop."
+NAV_QUESTION_TERSE = "Next action?"
 NAV_SETUPS = ("no_history", "text_history", "bite", "summary", "bite_only")  # bite_only: no instruction
 
 
-NAV_LAYOUTS = ("memory_first", "instruction_first", "instruction_first_no_action_line")
+NAV_LAYOUTS = ("memory_first", "instruction_first", "instruction_first_no_action_line", "terse")
+_NO_ACTION_LINE = ("instruction_first_no_action_line", "terse")
+
+
+def nav_question(layout: str) -> str:
+    """The navigator's question in ``layout``: three tokens in ``terse``, else :data:`NAV_QUESTION`."""
+    return NAV_QUESTION_TERSE if layout == "terse" else NAV_QUESTION
+
+
+def nav_system(layout: str) -> str | None:
+    """The system turn of the navigator's chat prompt in ``layout``: ``""`` in ``terse`` (none,
+    or an empty one where the template would add its own: SmolLM2's default is 16 tokens;
+    :func:`chat`), ``None`` (the template's default) otherwise."""
+    return "" if layout == "terse" else None
+
+
+def nav_cached_through(layout: str) -> str | None:
+    """The text whose end closes the part of a prompt that is the same at every decision of
+    an episode (read once, its keys and values cached): the question's line in the
+    instruction-first layouts, ``None`` (the chat header only) memory first."""
+    # through the question's line break: some tokenisers (Qwen's) merge ".\n" into one token
+    return None if layout == "memory_first" else nav_question(layout) + "\n"
 
 
 def stored_layout(cfg: dict) -> dict:
@@ -75,8 +97,8 @@ def check_nav_setup(setup: str, layout: str) -> None:
         raise InputError(f"unknown navigator setup {setup!r} (choose from {', '.join(NAV_SETUPS)})")
     if layout not in NAV_LAYOUTS:
         raise InputError(f"unknown navigator layout {layout!r} (choose from {', '.join(NAV_LAYOUTS)})")
-    if layout == "instruction_first_no_action_line" and setup == "no_history":
-        raise InputError("no_history without the action line sees nothing of the past (use instruction_first)")
+    if layout in _NO_ACTION_LINE and setup == "no_history":
+        raise InputError(f"no_history in {layout} (no action line) sees nothing of the past (use instruction_first)")
 
 
 def nav_user_text(setup: str, instruction: str, history, layout: str = "memory_first") -> str:
@@ -92,7 +114,9 @@ def nav_user_text(setup: str, instruction: str, history, layout: str = "memory_f
     every decision of an episode and is read once (its keys and values cached, see
     ``TrajectoryLM.cache_through``); ``instruction_first_no_action_line`` is the same without
     the last action written out, so that a token setup knows the past from the memory alone
-    (the last action alone predicts much of the next: :mod:`bitnav.evaluation.nav_baselines`).
+    (the last action alone predicts much of the next: :mod:`bitnav.evaluation.nav_baselines`);
+    ``terse`` is that layout with the three-token question :data:`NAV_QUESTION_TERSE` and an
+    empty system turn (:func:`nav_system`): the prompt the issue's 20x token goal asks for.
     """
     check_nav_setup(setup, layout)
     if setup != "bite_only" and not str(instruction).strip():
@@ -105,7 +129,7 @@ def nav_user_text(setup: str, instruction: str, history, layout: str = "memory_f
     instruction = None if setup == "bite_only" else str(instruction).strip()
     if layout == "memory_first":
         return user_text(qa_setup, NAV_QUESTION, actions=actions, instruction=instruction)
-    parts = ([f"Instruction: {instruction}"] if instruction else []) + [NAV_QUESTION]
+    parts = ([f"Instruction: {instruction}"] if instruction else []) + [nav_question(layout)]
     if qa_setup in TOKEN_SETUPS:
         parts.append(TRAJ_TOKEN)
     if actions is not None and text_history:
@@ -115,17 +139,27 @@ def nav_user_text(setup: str, instruction: str, history, layout: str = "memory_f
     return "\n".join(parts)
 
 
-def chat(tokenizer, text: str, answer: str | None = None) -> str:
-    """Chat-formatted prompt (up to the assistant's turn); plain text when no template."""
-    if getattr(tokenizer, "chat_template", None):
+def chat(tokenizer, text: str, system: str | None = None) -> str:
+    """Chat-formatted prompt (up to the assistant's turn); plain text when no template.
+
+    ``system``: the system turn's text; ``None``: whatever the template adds by itself; ``""``:
+    the shorter of no system turn and an empty one (SmolLM2's template adds a default system
+    turn when none is given, Qwen3's adds none)."""
+    if not getattr(tokenizer, "chat_template", None):
+        return f"User: {text}\nAssistant:" if not system else f"{system}\nUser: {text}\nAssistant:"
+
+    def render(msgs):
         try:
-            return tokenizer.apply_chat_template([{"role": "user", "content": text}], tokenize=False,
-                                                 add_generation_prompt=True, enable_thinking=False)
+            return tokenizer.apply_chat_template(msgs, tokenize=False, add_generation_prompt=True, enable_thinking=False)
         except TypeError:
-            return tokenizer.apply_chat_template([{"role": "user", "content": text}], tokenize=False,
-                                                 add_generation_prompt=True)
-    return f"User: {text}\nAssistant:"
+            return tokenizer.apply_chat_template(msgs, tokenize=False, add_generation_prompt=True)
+
+    user = [{"role": "user", "content": text}]
+    if system is None:
+        return render(user)
+    given = render([{"role": "system", "content": system}] + user)
+    return min(given, render(user), key=len) if system == "" else given
 
 
-__all__ = ["SETUPS", "TOKEN_SETUPS", "NAV_SETUPS", "NAV_LAYOUTS", "NAV_QUESTION", "ACTION_NAMES", "chat", "history_text",
-           "nav_user_text", "user_text"]
+__all__ = ["SETUPS", "TOKEN_SETUPS", "NAV_SETUPS", "NAV_LAYOUTS", "NAV_QUESTION", "NAV_QUESTION_TERSE", "ACTION_NAMES",
+           "chat", "history_text", "nav_cached_through", "nav_question", "nav_system", "nav_user_text", "user_text"]

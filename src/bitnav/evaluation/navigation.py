@@ -23,7 +23,7 @@ import torch
 from tqdm.auto import tqdm
 
 from ..bridge.alignment import TrajectoryLM
-from ..bridge.prompts import NAV_QUESTION, nav_user_text
+from ..bridge.prompts import nav_cached_through, nav_system, nav_user_text
 from ..data.navigation import NAV_ACTIONS, NAV_IDS, NavEpisode, decision_steps, step_limit
 from ..features.actions import STOP
 from ..features.motion import integrate_actions
@@ -60,11 +60,12 @@ class DecisionMemory:
 
 
 def use_layout(tlm: TrajectoryLM, layout: str) -> TrajectoryLM:
-    """Cache what the ``instruction_first`` layouts put before the memory (the instruction and
-    the question: the same at every decision of an episode); ``memory_first`` caches the chat
-    header only, as QA does. Returns ``tlm``."""
-    # through the question's line break: some tokenisers (Qwen's) merge ".\n" into one token
-    tlm.cache_through = NAV_QUESTION + "\n" if layout.startswith("instruction_first") else None
+    """Set ``tlm`` for a navigator layout: cache what the instruction-first layouts put before
+    the memory (the instruction and the question: the same at every decision of an episode;
+    ``memory_first`` caches the chat header only, as QA does) and the chat prompt's system
+    turn (:func:`~bitnav.bridge.prompts.nav_system`). Returns ``tlm``."""
+    tlm.cache_through = nav_cached_through(layout)
+    tlm.system = nav_system(layout)
     return tlm
 
 

@@ -107,8 +107,10 @@ def prompt_tokens(tlm: TrajectoryLM, setup: str, instruction: str, steps=(1, 62,
         return len(tlm.lm.tokenizer(text, add_special_tokens=False)["input_ids"])
 
     prompt = {t: count(setup, t) for t in steps}
-    if setup == "text_history":
-        memory = {t: prompt[t] - count("no_history", t) for t in steps}
+    if setup == "text_history":  # beyond the prompt without history (the action line's, where the layout has one)
+        bare = {t: count("no_history", t) for t in steps} if layout in ("memory_first", "instruction_first") \
+            else dict.fromkeys(steps, count("text_history", 0))
+        memory = {t: prompt[t] - bare[t] for t in steps}
     else:
         memory = {t: int(setup in ("bite", "summary", "bite_only")) for t in steps}
     return {"prompt": prompt, "memory": memory}
