@@ -551,3 +551,13 @@ def test_prompt_tokens_in_the_terse_layout():
     text = prompt_tokens(tlm, "text_history", "Walk to the door and stop.", layout="terse")
     assert 0 < text["memory"][1] < text["memory"][62] < text["memory"][124]
     assert text["prompt"][124] - text["memory"][124] == bite["prompt"][124] - 1  # the same prompt but for the memory
+
+
+def test_result_labels_name_the_layout():
+    from bitnav.evaluation.navigation_run import _label
+
+    cfg = {"setup": "bite", "lora_rank": 8, "out": "runs/a"}
+    assert _label({**cfg, "layout": "memory_first"}, set()) == "bite"
+    assert _label({**cfg, "layout": "instruction_first"}, set()) == "bite, instruction first"
+    assert _label({**cfg, "layout": "terse"}, set()) == "bite, terse"
+    assert _label({**cfg, "layout": "terse"}, {"bite, terse"}) == "bite, terse [a]"

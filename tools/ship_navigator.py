@@ -22,7 +22,7 @@ from bitnav.io import write_json, write_text
 from bitnav.models.api import shipped_model
 
 
-def card(dest: Path, nav: dict, results: dict, command: str, eval_json: Path | None) -> str:
+def card(dest: Path, nav: dict, results: dict, command: str, eval_json: Path | None, run: Path) -> str:
     setup = nav["setup"]
     lines = ["---", "library_name: bitnav", "tags:", "- bitnav", "- navigation", "- r2r", "---", "",
              f"# {dest.name}", "",
@@ -44,7 +44,9 @@ def card(dest: Path, nav: dict, results: dict, command: str, eval_json: Path | N
              ""]
     if eval_json:
         res = json.loads(Path(eval_json).read_text())
-        row = next((r for r in res["setups"].values() if r["setup"] == setup), None)
+        rows = [r for r in res["setups"].values() if r["setup"] == setup]  # this run's row where several share a setup
+        row = next((r for r in rows if Path(r.get("run", "")).resolve() in (run.resolve(), run.resolve().parent)),
+                   rows[0] if len(rows) == 1 else None)
         if row:
             o = row["open_loop"]
             lines += ["## Held-out val_unseen (`bitnav eval nav`)", "",
@@ -78,7 +80,7 @@ def main() -> None:
         meta["nav"]["checkpoint"] = enc.name  # resolved through models/ by load_navigator
     write_json(a.dest / "nav_config.json", meta)
     results = json.loads((a.run / "results.json").read_text())
-    write_text(a.dest / "README.md", card(a.dest, meta["nav"], results, a.train_command, a.eval_json))
+    write_text(a.dest / "README.md", card(a.dest, meta["nav"], results, a.train_command, a.eval_json, a.run))
     print(f"wrote {a.dest}")
 
 

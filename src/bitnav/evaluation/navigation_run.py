@@ -152,6 +152,8 @@ def _label(cfg: dict, taken: set) -> str:
         label += ", instruction first"
     if cfg.get("layout") == "instruction_first_no_action_line":
         label += ", no action line"
+    if cfg.get("layout") == "terse":
+        label += ", terse"
     if cfg.get("expert_noise") is not None:
         label += f", expert rollouts eps {cfg['expert_noise']:g}"
     if cfg.get("dagger_episodes"):
