@@ -10,7 +10,7 @@ from lm_helpers import tiny_llama
 
 from bitnav.bridge.alignment import TrajectoryLM
 from bitnav.bridge.projector import projector_for
-from bitnav.bridge.prompts import TRAJ_TOKEN, chat, nav_user_text
+from bitnav.bridge.prompts import NAV_LAYOUTS, TRAJ_TOKEN, chat, has_action_line, nav_user_text
 from bitnav.cli.main import main
 from bitnav.data.navigation import (
     NAV_ACTIONS,
@@ -73,6 +73,16 @@ def test_terse_prompts_are_short_and_carry_the_past_in_the_memory_alone():
         "[Action 1] forward\n[Action 2] turn left"
     with pytest.raises(InputError, match="nothing of the past"):
         nav_user_text("no_history", "Go.", [1], "terse")
+
+
+def test_has_action_line_says_which_layouts_write_the_last_action():
+    for layout in NAV_LAYOUTS:  # the predicate against the prompt it describes
+        written = "[Action 2] turn left" in nav_user_text("bite", "Go.", [1, 2], layout)
+        assert has_action_line(layout) == written, layout
+        if not written:
+            with pytest.raises(InputError, match="nothing of the past"):
+                nav_user_text("no_history", "Go.", [1], layout)
+    assert [has_action_line(x) for x in NAV_LAYOUTS] == [True, True, False, False]
 
 
 def test_an_empty_system_turn_is_the_shortest_the_template_allows():

@@ -64,6 +64,13 @@ NAV_LAYOUTS = ("memory_first", "instruction_first", "instruction_first_no_action
 _NO_ACTION_LINE = ("instruction_first_no_action_line", "terse")
 
 
+def has_action_line(layout: str) -> bool:
+    """Whether the navigator's prompt in ``layout`` writes out the last action as an
+    ``[Action N]`` line (the one home of that fact: the prompt, the setup check and the
+    token count read it)."""
+    return layout not in _NO_ACTION_LINE
+
+
 def nav_question(layout: str) -> str:
     """The navigator's question in ``layout``: three tokens in ``terse``, else :data:`NAV_QUESTION`."""
     return NAV_QUESTION_TERSE if layout == "terse" else NAV_QUESTION
@@ -97,7 +104,7 @@ def check_nav_setup(setup: str, layout: str) -> None:
         raise InputError(f"unknown navigator setup {setup!r} (choose from {', '.join(NAV_SETUPS)})")
     if layout not in NAV_LAYOUTS:
         raise InputError(f"unknown navigator layout {layout!r} (choose from {', '.join(NAV_LAYOUTS)})")
-    if layout in _NO_ACTION_LINE and setup == "no_history":
+    if setup == "no_history" and not has_action_line(layout):
         raise InputError(f"no_history in {layout} (no action line) sees nothing of the past (use instruction_first)")
 
 
@@ -134,7 +141,7 @@ def nav_user_text(setup: str, instruction: str, history, layout: str = "memory_f
         parts.append(TRAJ_TOKEN)
     if actions is not None and text_history:
         parts.append(history_text(actions))
-    elif actions is not None and layout == "instruction_first":
+    elif actions is not None and has_action_line(layout):
         parts.append(action_line(len(actions), actions[-1]))
     return "\n".join(parts)
 
@@ -162,4 +169,4 @@ def chat(tokenizer, text: str, system: str | None = None) -> str:
 
 
 __all__ = ["SETUPS", "TOKEN_SETUPS", "NAV_SETUPS", "NAV_LAYOUTS", "NAV_QUESTION", "NAV_QUESTION_TERSE", "ACTION_NAMES",
-           "chat", "history_text", "nav_cached_through", "nav_question", "nav_system", "nav_user_text", "user_text"]
+           "chat", "has_action_line", "history_text", "nav_cached_through", "nav_question", "nav_system", "nav_user_text", "user_text"]

@@ -16,7 +16,7 @@ from ..bridge.alignment import TrajectoryLM, check_projector_encoder, load_traje
 from ..bridge.backends import load_language_model, warn_if_bf16_is_emulated
 from ..bridge.lora import load_lora
 from ..bridge.projector import TrajectoryProjector
-from ..bridge.prompts import NAV_LAYOUTS, nav_user_text, stored_layout
+from ..bridge.prompts import NAV_LAYOUTS, has_action_line, nav_user_text, stored_layout
 from ..data.navigation import (
     NAV_ACTIONS,
     NAV_IDS,
@@ -108,7 +108,7 @@ def prompt_tokens(tlm: TrajectoryLM, setup: str, instruction: str, steps=(1, 62,
 
     prompt = {t: count(setup, t) for t in steps}
     if setup == "text_history":  # beyond the prompt without history (the action line's, where the layout has one)
-        bare = {t: count("no_history", t) for t in steps} if layout in ("memory_first", "instruction_first") \
+        bare = {t: count("no_history", t) for t in steps} if has_action_line(layout) \
             else dict.fromkeys(steps, count("text_history", 0))
         memory = {t: prompt[t] - bare[t] for t in steps}
     else:
