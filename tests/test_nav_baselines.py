@@ -119,6 +119,13 @@ def test_eval_results_carry_the_baselines_through_a_merge_into_the_table():
     assert merged["action_prior"] is base  # whichever comes first, the references keep the closed loop
     with pytest.raises(InputError, match="closed_loop_episodes"):  # but not two closed loops of other episodes
         merge_nav_results([{**b, "closed_loop_episodes": 2}, {**a, "closed_loop_episodes": 3}])
+    again = {"episode_ids": ids, "setups": {"two": {**row, "config": {"out": "runs/nav_two_longer"}}}}
+    tagged = merge_nav_results([{**b, "closed_loop_episodes": 0}, {**again, "closed_loop_episodes": 0}])
+    assert list(tagged["setups"]) == ["two", "two [nav_two_longer]"]  # a second run of a setup, by its folder
+    with pytest.raises(InputError, match="more than one result"):  # the same run twice, or a row with no config
+        merge_nav_results([{**again, "closed_loop_episodes": 0}] * 3)
+    with pytest.raises(InputError, match="more than one result"):
+        merge_nav_results([{**b, "closed_loop_episodes": 0}] * 2)
     table = nav_table(merged["setups"], None, merged["action_prior"])
     assert "| baseline: repeat last action |" in table and "| baseline: last-action bigram, balanced rule |" in table
     assert len({line.count("|") for line in table.strip().splitlines()}) == 1  # every row has every column

@@ -102,7 +102,9 @@ def register_eval(esub) -> None:
 def register_report(esub) -> None:
     r = esub.add_parser("nav-report", help="merge `bitnav eval nav` results on the same episodes into one table",
                         description="Setups of several `bitnav eval nav` results (evaluated on the same held-out "
-                                    "episodes) side by side: one JSON, its Markdown table and its figures.")
+                                    "episodes) side by side: one JSON, its Markdown table and its figures. A "
+                                    "setup that is already in the table from another run is named by its run "
+                                    "folder, `SETUP [RUN]`.")
     r.add_argument("results", nargs="+", metavar="RESULT.json")
     r.add_argument("--json", required=True, metavar="OUT.json")
     r.add_argument("--references", action="store_true",

@@ -158,7 +158,13 @@ def _label(cfg: dict, taken: set) -> str:
         label += f", expert rollouts eps {cfg['expert_noise']:g}"
     if cfg.get("dagger_episodes"):
         label += f", DAgger on {cfg['dagger_episodes']}" + (" + earlier rounds" if cfg.get("dagger_aggregate") else "")
-    return label if label not in taken else f"{label} [{Path(cfg['out']).name}]"
+    return label if label not in taken else run_tagged(label, cfg)
+
+
+def run_tagged(label: str, cfg: dict) -> str:
+    """``label`` with the name of the run folder that trained it (``cfg``: its navigator config)
+    beside it: how two rows of one setup and layout are told apart in a table."""
+    return f"{label} [{Path(cfg['out']).name}]"
 
 
 def trained_parts(cfg: dict) -> str:
@@ -268,7 +274,8 @@ def add_reference_rows(result: dict, vlnce=None, progress: bool = True) -> dict:
 
 def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = None) -> dict:
     """One result from several ``run_eval_nav`` results on the same episodes (setups side by
-    side); ``names`` (their files, say) name a result that is not one in the error. A result
+    side); ``names`` (their files, say) name a result that is not one in the error. A row whose
+    name is already taken gets its run folder's name beside it (:func:`run_tagged`). A result
     without a closed loop (``--closed-loop 0``) merges with one that has it: its rows have none, and
     the reference rows (floor, action priors, path expert) come from a result with the closed loop."""
     if not results:
@@ -298,6 +305,8 @@ def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = Non
                 raise InputError(f"the results differ in {key}: evaluate them on the same episodes (--skip-first, "
                                  "--episodes, --closed-loop)")
         for name, row in r["setups"].items():
+            if name in out["setups"] and (row.get("config") or {}).get("out"):
+                name = run_tagged(name, row["config"])  # another run of a setup already in the table
             if name in out["setups"]:
                 raise InputError(f"setup {name!r} is in more than one result")
             out["setups"][name] = row
