@@ -122,9 +122,9 @@ def test_eval_results_carry_the_baselines_through_a_merge_into_the_table():
     again = {"episode_ids": ids, "setups": {"two": {**row, "config": {"out": "runs/nav_two_longer"}}}}
     tagged = merge_nav_results([{**b, "closed_loop_episodes": 0}, {**again, "closed_loop_episodes": 0}])
     assert list(tagged["setups"]) == ["two", "two [nav_two_longer]"]  # a second run of a setup, by its folder
-    with pytest.raises(InputError, match="more than one result"):  # the same run twice, or a row with no config
-        merge_nav_results([{**again, "closed_loop_episodes": 0}] * 3)
-    with pytest.raises(InputError, match="more than one result"):
+    with pytest.raises(InputError, match="run runs/nav_two_longer is in more than one result"):  # the same run twice
+        merge_nav_results([{**b, "closed_loop_episodes": 0}] + [{**again, "closed_loop_episodes": 0}] * 2)
+    with pytest.raises(InputError, match="setup 'two' is in more than one result"):  # a row with no config
         merge_nav_results([{**b, "closed_loop_episodes": 0}] * 2)
     table = nav_table(merged["setups"], None, merged["action_prior"])
     assert "| baseline: repeat last action |" in table and "| baseline: last-action bigram, balanced rule |" in table

@@ -275,7 +275,8 @@ def add_reference_rows(result: dict, vlnce=None, progress: bool = True) -> dict:
 def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = None) -> dict:
     """One result from several ``run_eval_nav`` results on the same episodes (setups side by
     side); ``names`` (their files, say) name a result that is not one in the error. A row whose
-    name is already taken gets its run folder's name beside it (:func:`run_tagged`). A result
+    name is already taken gets its run folder's name beside it (:func:`run_tagged`); a run
+    already in the table (the same result given twice) is refused. A result
     without a closed loop (``--closed-loop 0``) merges with one that has it: its rows have none, and
     the reference rows (floor, action priors, path expert) come from a result with the closed loop."""
     if not results:
@@ -299,17 +300,23 @@ def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = Non
         raise InputError("the results differ in turn_episodes: score the major turns of the same episodes "
                          "(--turn-episodes; 0, none, merges with any)")
     out["turn_episodes"] = turned.pop() if turned else first.get("turn_episodes", 0)
+    runs: dict[str, str] = {}  # run folder -> its row's name
     for r in results:
         for key in ("episode_ids", "skipped_validation"):
             if r.get(key) != first.get(key):
                 raise InputError(f"the results differ in {key}: evaluate them on the same episodes (--skip-first, "
                                  "--episodes, --closed-loop)")
         for name, row in r["setups"].items():
-            if name in out["setups"] and (row.get("config") or {}).get("out"):
+            run = (row.get("config") or {}).get("out")
+            if run and run in runs:
+                raise InputError(f"the run {run} is in more than one result (as {runs[run]!r}): merge each result once")
+            if name in out["setups"] and run:
                 name = run_tagged(name, row["config"])  # another run of a setup already in the table
             if name in out["setups"]:
                 raise InputError(f"setup {name!r} is in more than one result")
             out["setups"][name] = row
+            if run:
+                runs[run] = name
     # the reference rows are computed on the shared episodes; a result with the closed loop has them with it
     for r in sorted(results, key=lambda r: (not r.get("closed_loop_episodes"), not r.get("turn_episodes"))):
         for key in refs:
