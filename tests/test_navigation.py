@@ -271,6 +271,17 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path, monkeypatch):
     assert bite["turn_direction"]["n"] == turns == saved["turn_direction_references"]["commoner direction"]["n"]
     assert (turns > 0) == ("Direction at the major turns" in md)
     assert {"by_step", "confusion", "closed_loop"} <= set(saved["figures"])
+    diff = saved["paired_differences"]  # every row against the bite row, decision for decision
+    assert diff["reference"] == bite_label and diff["decisions"] == bite["open_loop"]["decisions"]
+    assert set(diff["rows"]) == {"text_history", *(f"linear floor: {k}" for k in floor)}
+    for name, o in (("text_history", saved["setups"]["text_history"]["open_loop"]),
+                    ("linear floor: memory", floor["memory"])):
+        assert diff["rows"][name]["balanced"]["value"] == pytest.approx(o["balanced"])
+        assert diff["rows"][name]["stop F1"]["value"] == pytest.approx(o["stop"]["f1"])
+        assert diff["rows"][name]["balanced"]["reference"] == pytest.approx(bite["open_loop"]["balanced"])
+    assert diff["rows"]["text_history"]["balanced (balanced rule)"]["value"] == pytest.approx(
+        saved["setups"]["text_history"]["open_loop"]["prior_corrected"]["balanced"])
+    assert f"Paired differences from **{bite_label}**" in md and "| text_history | " in md.split("Paired")[1]
     assert ("turn_direction" in saved["figures"]) == (turns > 0)
     assert all(Path(f).stat().st_size > 1000 for f in saved["figures"].values())
     # the same episodes in two calls merge into the table of one call
@@ -278,8 +289,11 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path, monkeypatch):
         main(["eval", "nav", "--run", str(tmp_path / run), "--episodes", "3", "--closed-loop", "2", "--skip-first",
               "2", "--no-floor", "--json", str(tmp_path / f"{name}.json"), "--vlnce", str(vlnce_root), "--no-progress"])
     merged = main(["eval", "nav-report", str(tmp_path / "a.json"), str(tmp_path / "b.json"),
-                   "--json", str(tmp_path / "m.json")])
+                   "--json", str(tmp_path / "m.json"), "--versus", "text_history"])
     assert list(merged["setups"]) == [bite_label, "text_history"]
+    assert list(merged["paired_differences"]["rows"]) == [bite_label]  # against the row asked for
+    with pytest.raises(SystemExit):
+        main(["eval", "nav-report", str(tmp_path / "a.json"), "--json", str(tmp_path / "m2.json"), "--versus", "bite"])
     for name in (bite_label, "text_history"):
         assert merged["setups"][name]["open_loop"] == saved["setups"][name]["open_loop"]
     old = {k: v for k, v in json.loads((tmp_path / "a.json").read_text()).items() if k not in ("action_prior", "path_expert")}

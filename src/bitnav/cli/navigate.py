@@ -63,6 +63,10 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_train_nav)
 
 
+VERSUS_HELP = ("the row every other row is compared with, decision for decision: each difference with its 95%% "
+               "interval over 1,000 paired draws of the episodes (default: the first bite row)")
+
+
 def register_eval(esub) -> None:
     e = esub.add_parser(
         "nav", help="navigators on val_unseen side by side: next-action figures and the free-space closed loop",
@@ -93,6 +97,7 @@ def register_eval(esub) -> None:
     e.add_argument("--fp32", action="store_true",
                    help="score in float32 (default: each navigator's training precision; bfloat16 is emulated, "
                         "and slow, on CPUs without it)")
+    e.add_argument("--versus", metavar="ROW", help=VERSUS_HELP)
     e.add_argument("--json", required=True, metavar="OUT.json")
     add_vlnce_arg(e)
     e.add_argument("--no-progress", action="store_true")
@@ -111,6 +116,7 @@ def register_report(esub) -> None:
                    help="recompute the rows that need no navigator (last-action baselines, path expert) on the "
                         "results' episodes: for results written before those rows existed")
     r.add_argument("--vlnce", metavar="DIR", help="with --references: the VLN-CE data folder (default: as eval nav)")
+    r.add_argument("--versus", metavar="ROW", help=VERSUS_HELP)
     r.set_defaults(func=cmd_nav_report)
 
 
@@ -122,7 +128,7 @@ def cmd_nav_report(args) -> dict:
     merged = merge_nav_results(results, names=args.results)
     if args.references:
         merged = add_reference_rows(merged, args.vlnce)
-    return write_nav_report(merged, args.json)
+    return write_nav_report(merged, args.json, args.versus)
 
 
 def cmd_train_nav(args) -> dict:
@@ -151,4 +157,4 @@ def cmd_eval_nav(args) -> dict:
     from ..evaluation.navigation_run import run_eval_nav
 
     return run_eval_nav(args.run, args.json, args.episodes, args.closed_loop, args.vlnce, not args.no_progress,
-                        args.localise, not args.no_floor, args.skip_first, args.fp32, args.turn_episodes)
+                        args.localise, not args.no_floor, args.skip_first, args.fp32, args.turn_episodes, args.versus)

@@ -23,6 +23,7 @@ import numpy as np
 from ..data.navigation import NavEpisode, decision_steps
 from ..errors import InputError
 from ..features.actions import STOP
+from .nav_stats import prediction_record
 from .navigation import DecisionMemory, classification_report, stop_ranking
 
 FLOOR_INPUTS = ("instruction", "instruction + step", "instruction + memory", "memory")
@@ -82,9 +83,11 @@ def linear_floor(encoder, train: Sequence[NavEpisode], test: Sequence[NavEpisode
         x_te = _features(kind, tfidf, mem_te, scale, test, te[0], te[1])
         clf = LogisticRegression(class_weight="balanced", max_iter=max_iter, C=1.0)
         clf.fit(x_tr, tr[2])
-        out[kind] = classification_report(te[2], clf.predict(x_te), te[1])
+        pred = clf.predict(x_te)
+        out[kind] = classification_report(te[2], pred, te[1])
         classes = list(clf.classes_)  # a small train sample may hold no stop: then p(stop) is 0 everywhere
         p_stop = clf.predict_proba(x_te)[:, classes.index(STOP)] if STOP in classes else np.zeros(len(te[2]))
         out[kind]["stop_ranking"] = stop_ranking(te[2] == STOP, p_stop)
+        out[kind]["predictions"] = prediction_record(pred, p_stop)
         out[kind]["train_decisions"] = int(len(tr[2]))
     return out

@@ -26,6 +26,7 @@ from ..data.navigation import (
     navigation_episodes,
 )
 from ..errors import InputError
+from ..features.actions import STOP
 from ..io import check_output_path, read_json_section, write_json, write_text
 from ..models.api import shipped_model
 from .nav_baselines import (
@@ -36,7 +37,16 @@ from .nav_baselines import (
     word_order_rule,
 )
 from .nav_report import localisation_traces, nav_table, turn_direction_table, write_nav_figures
-from .navigation import closed_loop, decision_scores, open_loop, trained_class_prior, use_layout
+from .nav_stats import decision_record, differences_table, paired_differences, prediction_record
+from .navigation import (
+    answer_probabilities,
+    closed_loop,
+    decision_scores,
+    open_loop,
+    prior_corrected,
+    trained_class_prior,
+    use_layout,
+)
 
 NAV_MODELS = ("nav_smollm2_bite", "nav_smollm2_summary", "nav_smollm2_no_history", "nav_smollm2_text_history",
               "nav_smollm2_bite_only")  # the shipped navigators, under models/
@@ -175,7 +185,7 @@ def trained_parts(cfg: dict) -> str:
 
 def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60, closed: int = 30, vlnce=None,
                  progress: bool = True, localise: int = 3, floor: bool = True, skip_first: int | None = None,
-                 fp32: bool = False, turn_episodes: int | None = None) -> dict:
+                 fp32: bool = False, turn_episodes: int | None = None, versus: str | None = None) -> dict:
     """Evaluate navigators side by side; writes ``out_json``, a Markdown table beside it and
     figures in ``<out_json stem>_figures/``. ``runs`` None: the shipped navigators. ``floor``:
     the linear floor (:mod:`bitnav.evaluation.nav_floor`) on the same episodes, in the table.
@@ -184,7 +194,8 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
     ``fp32``: score in float32, not in the bfloat16 autocast a navigator trained with (on a CPU
     without bfloat16 instructions that autocast is emulated and several times slower).
     ``turn_episodes``: the held-out episodes whose major turns are scored for the turn-direction
-    figure (:func:`turn_direction`; None: all of them, 0: none)."""
+    figure (:func:`turn_direction`; None: all of them, 0: none). ``versus``: the row the paired
+    differences are taken from (:func:`bitnav.evaluation.nav_stats.paired_differences`)."""
     out_json = check_output_path(out_json, "--json")
     runs = list(runs) if runs else shipped_navigators()
     if not runs:
@@ -208,8 +219,10 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
     train_eps = navigation_episodes(vlnce or cfgs[0].get("vlnce"), cfgs[0].get("train_split", "train"), "follower",
                                     progress=progress, limit=cfgs[0].get("max_train_episodes"))
     train_freq = class_frequency(train_eps)
+    ep_all, _, y_all = decision_steps(chosen)
     result = {"episodes": len(chosen), "train_class_frequency": train_freq, "episode_ids": [e.episode_id for e in chosen], "skipped_validation": skip,
-              "closed_loop_episodes": len(loop_eps), "turn_episodes": len(turn_eps), "free_space": True, "setups": {}}
+              "closed_loop_episodes": len(loop_eps), "turn_episodes": len(turn_eps), "free_space": True,
+              "decisions": decision_record(ep_all, y_all), "setups": {}}
     for run in runs:
         tlm, cfg = load_navigator(run)
         label = _label(cfg, set(result["setups"]))
@@ -220,7 +233,10 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
         ol = open_loop(tlm, cfg["setup"], chosen, progress=progress, bf16=bf16, keep_scores=True,
                        trained_prior=prior, layout=lay)
         scores, ep_idx, t = ol.pop("scores"), ol.pop("episode"), ol.pop("t")
-        ol["repeats_last"] = share_repeating_last(chosen, ep_idx, t, np.asarray(NAV_IDS)[scores.argmax(1)])
+        pred = np.asarray(NAV_IDS)[scores.argmax(1)]
+        ol["repeats_last"] = share_repeating_last(chosen, ep_idx, t, pred)
+        ol["predictions"] = prediction_record(pred, answer_probabilities(scores)[:, NAV_IDS.index(STOP)],
+                                              prior_corrected(scores, prior))
         res = {"run": str(run), "setup": cfg["setup"], "trains": trained_parts(cfg), "config": cfg,
                "precision": "bfloat16" if bf16 else "float32", "open_loop": ol,
                "tokens_per_decision": prompt_tokens(tlm, cfg["setup"], chosen[0].instruction, layout=lay),
@@ -242,7 +258,7 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
         result["linear_floor"] = {"encoder": enc_cfg["checkpoint"], "source": "pooled", "per_episode": 10,
                                   "results": linear_floor(TrajectoryEncoder.from_pretrained(_encoder_of(enc_cfg)),
                                                           train_eps, chosen)}
-    return write_nav_report(result, out_json)
+    return write_nav_report(result, out_json, versus)
 
 
 def _add_references(result: dict, train_eps, chosen, loop_eps, turn_eps=()) -> dict:
@@ -317,6 +333,8 @@ def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = Non
             out["setups"][name] = row
             if run:
                 runs[run] = name
+    if not out.get("decisions"):  # a result written before the decisions were kept may come first
+        out["decisions"] = next((r["decisions"] for r in results if r.get("decisions")), None)
     # the reference rows are computed on the shared episodes; a result with the closed loop has them with it
     for r in sorted(results, key=lambda r: (not r.get("closed_loop_episodes"), not r.get("turn_episodes"))):
         for key in refs:
@@ -325,9 +343,12 @@ def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = Non
     return out
 
 
-def write_nav_report(result: dict, out_json) -> dict:
-    """Write ``out_json``, its Markdown table and its figures folder; returns the result."""
+def write_nav_report(result: dict, out_json, versus: str | None = None) -> dict:
+    """Write ``out_json``, its Markdown table and its figures folder; returns the result. Where
+    two or more rows kept their predictions, the table is followed by their paired differences
+    from ``versus`` (:func:`bitnav.evaluation.nav_stats.paired_differences`)."""
     out_json = check_output_path(out_json, "--json")
+    result["paired_differences"] = paired_differences(result, versus)
     result["figures"] = write_nav_figures(result, Path(out_json).with_name(Path(out_json).stem + "_figures"))
     write_json(out_json, result)
     table = nav_table(result["setups"], (result.get("linear_floor") or {}).get("results"), result.get("action_prior"),
@@ -339,6 +360,8 @@ def write_nav_report(result: dict, out_json) -> dict:
     if turns:
         table += "\nDirection at the major turns (scored only where the official path turns 45 degrees or more " \
                  f"after a forward step; {result.get('turn_episodes')} held-out episodes):\n\n" + turns
+    if result["paired_differences"]:
+        table += "\n" + differences_table(result["paired_differences"])
     write_text(Path(out_json).with_suffix(".md"), table)
     print(table)
     return result
