@@ -273,7 +273,11 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path, monkeypatch):
     assert {"by_step", "confusion", "closed_loop"} <= set(saved["figures"])
     diff = saved["paired_differences"]  # every row against the bite row, decision for decision
     assert diff["reference"] == bite_label and diff["decisions"] == bite["open_loop"]["decisions"]
-    assert set(diff["rows"]) == {"text_history", *(f"linear floor: {k}" for k in floor)}
+    assert set(diff["rows"]) == {"text_history", *(f"linear floor: {k}" for k in floor),
+                                 *(f"baseline: {p}" for p in saved["action_prior"])}
+    repeat = diff["rows"]["baseline: repeat last action"]
+    assert repeat["balanced"]["value"] == pytest.approx(saved["action_prior"]["repeat last action"]["open_loop"]["balanced"])
+    assert np.isnan(repeat["stop AP"]["value"])  # it has no stop score
     for name, o in (("text_history", saved["setups"]["text_history"]["open_loop"]),
                     ("linear floor: memory", floor["memory"])):
         assert diff["rows"][name]["balanced"]["value"] == pytest.approx(o["balanced"])

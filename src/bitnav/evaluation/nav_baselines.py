@@ -37,6 +37,7 @@ import numpy as np
 from ..data.navigation import NAV_ACTIONS, NavEpisode, PathExpert, decision_steps, major_turns, rollout, step_limit
 from ..errors import InputError
 from ..features.actions import STOP, TURN_LEFT, TURN_RIGHT
+from .nav_stats import prediction_record
 from .navigation import classification_report, closed_loop_row, closed_loop_summary, stop_ranking
 
 ACTION_PRIOR_POLICIES = ("repeat last action", "last-action bigram, balanced rule")
@@ -100,8 +101,11 @@ def action_prior_baselines(train: Sequence[NavEpisode], test: Sequence[NavEpisod
         table = policy_table(counts, policy)
         res = {"open_loop": classification_report(y, table[last], t), "table": [int(a) for a in table]}
         res["open_loop"]["repeats_last"] = share_repeating_last(test, ep_idx, t, table[last])
+        p_stop = None
         if policy == "last-action bigram, balanced rule":  # its score: P(stop | last action)
-            res["open_loop"]["stop_ranking"] = stop_ranking(y == STOP, bigram_conditional(counts)[last, STOP])
+            p_stop = bigram_conditional(counts)[last, STOP]
+            res["open_loop"]["stop_ranking"] = stop_ranking(y == STOP, p_stop)
+        res["open_loop"]["predictions"] = prediction_record(table[last], p_stop)
         if loop_episodes:
             rows = [closed_loop_row(ep, run_policy(table, ep, max_ratio)) for ep in loop_episodes]
             res["closed_loop"] = closed_loop_summary(rows, max_ratio, policy)

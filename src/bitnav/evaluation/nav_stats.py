@@ -49,13 +49,18 @@ def decision_record(ep_idx: np.ndarray, y: np.ndarray) -> dict:
 
 
 def prediction_record(pred: np.ndarray, p_stop: np.ndarray | None = None, pred_balanced: np.ndarray | None = None) -> dict:
-    """A row's decisions as :func:`paired_differences` reads them (p(stop) to 4 decimals)."""
+    """A row's decisions as :func:`paired_differences` reads them: action strings
+    (:func:`encode_actions`) and p(stop) to 4 decimals, space-separated (:func:`decode_scores`)."""
     out = {"argmax": encode_actions(pred)}
     if pred_balanced is not None:
         out["balanced_rule"] = encode_actions(pred_balanced)
-    if p_stop is not None:
-        out["p_stop"] = np.round(np.asarray(p_stop, dtype=np.float64), 4).tolist()
+    if p_stop is not None:  # one line of text, not a JSON list of a line a number
+        out["p_stop"] = " ".join(f"{v:.4f}" for v in np.asarray(p_stop, dtype=np.float64))
     return out
+
+
+def decode_scores(s: str) -> np.ndarray:
+    return np.array(s.split(), dtype=np.float64)
 
 
 def _episode_counts(y: np.ndarray, pred: np.ndarray, episode: np.ndarray, n_episodes: int) -> np.ndarray:
@@ -95,7 +100,7 @@ def row_figures(y: np.ndarray, episode: np.ndarray, predictions: dict, weights: 
     rule = predictions.get("balanced_rule")
     out["balanced (balanced rule)"] = float(_from_counts(w @ _episode_counts(y, decode_actions(rule), episode, n_ep))
                                             ["balanced"]) if rule else float("nan")
-    p = predictions.get("p_stop")
+    p = decode_scores(predictions["p_stop"]) if predictions.get("p_stop") else None
     dw = w[episode]
     is_stop = (y == STOP)
     out["stop AP"] = float(average_precision_score(is_stop, p, sample_weight=dw)) \
@@ -114,12 +119,11 @@ def _draw_figures(y, episode, predictions: dict, draws: np.ndarray) -> dict[str,
     rule = predictions.get("balanced_rule")
     out["balanced (balanced rule)"] = _from_counts(draws @ _episode_counts(y, decode_actions(rule), episode, n_ep))[
         "balanced"] if rule else np.full(len(draws), np.nan)
-    p = predictions.get("p_stop")
     is_stop = y == STOP
-    if p is None:
+    if not predictions.get("p_stop"):
         out["stop AP"] = np.full(len(draws), np.nan)
     else:
-        p = np.asarray(p)
+        p = decode_scores(predictions["p_stop"])
         out["stop AP"] = np.array([average_precision_score(is_stop, p, sample_weight=d[episode])
                                    if (is_stop & (d[episode] > 0)).any() else np.nan for d in draws])
     return out
@@ -130,7 +134,8 @@ def paired_differences(result: dict, reference: str | None = None, resamples: in
     """Each row of ``result`` (a ``bitnav eval nav`` result) against ``reference``: the
     difference ``row - reference`` of every metric, with its percentile interval over
     ``resamples`` paired draws of the episodes. ``reference`` None: the first ``bite`` row, else
-    the first row. Rows (navigators and the linear floor) without predictions are left out;
+    the first row. Rows (navigators, the linear floor, the last-action baselines) without
+    predictions are left out;
     None where fewer than two rows have them."""
     dec = result.get("decisions")
     rows = {name: r["open_loop"]["predictions"] for name, r in result.get("setups", {}).items()
@@ -138,6 +143,9 @@ def paired_differences(result: dict, reference: str | None = None, resamples: in
     for kind, r in ((result.get("linear_floor") or {}).get("results") or {}).items():
         if r.get("predictions"):
             rows[f"linear floor: {kind}"] = r["predictions"]
+    for policy, r in (result.get("action_prior") or {}).items():
+        if (r.get("open_loop") or {}).get("predictions"):
+            rows[f"baseline: {policy}"] = r["open_loop"]["predictions"]
     if not dec or len(rows) < 2:
         if reference is not None:
             raise InputError("--versus needs at least two rows scored with their predictions (results of this version "
