@@ -295,7 +295,7 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path, monkeypatch):
     merged = main(["eval", "nav-report", str(tmp_path / "a.json"), str(tmp_path / "b.json"),
                    "--json", str(tmp_path / "m.json"), "--versus", "text_history"])
     assert list(merged["setups"]) == [bite_label, "text_history"]
-    assert list(merged["paired_differences"]["rows"]) == [bite_label]  # against the row asked for
+    assert set(merged["paired_differences"]["rows"]) == {bite_label, *(f"baseline: {p}" for p in saved["action_prior"])}
     with pytest.raises(SystemExit):
         main(["eval", "nav-report", str(tmp_path / "a.json"), "--json", str(tmp_path / "m2.json"), "--versus", "bite"])
     for name in (bite_label, "text_history"):
