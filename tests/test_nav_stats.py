@@ -76,7 +76,7 @@ def test_paired_differences_find_a_better_row_and_none_between_a_row_and_itself(
     same = prediction_record(*weak, weak[0])
     res = result_with({"no_history": ("no_history", prediction_record(*strong, strong[0])),
                        "bite": ("bite", same), "bite again": ("bite", same)}, y, episode,
-                      floor={"memory": prediction_record(weak[0], weak[1])})
+                      floor={"memory": prediction_record(weak[0], weak[1], weak[0])})
     d = paired_differences(res, resamples=300)
     assert d["reference"] == "bite"  # the first bite row, by default
     assert set(d["rows"]) == {"no_history", "bite again", "linear floor: memory"}
@@ -89,8 +89,11 @@ def test_paired_differences_find_a_better_row_and_none_between_a_row_and_itself(
     assert better["balanced"]["value"] == pytest.approx(
         classification_report(y, strong[0], np.zeros(len(y)))["balanced"])
     floor = d["rows"]["linear floor: memory"]
-    assert floor["balanced"]["difference"] == 0 and np.isnan(floor["balanced (balanced rule)"]["difference"])
-    table = differences_table(d)
+    assert floor["balanced"]["difference"] == 0 and floor["balanced (balanced rule)"]["difference"] == 0
+    no_rule = {**res, "setups": {**res["setups"], "bite": {"setup": "bite", "open_loop": {"predictions": prediction_record(*weak)}}}}
+    floor = paired_differences(no_rule, resamples=50)["rows"]["linear floor: memory"]
+    assert np.isnan(floor["balanced (balanced rule)"]["difference"])  # a reference without the rule
+    table = differences_table(paired_differences(no_rule, resamples=50))
     assert "| linear floor: memory | +0.000 [+0.000, +0.000] | +0.000 [+0.000, +0.000] | - |" in table
     with pytest.raises(InputError, match="not a row with predictions"):
         paired_differences(res, "summary")

@@ -283,6 +283,8 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path, monkeypatch):
         assert diff["rows"][name]["balanced"]["value"] == pytest.approx(o["balanced"])
         assert diff["rows"][name]["stop F1"]["value"] == pytest.approx(o["stop"]["f1"])
         assert diff["rows"][name]["balanced"]["reference"] == pytest.approx(bite["open_loop"]["balanced"])
+    assert diff["rows"]["linear floor: memory"]["balanced (balanced rule)"]["value"] == pytest.approx(
+        floor["memory"]["balanced"])  # trained with class weights, its argmax is its balanced rule
     assert diff["rows"]["text_history"]["balanced (balanced rule)"]["value"] == pytest.approx(
         saved["setups"]["text_history"]["open_loop"]["prior_corrected"]["balanced"])
     assert f"Paired differences from **{bite_label}**" in md and "| text_history | " in md.split("Paired")[1]

@@ -88,6 +88,6 @@ def linear_floor(encoder, train: Sequence[NavEpisode], test: Sequence[NavEpisode
         classes = list(clf.classes_)  # a small train sample may hold no stop: then p(stop) is 0 everywhere
         p_stop = clf.predict_proba(x_te)[:, classes.index(STOP)] if STOP in classes else np.zeros(len(te[2]))
         out[kind]["stop_ranking"] = stop_ranking(te[2] == STOP, p_stop)
-        out[kind]["predictions"] = prediction_record(pred, p_stop)
+        out[kind]["predictions"] = prediction_record(pred, p_stop, pred)  # class weights: already the balanced rule
         out[kind]["train_decisions"] = int(len(tr[2]))
     return out
