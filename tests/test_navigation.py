@@ -300,6 +300,7 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path, monkeypatch):
     assert set(merged["paired_differences"]["rows"]) == {bite_label, *(f"baseline: {p}" for p in saved["action_prior"])}
     with pytest.raises(SystemExit):
         main(["eval", "nav-report", str(tmp_path / "a.json"), "--json", str(tmp_path / "m2.json"), "--versus", "bite"])
+    assert (tmp_path / "m2.json").exists()  # a wrong --versus does not cost the evaluation
     for name in (bite_label, "text_history"):
         assert merged["setups"][name]["open_loop"] == saved["setups"][name]["open_loop"]
     old = {k: v for k, v in json.loads((tmp_path / "a.json").read_text()).items() if k not in ("action_prior", "path_expert")}

@@ -348,7 +348,10 @@ def write_nav_report(result: dict, out_json, versus: str | None = None) -> dict:
     two or more rows kept their predictions, the table is followed by their paired differences
     from ``versus`` (:func:`bitnav.evaluation.nav_stats.paired_differences`)."""
     out_json = check_output_path(out_json, "--json")
-    result["paired_differences"] = paired_differences(result, versus)
+    try:
+        result["paired_differences"], refused = paired_differences(result, versus), None
+    except InputError as e:  # a wrong --versus: the evaluation is written all the same, then refused
+        result["paired_differences"], refused = None, e
     result["figures"] = write_nav_figures(result, Path(out_json).with_name(Path(out_json).stem + "_figures"))
     write_json(out_json, result)
     table = nav_table(result["setups"], (result.get("linear_floor") or {}).get("results"), result.get("action_prior"),
@@ -364,4 +367,6 @@ def write_nav_report(result: dict, out_json, versus: str | None = None) -> dict:
         table += "\n" + differences_table(result["paired_differences"])
     write_text(Path(out_json).with_suffix(".md"), table)
     print(table)
+    if refused is not None:
+        raise InputError(f"{refused} ({out_json} is written without the differences)")
     return result
