@@ -90,26 +90,14 @@ def _from_counts(c: np.ndarray) -> dict[str, np.ndarray]:
 def row_figures(y: np.ndarray, episode: np.ndarray, predictions: dict, weights: np.ndarray | None = None) -> dict:
     """The figures of :data:`METRICS` for one row, each decision weighted by its episode's
     multiplicity ``weights`` (E,) (None: every episode once). A metric the row cannot give is NaN."""
-    from sklearn.metrics import average_precision_score
-
     n_ep = int(episode.max()) + 1 if len(episode) else 0
     w = np.ones(n_ep) if weights is None else np.asarray(weights, dtype=np.float64)
-    out = {}
-    arg = _from_counts(w @ _episode_counts(y, decode_actions(predictions["argmax"]), episode, n_ep))
-    out["balanced"], out["stop F1"] = float(arg["balanced"]), float(arg["stop F1"])
-    rule = predictions.get("balanced_rule")
-    out["balanced (balanced rule)"] = float(_from_counts(w @ _episode_counts(y, decode_actions(rule), episode, n_ep))
-                                            ["balanced"]) if rule else float("nan")
-    p = decode_scores(predictions["p_stop"]) if predictions.get("p_stop") else None
-    dw = w[episode]
-    is_stop = (y == STOP)
-    out["stop AP"] = float(average_precision_score(is_stop, p, sample_weight=dw)) \
-        if p is not None and (is_stop & (dw > 0)).any() else float("nan")
-    return out
+    return {m: float(v[0]) for m, v in _draw_figures(y, episode, predictions, w[None]).items()}
 
 
 def _draw_figures(y, episode, predictions: dict, draws: np.ndarray) -> dict[str, np.ndarray]:
-    """:func:`row_figures` for every draw (B, E) at once (AP one draw at a time)."""
+    """The figures of :data:`METRICS` for every draw (B, E) of episode multiplicities at once
+    (AP one draw at a time)."""
     from sklearn.metrics import average_precision_score
 
     n_ep = draws.shape[1]
