@@ -166,6 +166,47 @@ def test_decision_memory_is_the_memory_before_each_step(vlnce_root):
     np.testing.assert_allclose(got[3], ref3, atol=1e-5)
 
 
+def test_swapped_memories_are_another_paths_or_the_empty_history(vlnce_root):
+    eps = navigation_episodes(vlnce_root, "val_unseen", "gt", progress=False, limit=6)
+    paths = list(dict.fromkeys(e.trajectory_id for e in eps))
+    assert len(paths) >= 2
+    first = {p: next(e for e in eps if e.trajectory_id == p) for p in paths}
+    tlm = _tlm()
+    ep_idx, t, _ = decision_steps(eps)
+    other = DecisionMemory(tlm, eps, swap="other").get(eps, ep_idx, t)
+    empty = DecisionMemory(tlm, eps, swap="empty").get(eps, ep_idx, t)
+    none = tlm.encoder.embed_actions([[0]], output="pooled")[0]
+    rng = np.random.default_rng(0)
+    for i in [*rng.choice(len(t), 12, replace=False), len(t) - 1]:  # the last: past the end of a shorter path?
+        nxt = first[paths[(paths.index(eps[ep_idx[i]].trajectory_id) + 1) % len(paths)]].actions
+        s = min(int(t[i]), len(nxt) - 1)  # as many steps of the next path, or all but its stop
+        ref = tlm.encoder.embed_actions([nxt[:s]], output="pooled")[0] if s else none
+        np.testing.assert_allclose(other[i], ref, atol=1e-5)
+        np.testing.assert_allclose(empty[i], none, atol=1e-5)
+    with pytest.raises(InputError, match="two paths"):
+        DecisionMemory(tlm, [e for e in eps if e.trajectory_id == paths[0]], swap="other")
+    with pytest.raises(InputError, match="choose from"):
+        DecisionMemory(tlm, eps, swap="sideways")
+
+
+def test_eval_nav_with_a_swapped_memory_merges_beside_the_own(vlnce_root, tmp_path):
+    nav = _tiny_navigator(vlnce_root, tmp_path)
+    common = ["--run", str(nav), "--episodes", "3", "--no-floor", "--vlnce", str(vlnce_root), "--no-progress", "--fp32"]
+    own = main(["eval", "nav", *common, "--closed-loop", "0", "--json", str(tmp_path / "own.json")])
+    swapped = main(["eval", "nav", *common, "--memory", "other", "--json", str(tmp_path / "other.json")])
+    (name_own,), (name_other,) = own["setups"], swapped["setups"]
+    assert name_other == name_own + ", memory token of another path" and swapped["setups"][name_other]["memory"] == "other"
+    assert swapped["closed_loop_episodes"] == 0 and "closed_loop" not in swapped["setups"][name_other]  # open loop only
+    assert own["setups"][name_own]["open_loop"]["predictions"]["p_stop"] != \
+        swapped["setups"][name_other]["open_loop"]["predictions"]["p_stop"]  # the token is read
+    merged = main(["eval", "nav-report", str(tmp_path / "own.json"), str(tmp_path / "other.json"),
+                   "--json", str(tmp_path / "m.json")])
+    assert merged["paired_differences"]["reference"] == name_own and name_other in merged["paired_differences"]["rows"]
+    with pytest.raises(SystemExit):  # the same ablation twice
+        main(["eval", "nav-report", str(tmp_path / "other.json"), str(tmp_path / "other.json"),
+              "--json", str(tmp_path / "m2.json")])
+
+
 def test_train_nav_then_eval_nav(vlnce_root, tmp_path, monkeypatch):
     enc = tmp_path / "enc"
     torch.manual_seed(0)

@@ -98,6 +98,10 @@ def register_eval(esub) -> None:
                    help="score in float32 (default: each navigator's training precision; bfloat16 is emulated, "
                         "and slow, on CPUs without it)")
     e.add_argument("--versus", metavar="ROW", help=VERSUS_HELP)
+    e.add_argument("--memory", choices=("own", "other", "empty"), default="own",
+                   help="the token's memory: the episode's own (default), or the ablation that asks whether the "
+                        "navigator reads it: another path's after as many steps, or the empty history (open loop "
+                        "only; merge with the own-memory result by nav-report for the paired differences)")
     e.add_argument("--json", required=True, metavar="OUT.json")
     add_vlnce_arg(e)
     e.add_argument("--no-progress", action="store_true")
@@ -157,4 +161,5 @@ def cmd_eval_nav(args) -> dict:
     from ..evaluation.navigation_run import run_eval_nav
 
     return run_eval_nav(args.run, args.json, args.episodes, args.closed_loop, args.vlnce, not args.no_progress,
-                        args.localise, not args.no_floor, args.skip_first, args.fp32, args.turn_episodes, args.versus)
+                        args.localise, not args.no_floor, args.skip_first, args.fp32, args.turn_episodes, args.versus,
+                        args.memory)

@@ -25,6 +25,7 @@ from tqdm.auto import tqdm
 from ..bridge.alignment import TrajectoryLM
 from ..bridge.prompts import nav_cached_through, nav_system, nav_user_text
 from ..data.navigation import NAV_ACTIONS, NAV_IDS, NavEpisode, decision_steps, step_limit
+from ..errors import InputError
 from ..features.actions import STOP
 from ..features.motion import integrate_actions
 from ..features.summary import summary_vectors
@@ -33,14 +34,24 @@ STEP_BINS = ((0, 15), (15, 35), (35, 55), (55, 75), (75, 100), (100, 140))
 SUCCESS_M = 3.0
 
 
+MEMORY_SWAPS = ("own", "other", "empty")
+
+
 class DecisionMemory:
     """The projector input at every decision of a set of episodes: the memory of the actions
     before step t (an empty history reads as one STOP, a step that moves nothing).
 
     ``model`` is a :class:`TrajectoryLM` (its encoder and its projector's input) or a bare
-    encoder with ``source`` given (``z``, ``hidden``, ``pooled`` or ``summary``)."""
+    encoder with ``source`` given (``z``, ``hidden``, ``pooled`` or ``summary``).
 
-    def __init__(self, model, episodes: Sequence[NavEpisode], source: str | None = None):
+    ``swap`` is the ablation that asks whether a navigator reads its token: ``own`` (the
+    memory of the episode's own actions), ``other`` (at step t, the memory of the next path
+    among ``episodes`` after t steps, or after all of its steps where it is shorter: the
+    same amount of history, of another route) or ``empty`` (the empty history at every step)."""
+
+    def __init__(self, model, episodes: Sequence[NavEpisode], source: str | None = None, swap: str = "own"):
+        if swap not in MEMORY_SWAPS:
+            raise InputError(f"memory {swap!r}: choose from {', '.join(MEMORY_SWAPS)}")
         enc = getattr(model, "encoder", model)
         self.input = source or model.projector.config.input
         self.by_path: dict[str, np.ndarray] = {}
@@ -49,6 +60,14 @@ class DecisionMemory:
             if ep.trajectory_id not in self.by_path:  # the episodes of a path share its actions
                 rest = self._vectors(enc, ep.actions[:-1]) if len(ep.actions) > 1 else np.zeros((0, len(empty)))
                 self.by_path[ep.trajectory_id] = np.vstack([empty[None], rest]).astype(np.float32)  # (T, D)
+        if swap == "other":
+            paths = list(self.by_path)
+            if len(paths) < 2:
+                raise InputError("the memory of another episode needs episodes of at least two paths")
+            own = dict(self.by_path)
+            self.by_path = {p: own[paths[(i + 1) % len(paths)]] for i, p in enumerate(paths)}
+        elif swap == "empty":
+            self.by_path = {p: np.broadcast_to(empty[None].astype(np.float32), m.shape) for p, m in self.by_path.items()}
 
     def _vectors(self, enc, actions) -> np.ndarray:
         if self.input == "summary":
@@ -56,7 +75,10 @@ class DecisionMemory:
         return enc.prefix_embeddings(actions, self.input)
 
     def get(self, episodes: Sequence[NavEpisode], ep_idx, t) -> torch.Tensor:
-        return torch.from_numpy(np.stack([self.by_path[episodes[e].trajectory_id][s] for e, s in zip(ep_idx, t)]))
+        """(N, D): the memory at decision ``t`` of each episode (clipped to the last row where a
+        swapped-in path is shorter)."""
+        rows = [self.by_path[episodes[e].trajectory_id] for e in ep_idx]
+        return torch.from_numpy(np.stack([m[min(int(s), len(m) - 1)] for m, s in zip(rows, t)]))
 
 
 def use_layout(tlm: TrajectoryLM, layout: str) -> TrajectoryLM:
@@ -140,12 +162,13 @@ def answer_probabilities(scores: np.ndarray) -> np.ndarray:
 
 def decision_scores(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], ep_idx, t,
                     batch_size: int = 16, progress: bool = True, bf16: bool = False,
-                    layout: str = "memory_first", desc: str | None = None) -> np.ndarray:
+                    layout: str = "memory_first", desc: str | None = None, memory: str = "own") -> np.ndarray:
     """log p of each answer (N, 4) at the decisions ``(ep_idx, t)`` of ``episodes``, on the
     official history, in batches (give them in episode order, so that a batch's decisions share
-    their episode's cached instruction)."""
+    their episode's cached instruction). ``memory``: the token's memory (:class:`DecisionMemory`'s
+    ``swap``; the prompt's text is the episode's own either way)."""
     use_layout(tlm, layout)
-    memory = DecisionMemory(tlm, [episodes[e] for e in sorted(set(int(x) for x in ep_idx))]) \
+    memory = DecisionMemory(tlm, [episodes[e] for e in sorted(set(int(x) for x in ep_idx))], swap=memory) \
         if setup in ("bite", "summary", "bite_only") else None
     scores = np.empty((len(ep_idx), 4), dtype=np.float32)
     for s in tqdm(range(0, len(ep_idx), batch_size), desc=desc or f"nav {setup}", unit="batch", disable=not progress):
@@ -176,14 +199,15 @@ def trained_class_prior(class_frequency: dict[str, float], balance: float) -> np
 
 def open_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], batch_size: int = 16,
               progress: bool = True, bf16: bool = False, keep_scores: bool = False,
-              trained_prior: np.ndarray | None = None, layout: str = "memory_first") -> dict:
+              trained_prior: np.ndarray | None = None, layout: str = "memory_first", memory: str = "own") -> dict:
     """Teacher-forced next-action figures over every decision of ``episodes`` (in episode
     order, so that a batch's decisions share their episode's cached instruction).
 
     With ``trained_prior`` (see :func:`trained_class_prior`) the result also holds
-    ``prior_corrected``: the same figures under the balanced decision rule."""
+    ``prior_corrected``: the same figures under the balanced decision rule. ``memory``: the
+    token's memory, the episode's own or an ablation (:class:`DecisionMemory`)."""
     ep_idx, t, y = decision_steps(list(episodes))
-    scores = decision_scores(tlm, setup, episodes, ep_idx, t, batch_size, progress, bf16, layout)
+    scores = decision_scores(tlm, setup, episodes, ep_idx, t, batch_size, progress, bf16, layout, memory=memory)
     pred = np.asarray(NAV_IDS)[scores.argmax(1)]
     out = classification_report(y, pred, t)
     out["stop_ranking"] = stop_ranking(y == STOP, answer_probabilities(scores)[:, NAV_IDS.index(STOP)])

@@ -39,6 +39,7 @@ from .nav_baselines import (
 from .nav_report import localisation_traces, nav_table, turn_direction_table, write_nav_figures
 from .nav_stats import decision_record, differences_table, paired_differences, prediction_record
 from .navigation import (
+    MEMORY_SWAPS,
     answer_probabilities,
     closed_loop,
     decision_scores,
@@ -150,11 +151,14 @@ def turn_direction(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode]
     return turn_direction_report(episodes, ep_idx, t, scores)
 
 
-def _label(cfg: dict, taken: set) -> str:
+MEMORY_LABELS = {"other": ", memory token of another path", "empty": ", empty memory token"}
+
+
+def _label(cfg: dict, taken: set, memory: str = "own") -> str:
     """The setup's name, marked where only its projector trained (the paper's recipe) and where
     the prompt puts the instruction before the memory, where it trained on noisy expert
-    rollouts or a DAgger round, and the run folder's name beside it
-    where that is still taken."""
+    rollouts or a DAgger round, where its token is given another memory (``memory``), and the
+    run folder's name beside it where that is still taken."""
     label = cfg["setup"]
     if cfg["setup"] in ("bite", "summary", "bite_only") and not cfg.get("lora_rank"):
         label += ", projector only"
@@ -168,6 +172,7 @@ def _label(cfg: dict, taken: set) -> str:
         label += f", expert rollouts eps {cfg['expert_noise']:g}"
     if cfg.get("dagger_episodes"):
         label += f", DAgger on {cfg['dagger_episodes']}" + (" + earlier rounds" if cfg.get("dagger_aggregate") else "")
+    label += MEMORY_LABELS.get(memory, "")
     return label if label not in taken else run_tagged(label, cfg)
 
 
@@ -185,7 +190,8 @@ def trained_parts(cfg: dict) -> str:
 
 def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60, closed: int = 30, vlnce=None,
                  progress: bool = True, localise: int = 3, floor: bool = True, skip_first: int | None = None,
-                 fp32: bool = False, turn_episodes: int | None = None, versus: str | None = None) -> dict:
+                 fp32: bool = False, turn_episodes: int | None = None, versus: str | None = None,
+                 memory: str = "own") -> dict:
     """Evaluate navigators side by side; writes ``out_json``, a Markdown table beside it and
     figures in ``<out_json stem>_figures/``. ``runs`` None: the shipped navigators. ``floor``:
     the linear floor (:mod:`bitnav.evaluation.nav_floor`) on the same episodes, in the table.
@@ -195,12 +201,23 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
     without bfloat16 instructions that autocast is emulated and several times slower).
     ``turn_episodes``: the held-out episodes whose major turns are scored for the turn-direction
     figure (:func:`turn_direction`; None: all of them, 0: none). ``versus``: the row the paired
-    differences are taken from (:func:`bitnav.evaluation.nav_stats.paired_differences`)."""
+    differences are taken from (:func:`bitnav.evaluation.nav_stats.paired_differences`).
+    ``memory``: ``own``, or an ablation of the token's memory (``other``, ``empty``:
+    :class:`~bitnav.evaluation.navigation.DecisionMemory`) for the open loop alone (no closed
+    loop, no turn directions), its rows named by it: merged with the same runs' own-memory
+    result (``bitnav eval nav-report``), the paired differences say what the token's content adds."""
     out_json = check_output_path(out_json, "--json")
     runs = list(runs) if runs else shipped_navigators()
     if not runs:
         raise InputError("no navigator given (--run) and none shipped under models/")
     cfgs = [nav_config(r) for r in runs]
+    if memory not in MEMORY_SWAPS:
+        raise InputError(f"--memory {memory!r}: choose from {', '.join(MEMORY_SWAPS)}")
+    if memory != "own":
+        tokenless = [f"{r} ({c['setup']})" for r, c in zip(runs, cfgs) if c["setup"] not in ("bite", "summary", "bite_only")]
+        if tokenless:
+            raise InputError(f"--memory {memory}: {', '.join(tokenless)} has no memory token to swap")
+        closed, turn_episodes = 0, 0
     splits = {c.get("val_split", "val_unseen") for c in cfgs}
     if len(splits) > 1:
         raise InputError(f"navigators validated on different splits ({', '.join(sorted(splits))}); give one kind")
@@ -225,19 +242,19 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
               "decisions": decision_record(ep_all, y_all), "setups": {}}
     for run in runs:
         tlm, cfg = load_navigator(run)
-        label = _label(cfg, set(result["setups"]))
+        label = _label(cfg, set(result["setups"]), memory)
         bf16 = bool(cfg.get("bf16", True)) and not fp32
         warn_if_bf16_is_emulated(bf16)
         prior = trained_class_prior(train_freq, float(cfg.get("class_balance", 0.5)))
         lay = cfg["layout"]
         ol = open_loop(tlm, cfg["setup"], chosen, progress=progress, bf16=bf16, keep_scores=True,
-                       trained_prior=prior, layout=lay)
+                       trained_prior=prior, layout=lay, memory=memory)
         scores, ep_idx, t = ol.pop("scores"), ol.pop("episode"), ol.pop("t")
         pred = np.asarray(NAV_IDS)[scores.argmax(1)]
         ol["repeats_last"] = share_repeating_last(chosen, ep_idx, t, pred)
         ol["predictions"] = prediction_record(pred, answer_probabilities(scores)[:, NAV_IDS.index(STOP)],
                                               prior_corrected(scores, prior))
-        res = {"run": str(run), "setup": cfg["setup"], "trains": trained_parts(cfg), "config": cfg,
+        res = {"run": str(run), "setup": cfg["setup"], "memory": memory, "trains": trained_parts(cfg), "config": cfg,
                "precision": "bfloat16" if bf16 else "float32", "open_loop": ol,
                "tokens_per_decision": prompt_tokens(tlm, cfg["setup"], chosen[0].instruction, layout=lay),
                "localisation": localisation_traces(chosen, scores, ep_idx, t, localise)}
@@ -316,7 +333,7 @@ def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = Non
         raise InputError("the results differ in turn_episodes: score the major turns of the same episodes "
                          "(--turn-episodes; 0, none, merges with any)")
     out["turn_episodes"] = turned.pop() if turned else first.get("turn_episodes", 0)
-    runs: dict[str, str] = {}  # run folder -> its row's name
+    runs: dict[tuple, str] = {}  # (run folder, memory) -> its row's name
     for r in results:
         for key in ("episode_ids", "skipped_validation"):
             if r.get(key) != first.get(key):
@@ -324,15 +341,16 @@ def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = Non
                                  "--episodes, --closed-loop)")
         for name, row in r["setups"].items():
             run = (row.get("config") or {}).get("out")
-            if run and run in runs:
-                raise InputError(f"the run {run} is in more than one result (as {runs[run]!r}): merge each result once")
+            key = (run, row.get("memory", "own"))
+            if run and key in runs:
+                raise InputError(f"the run {run} is in more than one result (as {runs[key]!r}): merge each result once")
             if name in out["setups"] and run:
                 name = run_tagged(name, row["config"])  # another run of a setup already in the table
             if name in out["setups"]:
                 raise InputError(f"setup {name!r} is in more than one result")
             out["setups"][name] = row
             if run:
-                runs[run] = name
+                runs[key] = name
     if not out.get("decisions"):  # a result written before the decisions were kept may come first
         out["decisions"] = next((r["decisions"] for r in results if r.get("decisions")), None)
     # the reference rows are computed on the shared episodes; a result with the closed loop has them with it
