@@ -1,7 +1,7 @@
 # Lever tried in session 31 (issue 10, the default GRU's threshold-20 setting): the default
 # causal GRU (models/bite_r2r_7d_gru_wide) fine-tuned with a fifth of its batches built around
-# the nearest end poses. Hard-negative batches hurt when training from scratch at a half of
-# the batches (the recipe grid, docs/encoder.md); its misses are ends within about 0.3 m of
+# the nearest end poses. Hard-negative batches hurt when training from scratch with half of
+# the batches hard (the recipe grid, docs/encoder.md); its misses are ends within about 0.3 m of
 # another path's, which random batches of 12 groups almost never hold. Everything else as the
 # tau 0.02 fine-tune of session 29, at the default's own tau 0.03. Data:
 #   bitnav data build --split train --executions threshold-5 threshold-10 threshold-20 \

@@ -1,6 +1,7 @@
 """The navigator: prompts, answer scoring, decision memories, training and both evaluation loops (tiny models)."""
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -176,9 +177,14 @@ def test_swapped_memories_are_another_paths_or_the_empty_history(vlnce_root):
     other = DecisionMemory(tlm, eps, swap="other").get(eps, ep_idx, t)
     empty = DecisionMemory(tlm, eps, swap="empty").get(eps, ep_idx, t)
     none = tlm.encoder.embed_actions([[0]], output="pooled")[0]
+    def next_path(i):
+        return first[paths[(paths.index(eps[ep_idx[i]].trajectory_id) + 1) % len(paths)]].actions
+
+    beyond = [i for i in range(len(t)) if t[i] >= len(next_path(i))]  # decisions past the end of the next path
+    assert beyond
     rng = np.random.default_rng(0)
-    for i in [*rng.choice(len(t), 12, replace=False), len(t) - 1]:  # the last: past the end of a shorter path?
-        nxt = first[paths[(paths.index(eps[ep_idx[i]].trajectory_id) + 1) % len(paths)]].actions
+    for i in [*rng.choice(len(t), 12, replace=False), beyond[0], beyond[-1]]:
+        nxt = next_path(i)
         s = min(int(t[i]), len(nxt) - 1)  # as many steps of the next path, or all but its stop
         ref = tlm.encoder.embed_actions([nxt[:s]], output="pooled")[0] if s else none
         np.testing.assert_allclose(other[i], ref, atol=1e-5)
@@ -189,7 +195,7 @@ def test_swapped_memories_are_another_paths_or_the_empty_history(vlnce_root):
         DecisionMemory(tlm, eps, swap="sideways")
 
 
-def test_eval_nav_with_a_swapped_memory_merges_beside_the_own(vlnce_root, tmp_path):
+def test_eval_nav_with_a_swapped_memory_merges_beside_the_own(vlnce_root, tmp_path, capsys):
     nav = _tiny_navigator(vlnce_root, tmp_path)
     common = ["--run", str(nav), "--episodes", "3", "--no-floor", "--vlnce", str(vlnce_root), "--no-progress", "--fp32"]
     own = main(["eval", "nav", *common, "--closed-loop", "0", "--json", str(tmp_path / "own.json")])
@@ -202,9 +208,23 @@ def test_eval_nav_with_a_swapped_memory_merges_beside_the_own(vlnce_root, tmp_pa
     merged = main(["eval", "nav-report", str(tmp_path / "own.json"), str(tmp_path / "other.json"),
                    "--json", str(tmp_path / "m.json")])
     assert merged["paired_differences"]["reference"] == name_own and name_other in merged["paired_differences"]["rows"]
-    with pytest.raises(SystemExit):  # the same ablation twice
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exc:  # the same ablation twice
         main(["eval", "nav-report", str(tmp_path / "other.json"), str(tmp_path / "other.json"),
               "--json", str(tmp_path / "m2.json")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exc.value.code == 2 and len(err) == 1 and "with --memory other is in more than one result" in err[0]
+    blind = tmp_path / "tokenless"  # a navigator without a token has nothing to swap: refused before loading
+    shutil.copytree(nav, blind)
+    cfg = json.loads((blind / "best" / "nav_config.json").read_text())
+    cfg["nav"]["setup"] = "no_history"
+    (blind / "best" / "nav_config.json").write_text(json.dumps(cfg))
+    with pytest.raises(SystemExit) as exc:
+        main(["eval", "nav", "--run", str(blind), "--episodes", "3", "--memory", "empty", "--json",
+              str(tmp_path / "t.json"), "--vlnce", str(vlnce_root), "--no-progress"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert exc.value.code == 2 and len(err) == 1 and "no memory token to swap" in err[0]
+    assert not (tmp_path / "t.json").exists()
 
 
 def test_train_nav_then_eval_nav(vlnce_root, tmp_path, monkeypatch):

@@ -58,6 +58,7 @@ def user_text(setup: str, question: str, actions: Sequence[int] | None = None,
 NAV_QUESTION = "What is the next action? Answer forward, turn left, turn right or stop."
 NAV_QUESTION_TERSE = "Next action?"
 NAV_SETUPS = ("no_history", "text_history", "bite", "summary", "bite_only")  # bite_only: no instruction
+NAV_TOKEN_SETUPS = ("bite", "summary", "bite_only")  # the navigator setups with a <traj> memory token
 
 
 NAV_LAYOUTS = ("memory_first", "instruction_first", "instruction_first_no_action_line", "terse")

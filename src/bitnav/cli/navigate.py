@@ -98,10 +98,11 @@ def register_eval(esub) -> None:
                    help="score in float32 (default: each navigator's training precision; bfloat16 is emulated, "
                         "and slow, on CPUs without it)")
     e.add_argument("--versus", metavar="ROW", help=VERSUS_HELP)
-    e.add_argument("--memory", choices=("own", "other", "empty"), default="own",
+    e.add_argument("--memory", choices=("own", "other", "empty"), default="own",  # evaluation.navigation.MEMORY_SWAPS
                    help="the token's memory: the episode's own (default), or the ablation that asks whether the "
                         "navigator reads it: another path's after as many steps, or the empty history (open loop "
-                        "only; merge with the own-memory result by nav-report for the paired differences)")
+                        "only: --closed-loop and --turn-episodes are not run; merge with the own-memory result by "
+                        "nav-report for the paired differences)")
     e.add_argument("--json", required=True, metavar="OUT.json")
     add_vlnce_arg(e)
     e.add_argument("--no-progress", action="store_true")

@@ -23,7 +23,7 @@ import torch
 from tqdm.auto import tqdm
 
 from ..bridge.alignment import TrajectoryLM
-from ..bridge.prompts import nav_cached_through, nav_system, nav_user_text
+from ..bridge.prompts import NAV_TOKEN_SETUPS, nav_cached_through, nav_system, nav_user_text
 from ..data.navigation import NAV_ACTIONS, NAV_IDS, NavEpisode, decision_steps, step_limit
 from ..errors import InputError
 from ..features.actions import STOP
@@ -35,6 +35,13 @@ SUCCESS_M = 3.0
 
 
 MEMORY_SWAPS = ("own", "other", "empty")
+
+
+def check_memory_swap(swap: str) -> str:
+    """``swap`` if it is one of :data:`MEMORY_SWAPS` (see :class:`DecisionMemory`), else InputError."""
+    if swap not in MEMORY_SWAPS:
+        raise InputError(f"--memory {swap!r}: choose from {', '.join(MEMORY_SWAPS)}")
+    return swap
 
 
 class DecisionMemory:
@@ -50,8 +57,7 @@ class DecisionMemory:
     same amount of history, of another route) or ``empty`` (the empty history at every step)."""
 
     def __init__(self, model, episodes: Sequence[NavEpisode], source: str | None = None, swap: str = "own"):
-        if swap not in MEMORY_SWAPS:
-            raise InputError(f"memory {swap!r}: choose from {', '.join(MEMORY_SWAPS)}")
+        self.swap = check_memory_swap(swap)
         enc = getattr(model, "encoder", model)
         self.input = source or model.projector.config.input
         self.by_path: dict[str, np.ndarray] = {}
@@ -63,7 +69,7 @@ class DecisionMemory:
         if swap == "other":
             paths = list(self.by_path)
             if len(paths) < 2:
-                raise InputError("the memory of another episode needs episodes of at least two paths")
+                raise InputError("--memory other needs episodes of at least two paths (give more --episodes)")
             own = dict(self.by_path)
             self.by_path = {p: own[paths[(i + 1) % len(paths)]] for i, p in enumerate(paths)}
         elif swap == "empty":
@@ -75,10 +81,12 @@ class DecisionMemory:
         return enc.prefix_embeddings(actions, self.input)
 
     def get(self, episodes: Sequence[NavEpisode], ep_idx, t) -> torch.Tensor:
-        """(N, D): the memory at decision ``t`` of each episode (clipped to the last row where a
-        swapped-in path is shorter)."""
+        """(N, D): the memory at decision ``t`` of each episode (with ``swap="other"``, the
+        swapped-in path's whole memory where it is shorter)."""
         rows = [self.by_path[episodes[e].trajectory_id] for e in ep_idx]
-        return torch.from_numpy(np.stack([m[min(int(s), len(m) - 1)] for m, s in zip(rows, t)]))
+        if self.swap == "other":
+            t = [min(int(s), len(m) - 1) for m, s in zip(rows, t)]
+        return torch.from_numpy(np.stack([m[s] for m, s in zip(rows, t)]))
 
 
 def use_layout(tlm: TrajectoryLM, layout: str) -> TrajectoryLM:
@@ -104,7 +112,7 @@ def action_scores(tlm: TrajectoryLM, setup: str, prompts: list[str], inputs: tor
 
     ``images``: the current view(s) of each decision for a vision-language model (prompts
     made with ``n_images``); the CPU navigator of this project is blind and passes none."""
-    e = tlm.projector(inputs.to(tlm.device)) if inputs is not None and setup in ("bite", "summary", "bite_only") \
+    e = tlm.projector(inputs.to(tlm.device)) if inputs is not None and setup in NAV_TOKEN_SETUPS \
         else None
     return tlm.candidate_log_probs(prompts, e, NAV_ACTIONS, autocast_bf16=bf16, images=images).numpy()
 
@@ -168,13 +176,13 @@ def decision_scores(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode
     their episode's cached instruction). ``memory``: the token's memory (:class:`DecisionMemory`'s
     ``swap``; the prompt's text is the episode's own either way)."""
     use_layout(tlm, layout)
-    memory = DecisionMemory(tlm, [episodes[e] for e in sorted(set(int(x) for x in ep_idx))], swap=memory) \
-        if setup in ("bite", "summary", "bite_only") else None
+    mem = DecisionMemory(tlm, [episodes[e] for e in sorted(set(int(x) for x in ep_idx))], swap=memory) \
+        if setup in NAV_TOKEN_SETUPS else None
     scores = np.empty((len(ep_idx), 4), dtype=np.float32)
     for s in tqdm(range(0, len(ep_idx), batch_size), desc=desc or f"nav {setup}", unit="batch", disable=not progress):
         sl = slice(s, s + batch_size)
         prompts = nav_prompts(tlm, setup, episodes, ep_idx[sl], t[sl], layout=layout)
-        inputs = memory.get(episodes, ep_idx[sl], t[sl]) if memory is not None else None
+        inputs = mem.get(episodes, ep_idx[sl], t[sl]) if mem is not None else None
         scores[sl] = action_scores(tlm, setup, prompts, inputs, bf16)
     return scores
 
@@ -244,7 +252,7 @@ def closed_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], m
     from ..memory import TrajectoryMemory
 
     use_layout(tlm, layout)
-    token = setup in ("bite", "summary", "bite_only")
+    token = setup in NAV_TOKEN_SETUPS
     source = tlm.projector.config.input
     empty = DecisionMemory(tlm, [])._vectors(tlm.encoder, np.array([STOP], dtype=np.int8))[0] if token else None
 

@@ -7,6 +7,7 @@ val_unseen episodes that leaves out those the training runs validated on (the fi
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Sequence
 
@@ -16,7 +17,7 @@ from ..bridge.alignment import TrajectoryLM, check_projector_encoder, load_traje
 from ..bridge.backends import load_language_model, warn_if_bf16_is_emulated
 from ..bridge.lora import load_lora
 from ..bridge.projector import TrajectoryProjector
-from ..bridge.prompts import NAV_LAYOUTS, has_action_line, nav_user_text, stored_layout
+from ..bridge.prompts import NAV_LAYOUTS, NAV_TOKEN_SETUPS, has_action_line, nav_user_text, stored_layout
 from ..data.navigation import (
     NAV_ACTIONS,
     NAV_IDS,
@@ -39,8 +40,8 @@ from .nav_baselines import (
 from .nav_report import localisation_traces, nav_table, turn_direction_table, write_nav_figures
 from .nav_stats import decision_record, differences_table, paired_differences, prediction_record
 from .navigation import (
-    MEMORY_SWAPS,
     answer_probabilities,
+    check_memory_swap,
     closed_loop,
     decision_scores,
     open_loop,
@@ -48,6 +49,8 @@ from .navigation import (
     trained_class_prior,
     use_layout,
 )
+
+log = logging.getLogger(__name__)
 
 NAV_MODELS = ("nav_smollm2_bite", "nav_smollm2_summary", "nav_smollm2_no_history", "nav_smollm2_text_history",
               "nav_smollm2_bite_only")  # the shipped navigators, under models/
@@ -123,7 +126,7 @@ def prompt_tokens(tlm: TrajectoryLM, setup: str, instruction: str, steps=(1, 62,
             else dict.fromkeys(steps, count("text_history", 0))
         memory = {t: prompt[t] - bare[t] for t in steps}
     else:
-        memory = {t: int(setup in ("bite", "summary", "bite_only")) for t in steps}
+        memory = {t: int(setup in NAV_TOKEN_SETUPS) for t in steps}
     return {"prompt": prompt, "memory": memory}
 
 
@@ -160,7 +163,7 @@ def _label(cfg: dict, taken: set, memory: str = "own") -> str:
     rollouts or a DAgger round, where its token is given another memory (``memory``), and the
     run folder's name beside it where that is still taken."""
     label = cfg["setup"]
-    if cfg["setup"] in ("bite", "summary", "bite_only") and not cfg.get("lora_rank"):
+    if cfg["setup"] in NAV_TOKEN_SETUPS and not cfg.get("lora_rank"):
         label += ", projector only"
     if cfg.get("layout", "").startswith("instruction_first"):
         label += ", instruction first"
@@ -183,7 +186,7 @@ def run_tagged(label: str, cfg: dict) -> str:
 
 
 def trained_parts(cfg: dict) -> str:
-    token = cfg["setup"] in ("bite", "summary", "bite_only")
+    token = cfg["setup"] in NAV_TOKEN_SETUPS
     lora = f"LoRA r{cfg['lora_rank']}" if cfg.get("lora_rank") else ""
     return " + ".join(p for p in ("projector" if token else "", lora) if p)
 
@@ -211,12 +214,12 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
     if not runs:
         raise InputError("no navigator given (--run) and none shipped under models/")
     cfgs = [nav_config(r) for r in runs]
-    if memory not in MEMORY_SWAPS:
-        raise InputError(f"--memory {memory!r}: choose from {', '.join(MEMORY_SWAPS)}")
-    if memory != "own":
-        tokenless = [f"{r} ({c['setup']})" for r, c in zip(runs, cfgs) if c["setup"] not in ("bite", "summary", "bite_only")]
+    if check_memory_swap(memory) != "own":
+        tokenless = [f"{r} ({c['setup']})" for r, c in zip(runs, cfgs) if c["setup"] not in NAV_TOKEN_SETUPS]
         if tokenless:
-            raise InputError(f"--memory {memory}: {', '.join(tokenless)} has no memory token to swap")
+            raise InputError(f"--memory {memory}: no memory token to swap in {', '.join(tokenless)}")
+        if closed or turn_episodes:
+            log.info("--memory %s scores the open loop only: no closed loop, no turn directions", memory)
         closed, turn_episodes = 0, 0
     splits = {c.get("val_split", "val_unseen") for c in cfgs}
     if len(splits) > 1:
@@ -231,6 +234,9 @@ def run_eval_nav(runs: Sequence[str | Path] | None, out_json, episodes: int = 60
         why = f"--skip-first {skip} leaves none" if skip_first is not None else "all used for validation in training"
         raise InputError(f"val_unseen has {len(val)} episodes, {why}")
     chosen = held_out_episodes(val, skip, episodes)
+    if memory == "other" and len({e.trajectory_id for e in chosen}) < 2:
+        raise InputError(f"--memory other needs held-out episodes of at least two paths (--episodes {episodes} "
+                         "gives one)")
     loop_eps = held_out_episodes(val, skip, closed)
     turn_eps = held_out_episodes(val, skip, len(val) if turn_episodes is None else turn_episodes)
     train_eps = navigation_episodes(vlnce or cfgs[0].get("vlnce"), cfgs[0].get("train_split", "train"), "follower",
@@ -309,7 +315,8 @@ def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = Non
     """One result from several ``run_eval_nav`` results on the same episodes (setups side by
     side); ``names`` (their files, say) name a result that is not one in the error. A row whose
     name is already taken gets its run folder's name beside it (:func:`run_tagged`); a run
-    already in the table (the same result given twice) is refused. A result
+    already in the table with the same memory (the same result given twice) is refused; its rows
+    with a swapped memory (``--memory``) sit beside its own. A result
     without a closed loop (``--closed-loop 0``) merges with one that has it: its rows have none, and
     the reference rows (floor, action priors, path expert) come from a result with the closed loop."""
     if not results:
@@ -343,7 +350,8 @@ def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = Non
             run = (row.get("config") or {}).get("out")
             key = (run, row.get("memory", "own"))
             if run and key in runs:
-                raise InputError(f"the run {run} is in more than one result (as {runs[key]!r}): merge each result once")
+                raise InputError(f"the run {run} with --memory {key[1]} is in more than one result (as {runs[key]!r}): "
+                                 "merge each result once")
             if name in out["setups"] and run:
                 name = run_tagged(name, row["config"])  # another run of a setup already in the table
             if name in out["setups"]:

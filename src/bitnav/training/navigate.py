@@ -29,7 +29,7 @@ import torch
 from ..bridge.alignment import TrajectoryLM, load_trajectory_lm
 from ..bridge.lora import add_lora, load_lora_weights, save_lora
 from ..bridge.projector import TrajectoryProjector
-from ..bridge.prompts import check_nav_setup, stored_layout
+from ..bridge.prompts import NAV_TOKEN_SETUPS, check_nav_setup, stored_layout
 from ..configs import field_defaults, from_known_keys
 from ..data.navigation import (
     NAV_ACTIONS,
@@ -142,7 +142,7 @@ class NavConfig:
 
     @property
     def token_setup(self) -> bool:
-        return self.setup in ("bite", "summary", "bite_only")
+        return self.setup in NAV_TOKEN_SETUPS
 
     def to_dict(self) -> dict:
         return asdict(self)
