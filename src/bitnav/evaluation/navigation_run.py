@@ -350,7 +350,8 @@ def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = Non
             run = (row.get("config") or {}).get("out")
             key = (run, row.get("memory", "own"))
             if run and key in runs:
-                raise InputError(f"the run {run} with --memory {key[1]} is in more than one result (as {runs[key]!r}): "
+                swapped = "" if key[1] == "own" else f" with --memory {key[1]}"
+                raise InputError(f"the run {run}{swapped} is in more than one result (as {runs[key]!r}): "
                                  "merge each result once")
             if name in out["setups"] and run:
                 name = run_tagged(name, row["config"])  # another run of a setup already in the table
