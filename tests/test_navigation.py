@@ -195,6 +195,18 @@ def test_swapped_memories_are_another_paths_or_the_empty_history(vlnce_root):
         DecisionMemory(tlm, eps, swap="sideways")
 
 
+def test_the_cli_offers_the_memory_swaps_the_library_has():
+    """eval nav's --memory choices are a literal (its --help stays free of torch): the library's."""
+    from bitnav.cli.main import build_parser
+    from bitnav.evaluation.navigation import MEMORY_SWAPS
+
+    parser = build_parser(["eval", "nav"])
+    evaluate = next(a for a in parser._actions if a.dest == "command").choices["eval"]
+    nav = next(a for a in evaluate._actions if getattr(a, "choices", None) and "nav" in a.choices).choices["nav"]
+    memory = next(a for a in nav._actions if a.dest == "memory")
+    assert tuple(memory.choices) == MEMORY_SWAPS and memory.default == MEMORY_SWAPS[0]
+
+
 def test_eval_nav_with_a_swapped_memory_merges_beside_the_own(vlnce_root, tmp_path, capsys):
     nav = _tiny_navigator(vlnce_root, tmp_path)
     common = ["--run", str(nav), "--episodes", "3", "--no-floor", "--vlnce", str(vlnce_root), "--no-progress", "--fp32"]

@@ -98,7 +98,7 @@ def register_eval(esub) -> None:
                    help="score in float32 (default: each navigator's training precision; bfloat16 is emulated, "
                         "and slow, on CPUs without it)")
     e.add_argument("--versus", metavar="ROW", help=VERSUS_HELP)
-    e.add_argument("--memory", choices=("own", "other", "empty"), default="own",  # evaluation.navigation.MEMORY_SWAPS
+    e.add_argument("--memory", choices=("own", "other", "empty"), default="own",  # = MEMORY_SWAPS (tests/test_navigation.py)
                    help="the token's memory: the episode's own (default), or the ablation that asks whether the "
                         "navigator reads it: another path's after as many steps, or the empty history (open loop "
                         "only: --closed-loop and --turn-episodes are not run; merge with the own-memory result by "
