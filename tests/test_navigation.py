@@ -665,3 +665,22 @@ def test_result_labels_name_the_layout():
     assert _label({**cfg, "layout": "instruction_first"}, set()) == "bite, instruction first"
     assert _label({**cfg, "layout": "terse"}, set()) == "bite, terse"
     assert _label({**cfg, "layout": "terse"}, {"bite, terse"}) == "bite, terse [a]"
+
+
+def test_last_action_probe_memories_end_before_the_stop():
+    """tools/last_action_probe.py: each memory is a prefix of actions 1..t-1 (t >= 2), never the
+    whole episode, labelled with its own last action."""
+    import sys
+    from types import SimpleNamespace
+
+    sys.path.insert(0, str(Path(__file__).parents[1] / "tools"))
+    try:
+        from last_action_probe import prefixes
+    finally:
+        sys.path.pop(0)
+    eps = [SimpleNamespace(actions=np.array(a)) for a in ([1, 1, 2, 3, 0], [3, 0], [0])]
+    mem, last = prefixes(eps, per_episode=10, rng=np.random.default_rng(0))
+    assert sorted(map(tuple, mem)) == [(1,), (1, 1), (1, 1, 2), (1, 1, 2, 3), (3,)]
+    assert [m[-1] for m in mem] == last.tolist()
+    mem, _ = prefixes(eps, per_episode=2, rng=np.random.default_rng(0))
+    assert len(mem) == 3 and all(0 not in m for m in mem)
