@@ -1,7 +1,7 @@
 """How sharply a navigator's memory token gives the last action: a linear probe.
 
     python tools/last_action_probe.py models/bite_r2r_7d_gru models/bite_r2r_7d_gru_wide \
-        --json docs/nav/last_action_probe.json
+        --json docs/nav/last_action/probe.json
 
 The navigator's memory at decision t is the encoder's embedding of actions 1..t-1. Its prompt
 in every layout but ``terse`` also writes out action t-1 (the action line); the terse prompt
