@@ -11,7 +11,7 @@ from lm_helpers import tiny_llama
 
 from bitnav.bridge.alignment import TrajectoryLM
 from bitnav.bridge.projector import projector_for
-from bitnav.bridge.prompts import NAV_LAYOUTS, TRAJ_TOKEN, chat, has_action_line, nav_user_text
+from bitnav.bridge.prompts import NAV_LAYOUTS, TRAJ_TOKEN, chat, has_action_line, nav_user_text, writes_last_action
 from bitnav.cli.main import main
 from bitnav.data.navigation import (
     NAV_ACTIONS,
@@ -80,10 +80,22 @@ def test_has_action_line_says_which_layouts_write_the_last_action():
     for layout in NAV_LAYOUTS:  # the predicate against the prompt it describes
         written = "[Action 2] turn left" in nav_user_text("bite", "Go.", [1, 2], layout)
         assert has_action_line(layout) == written, layout
-        if not written:
+        told = written or nav_user_text("bite", "Go.", [1, 2], layout).endswith(f"{TRAJ_TOKEN} left")
+        assert writes_last_action(layout) == told, layout
+        if not told:
             with pytest.raises(InputError, match="nothing of the past"):
                 nav_user_text("no_history", "Go.", [1], layout)
-    assert [has_action_line(x) for x in NAV_LAYOUTS] == [True, True, False, False]
+    assert [has_action_line(x) for x in NAV_LAYOUTS] == [True, True, False, False, False]
+    assert [writes_last_action(x) for x in NAV_LAYOUTS] == [True, True, False, False, True]
+
+
+def test_terse_last_adds_one_word_for_the_last_action_and_nothing_else():
+    for setup in ("bite", "summary", "bite_only", "text_history"):  # terse but for the word after the memory
+        for history in ([], [1], [1, 2], [2, 3, 1]):
+            terse, last = nav_user_text(setup, "Go left.", history, "terse"), nav_user_text(setup, "Go left.", history, "terse_last")
+            word = {1: "forward", 2: "left", 3: "right"}[history[-1]] if history and setup != "text_history" else None
+            assert last == (terse + " " + word if word else terse), (setup, history)
+    assert nav_user_text("no_history", "Go.", [1, 3], "terse_last") == "Instruction: Go.\nNext action?\nright"
 
 
 def test_an_empty_system_turn_is_the_shortest_the_template_allows():

@@ -61,8 +61,11 @@ NAV_SETUPS = ("no_history", "text_history", "bite", "summary", "bite_only")  # b
 NAV_TOKEN_SETUPS = ("bite", "summary", "bite_only")  # the navigator setups with a <traj> memory token
 
 
-NAV_LAYOUTS = ("memory_first", "instruction_first", "instruction_first_no_action_line", "terse")
-_NO_ACTION_LINE = ("instruction_first_no_action_line", "terse")
+NAV_LAYOUTS = ("memory_first", "instruction_first", "instruction_first_no_action_line", "terse", "terse_last")
+_NO_ACTION_LINE = ("instruction_first_no_action_line", "terse", "terse_last")
+_TERSE = ("terse", "terse_last")
+# terse_last's one word for the last action (one SmolLM2 token each, after the memory token)
+_LAST_WORD = {0: "stop", 1: "forward", 2: "left", 3: "right"}
 
 
 def has_action_line(layout: str) -> bool:
@@ -72,16 +75,27 @@ def has_action_line(layout: str) -> bool:
     return layout not in _NO_ACTION_LINE
 
 
+def writes_last_action(layout: str) -> bool:
+    """Whether the navigator's prompt in ``layout`` tells the last action at all: as an
+    ``[Action N]`` line, or (``terse_last``) as one word after the memory token."""
+    return has_action_line(layout) or layout == "terse_last"
+
+
+def last_word(action: int) -> str:
+    """``terse_last``'s one-word name of an action (``left``, not ``turn left``)."""
+    return _LAST_WORD[int(action)]
+
+
 def nav_question(layout: str) -> str:
-    """The navigator's question in ``layout``: three tokens in ``terse``, else :data:`NAV_QUESTION`."""
-    return NAV_QUESTION_TERSE if layout == "terse" else NAV_QUESTION
+    """The navigator's question in ``layout``: three tokens in the terse layouts, else :data:`NAV_QUESTION`."""
+    return NAV_QUESTION_TERSE if layout in _TERSE else NAV_QUESTION
 
 
 def nav_system(layout: str) -> str | None:
     """The system turn of the navigator's chat prompt in ``layout``: ``""`` in ``terse`` (none,
     or an empty one where the template would add its own: SmolLM2's default is 16 tokens;
     :func:`chat`), ``None`` (the template's default) otherwise."""
-    return "" if layout == "terse" else None
+    return "" if layout in _TERSE else None
 
 
 def nav_cached_through(layout: str) -> str | None:
@@ -105,7 +119,7 @@ def check_nav_setup(setup: str, layout: str) -> None:
         raise InputError(f"unknown navigator setup {setup!r} (choose from {', '.join(NAV_SETUPS)})")
     if layout not in NAV_LAYOUTS:
         raise InputError(f"unknown navigator layout {layout!r} (choose from {', '.join(NAV_LAYOUTS)})")
-    if setup == "no_history" and not has_action_line(layout):
+    if setup == "no_history" and not writes_last_action(layout):
         raise InputError(f"no_history in {layout} (no action line) sees nothing of the past (use instruction_first)")
 
 
@@ -124,7 +138,9 @@ def nav_user_text(setup: str, instruction: str, history, layout: str = "memory_f
     the last action written out, so that a token setup knows the past from the memory alone
     (the last action alone predicts much of the next: :mod:`bitnav.evaluation.nav_baselines`);
     ``terse`` is that layout with the three-token question :data:`NAV_QUESTION_TERSE` and an
-    empty system turn (:func:`nav_system`): the prompt the issue's 20x token goal asks for.
+    empty system turn (:func:`nav_system`): the prompt the issue's 20x token goal asks for;
+    ``terse_last`` adds the last action as one word after the memory token (``<traj> left``:
+    one token, where the ``[Action N]`` line takes 9-10).
     """
     check_nav_setup(setup, layout)
     if setup != "bite_only" and not str(instruction).strip():
@@ -138,12 +154,15 @@ def nav_user_text(setup: str, instruction: str, history, layout: str = "memory_f
     if layout == "memory_first":
         return user_text(qa_setup, NAV_QUESTION, actions=actions, instruction=instruction)
     parts = ([f"Instruction: {instruction}"] if instruction else []) + [nav_question(layout)]
-    if qa_setup in TOKEN_SETUPS:
-        parts.append(TRAJ_TOKEN)
+    memory = [TRAJ_TOKEN] if qa_setup in TOKEN_SETUPS else []
     if actions is not None and text_history:
-        parts.append(history_text(actions))
+        parts += memory + [history_text(actions)]
     elif actions is not None and has_action_line(layout):
-        parts.append(action_line(len(actions), actions[-1]))
+        parts += memory + [action_line(len(actions), actions[-1])]
+    elif actions is not None and layout == "terse_last":
+        parts.append(" ".join(memory + [last_word(actions[-1])]))
+    else:
+        parts += memory
     return "\n".join(parts)
 
 
@@ -170,4 +189,4 @@ def chat(tokenizer, text: str, system: str | None = None) -> str:
 
 
 __all__ = ["SETUPS", "TOKEN_SETUPS", "NAV_SETUPS", "NAV_LAYOUTS", "NAV_QUESTION", "NAV_QUESTION_TERSE", "ACTION_NAMES",
-           "chat", "has_action_line", "history_text", "nav_cached_through", "nav_question", "nav_system", "nav_user_text", "user_text"]
+           "chat", "has_action_line", "history_text", "last_word", "nav_cached_through", "nav_question", "nav_system", "nav_user_text", "user_text", "writes_last_action"]

@@ -171,6 +171,8 @@ def _label(cfg: dict, taken: set, memory: str = "own") -> str:
         label += ", no action line"
     if cfg.get("layout") == "terse":
         label += ", terse"
+    if cfg.get("layout") == "terse_last":
+        label += ", terse + last word"
     if cfg.get("expert_noise") is not None:
         label += f", expert rollouts eps {cfg['expert_noise']:g}"
     if cfg.get("dagger_episodes"):
