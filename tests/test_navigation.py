@@ -80,13 +80,13 @@ def test_has_action_line_says_which_layouts_write_the_last_action():
     for layout in NAV_LAYOUTS:  # the predicate against the prompt it describes
         written = "[Action 2] turn left" in nav_user_text("bite", "Go.", [1, 2], layout)
         assert has_action_line(layout) == written, layout
-        told = written or nav_user_text("bite", "Go.", [1, 2], layout).endswith(f"{TRAJ_TOKEN} left")
+        told = written or nav_user_text("bite", "Go.", [1, 2], layout).endswith((f"{TRAJ_TOKEN} left", f"{TRAJ_TOKEN}2 left"))
         assert writes_last_action(layout) == told, layout
         if not told:
             with pytest.raises(InputError, match="nothing of the past"):
                 nav_user_text("no_history", "Go.", [1], layout)
-    assert [has_action_line(x) for x in NAV_LAYOUTS] == [True, True, False, False, False]
-    assert [writes_last_action(x) for x in NAV_LAYOUTS] == [True, True, False, False, True]
+    assert [has_action_line(x) for x in NAV_LAYOUTS] == [True, True, False, False, False, False]
+    assert [writes_last_action(x) for x in NAV_LAYOUTS] == [True, True, False, False, True, True]
 
 
 def test_terse_last_adds_one_word_for_the_last_action_and_nothing_else():
@@ -96,6 +96,17 @@ def test_terse_last_adds_one_word_for_the_last_action_and_nothing_else():
             word = {1: "forward", 2: "left", 3: "right"}[history[-1]] if history and setup != "text_history" else None
             assert last == (terse + " " + word if word else terse), (setup, history)
     assert nav_user_text("no_history", "Go.", [1, 3], "terse_last") == "Instruction: Go.\nNext action?\nright"
+
+
+def test_terse_step_writes_the_action_lines_number_and_word_after_the_memory_token():
+    for setup in ("bite", "summary", "bite_only", "no_history"):
+        for history in ([1], [1, 2], [2, 3, 1] * 41 + [3]):  # the last: 124 actions
+            line = nav_user_text(setup, "Go left.", history, "instruction_first").split("\n")[-1]
+            n, word = line.removeprefix("[Action ").split("] ")  # the [Action N] line's two facts
+            bare = nav_user_text(setup, "Go left.", [], "terse_step")
+            assert nav_user_text(setup, "Go left.", history, "terse_step") == \
+                (bare + n if setup != "no_history" else bare + "\n" + n) + " " + word.removeprefix("turn "), (setup, history)
+    assert nav_user_text("text_history", "Go.", [1, 2], "terse_step") == nav_user_text("text_history", "Go.", [1, 2], "terse")
 
 
 def test_an_empty_system_turn_is_the_shortest_the_template_allows():

@@ -7,8 +7,10 @@ prompt after ``--step`` actions (the layout of the shipped navigators, chat-form
 `TrajectoryLM.format_prompt` does for SmolLM2), their ratio, and where BITE's tokens go: the
 chat template (SmolLM2's adds a default system turn unless the layout, like ``terse``, gives an
 empty one), the question, the instruction and the
-rest (labels, the action line, the memory token). The README's "prompt tokens @124" is one
-instruction's figure; this is the spread over all of them.
+rest (labels, the action line, the memory token). The memory token counts as the one token
+the model reads (``<traj>`` is a special token of its tokenizer, as `TrajectoryTokenInjector`
+adds it; until session 33 this tool counted its three characters' tokens). The README's
+"prompt tokens @124" is one instruction's figure; this is the spread over all of them.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import argparse
 import numpy as np
 
 from bitnav.bridge.backends import load_language_model
+from bitnav.bridge.injection import TrajectoryTokenInjector
 from bitnav.bridge.prompts import chat, nav_question, nav_system, nav_user_text
 from bitnav.data.navigation import navigation_episodes
 from bitnav.data.procedural import random_trajectories
@@ -38,7 +41,9 @@ def main() -> None:
     p.add_argument("--vlnce", default=None, help="VLN-CE data folder (default: $BITNAV_DATA, else ../shared/data/...)")
     p.add_argument("--json", help="write the figures here")
     a = p.parse_args()
-    tok = load_language_model(a.lm).tokenizer
+    lm = load_language_model(a.lm)
+    TrajectoryTokenInjector(lm)  # <traj> becomes the one token the navigator reads
+    tok = lm.tokenizer
     eps = navigation_episodes(a.vlnce, "val_unseen")
     acts = random_trajectories(1, 0, a.step, a.step)[0]
 

@@ -61,10 +61,12 @@ NAV_SETUPS = ("no_history", "text_history", "bite", "summary", "bite_only")  # b
 NAV_TOKEN_SETUPS = ("bite", "summary", "bite_only")  # the navigator setups with a <traj> memory token
 
 
-NAV_LAYOUTS = ("memory_first", "instruction_first", "instruction_first_no_action_line", "terse", "terse_last")
-_NO_ACTION_LINE = ("instruction_first_no_action_line", "terse", "terse_last")
-_TERSE = ("terse", "terse_last")
-# terse_last's one word for the last action (one SmolLM2 token each, after the memory token)
+NAV_LAYOUTS = ("memory_first", "instruction_first", "instruction_first_no_action_line", "terse", "terse_last",
+               "terse_step")
+_NO_ACTION_LINE = ("instruction_first_no_action_line", "terse", "terse_last", "terse_step")
+_TERSE = ("terse", "terse_last", "terse_step")
+_LAST_TOLD = ("terse_last", "terse_step")  # the last action as one word after the memory token
+# the terse layouts' one word for the last action (one SmolLM2 token each)
 _LAST_WORD = {0: "stop", 1: "forward", 2: "left", 3: "right"}
 
 
@@ -77,12 +79,12 @@ def has_action_line(layout: str) -> bool:
 
 def writes_last_action(layout: str) -> bool:
     """Whether the navigator's prompt in ``layout`` tells the last action at all: as an
-    ``[Action N]`` line, or (``terse_last``) as one word after the memory token."""
-    return has_action_line(layout) or layout == "terse_last"
+    ``[Action N]`` line, or (``terse_last``, ``terse_step``) as one word after the memory token."""
+    return has_action_line(layout) or layout in _LAST_TOLD
 
 
 def last_word(action: int) -> str:
-    """``terse_last``'s one-word name of an action (``left``, not ``turn left``)."""
+    """The terse layouts' one-word name of an action (``left``, not ``turn left``)."""
     return _LAST_WORD[int(action)]
 
 
@@ -140,7 +142,9 @@ def nav_user_text(setup: str, instruction: str, history, layout: str = "memory_f
     ``terse`` is that layout with the three-token question :data:`NAV_QUESTION_TERSE` and an
     empty system turn (:func:`nav_system`): the prompt the issue's 20x token goal asks for;
     ``terse_last`` adds the last action as one word after the memory token (``<traj> left``:
-    one token, where the ``[Action N]`` line takes 9-10).
+    one token, where the ``[Action N]`` line takes 9-10); ``terse_step`` writes the number of
+    actions taken before it (``<traj>124 left``: the ``[Action N]`` line's facts in one token
+    and the number's digits).
     """
     check_nav_setup(setup, layout)
     if setup != "bite_only" and not str(instruction).strip():
@@ -161,6 +165,8 @@ def nav_user_text(setup: str, instruction: str, history, layout: str = "memory_f
         parts += memory + [action_line(len(actions), actions[-1])]
     elif actions is not None and layout == "terse_last":
         parts.append(" ".join(memory + [last_word(actions[-1])]))
+    elif actions is not None and layout == "terse_step":
+        parts.append("".join(memory) + f"{len(actions)} {last_word(actions[-1])}")
     else:
         parts += memory
     return "\n".join(parts)

@@ -26,7 +26,7 @@ def register(sub) -> None:
                     "LoRA. Validated on val_unseen; resumable; runs under torchrun.")
     p.add_argument("--setup", choices=NAV_SETUPS, metavar="SETUP", help=f"{', '.join(NAV_SETUPS)} (default bite)")
     p.add_argument("--layout", choices=NAV_LAYOUTS, metavar="LAYOUT",
-                   help="memory_first, instruction_first (default), instruction_first_no_action_line, terse (shortest), terse_last (terse + the last action as one word)")
+                   help="memory_first, instruction_first (default), instruction_first_no_action_line, terse (shortest), terse_last (terse + the last action as one word), terse_step (terse + the step number and the last action: <traj>124 left)")
     p.add_argument("--checkpoint", metavar="ENC", help="the frozen encoder (default: the shipped default)")
     p.add_argument("--lm", help="language model spec (default smollm2)")
     p.add_argument("--out", help="run folder (default runs/nav)")

@@ -173,6 +173,8 @@ def _label(cfg: dict, taken: set, memory: str = "own") -> str:
         label += ", terse"
     if cfg.get("layout") == "terse_last":
         label += ", terse + last word"
+    if cfg.get("layout") == "terse_step":
+        label += ", terse + step and last word"
     if cfg.get("expert_noise") is not None:
         label += f", expert rollouts eps {cfg['expert_noise']:g}"
     if cfg.get("dagger_episodes"):
