@@ -94,7 +94,7 @@ def nav_question(layout: str) -> str:
 
 
 def nav_system(layout: str) -> str | None:
-    """The system turn of the navigator's chat prompt in ``layout``: ``""`` in ``terse`` (none,
+    """The system turn of the navigator's chat prompt in ``layout``: ``""`` in the terse layouts (none,
     or an empty one where the template would add its own: SmolLM2's default is 16 tokens;
     :func:`chat`), ``None`` (the template's default) otherwise."""
     return "" if layout in _TERSE else None

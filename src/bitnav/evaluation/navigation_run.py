@@ -157,6 +157,9 @@ def turn_direction(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode]
 MEMORY_LABELS = {"other": ", memory token of another path", "empty": ", empty memory token"}
 
 
+_TERSE_LABELS = {"terse": ", terse", "terse_last": ", terse + last word", "terse_step": ", terse + step and last word"}
+
+
 def _label(cfg: dict, taken: set, memory: str = "own") -> str:
     """The setup's name, marked where only its projector trained (the paper's recipe) and where
     the prompt puts the instruction before the memory, where it trained on noisy expert
@@ -169,12 +172,7 @@ def _label(cfg: dict, taken: set, memory: str = "own") -> str:
         label += ", instruction first"
     if cfg.get("layout") == "instruction_first_no_action_line":
         label += ", no action line"
-    if cfg.get("layout") == "terse":
-        label += ", terse"
-    if cfg.get("layout") == "terse_last":
-        label += ", terse + last word"
-    if cfg.get("layout") == "terse_step":
-        label += ", terse + step and last word"
+    label += _TERSE_LABELS.get(cfg.get("layout"), "")
     if cfg.get("expert_noise") is not None:
         label += f", expert rollouts eps {cfg['expert_noise']:g}"
     if cfg.get("dagger_episodes"):
