@@ -21,12 +21,12 @@ _FLAGS = ("setup", "layout", "decisions_per_episode", "lm", "checkpoint", "init_
 def register(sub) -> None:
     p = sub.add_parser(
         "train-nav", help="train the navigator: next action from the instruction and the memory",
-        description="The next action as a word at decisions of R2R train instructions (follower actions or "
-                    "path-expert rollouts), drawn with class weights. The projector trains; --lora-rank adds "
-                    "LoRA. Validated on val_unseen; resumable; runs under torchrun.")
+        description="The next action as a word at decisions of R2R train episodes (follower actions or "
+                    "expert rollouts), drawn with class weights. The projector trains, --lora-rank adds LoRA. "
+                    "Validated on val_unseen; resumable; torchrun-ready.")
     p.add_argument("--setup", choices=NAV_SETUPS, metavar="SETUP", help=f"{', '.join(NAV_SETUPS)} (default bite)")
     p.add_argument("--layout", choices=NAV_LAYOUTS, metavar="LAYOUT",
-                   help="memory_first, instruction_first (default), instruction_first_no_action_line, terse (shortest), terse_last (terse + the last action as one word), terse_step (terse + the step number and the last action: <traj>124 left)")
+                   help=", ".join(x + " (default)" * (x == "instruction_first") for x in NAV_LAYOUTS))
     p.add_argument("--checkpoint", metavar="ENC", help="the frozen encoder (default: the shipped default)")
     p.add_argument("--lm", help="language model spec (default smollm2)")
     p.add_argument("--out", help="run folder (default runs/nav)")
