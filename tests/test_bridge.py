@@ -226,6 +226,34 @@ def test_micro_batches_give_the_same_step():
         assert torch.allclose(g, grads[0], atol=1e-6)
 
 
+def test_micro_batches_group_by_length_and_keep_the_step():
+    """Prompts of mixed lengths: the micro-batches group short with short (less padding than
+    consecutive groups), list their prompts in batch order, and give the one-batch step."""
+    lm = tiny_llama(seed=5)
+    tlm = _setup(lm, seed=5)
+    acts = [[1, 2], [3, 1, 1], [2], [1, 1, 1, 3], [2, 2, 1], [3]]
+    words = [12, 3, 11, 2, 10, 1]  # long, short, long, ...: length order is not batch order
+    prompts = [tlm.format_prompt(user_text("bite", " ".join(["where"] * n) + "?", actions=a))
+               for n, a in zip(words, acts)]
+    answers = ["left", "1-3 m", "no", "behind", "same", "right"]
+    lengths = [len(ids) for ids in tlm._encode(prompts)[0]]
+    budget = 3 * max(lengths)
+    chunks = tlm._micro_batches(prompts, budget)
+    assert sorted(i for c in chunks for i in c) == list(range(len(prompts)))
+    assert all(c == sorted(c) for c in chunks)
+    assert any(c != list(range(c[0], c[-1] + 1)) for c in chunks)  # not consecutive: short with short
+    padded = sum(max(lengths[i] for i in c) * len(c) for c in chunks)
+    consecutive = sum(max(lengths[i:i + 3]) * 3 for i in range(0, len(prompts), 3))
+    assert padded < consecutive
+    grads, losses = [], []
+    for micro in (None, budget):
+        opt = torch.optim.SGD(tlm.projector.parameters(), lr=0.0)
+        losses.append(tlm.train_step(opt, prompts, answers, actions_list=acts, micro_tokens=micro, grad_clip=0))
+        grads.append(torch.cat([p.grad.flatten() for p in tlm.projector.parameters()]))
+    assert abs(losses[1] - losses[0]) < 1e-5
+    assert torch.allclose(grads[1], grads[0], atol=1e-6)
+
+
 def test_generation_with_the_cached_header_gives_the_same_replies():
     lm = tiny_llama(seed=4)
     tlm = _setup(lm, seed=4)

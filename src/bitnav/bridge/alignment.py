@@ -411,16 +411,21 @@ class TrajectoryLM:
         return prompt.count(self.injector.token)
 
     def _micro_batches(self, prompts: Sequence[str], budget: int) -> list[list[int]]:
-        """Consecutive groups of prompts, each about ``budget`` tokens (padded to its longest)."""
+        """Groups of prompts, each about ``budget`` tokens once padded to its longest.
+
+        Prompts are grouped in order of length, so that a group pads little (the text-history
+        navigator's prompts run from tens to a thousand tokens); each group lists its prompts
+        in their batch order, as :meth:`train_step` hands them on with their memory vectors."""
         lengths = [len(ids) for ids in self._encode(prompts)[0]]
         chunks, cur, longest = [], [], 0
-        for i, n in enumerate(lengths):
+        for i in sorted(range(len(prompts)), key=lambda j: (lengths[j], j)):
+            n = lengths[i]
             if cur and max(longest, n) * (len(cur) + 1) > budget:
-                chunks.append(cur)
+                chunks.append(sorted(cur))
                 cur, longest = [], 0
             cur.append(i)
             longest = max(longest, n)
-        return chunks + [cur] if cur else chunks
+        return chunks + [sorted(cur)] if cur else chunks
 
     def trainable_parameters(self) -> list[torch.nn.Parameter]:
         """The projector's parameters and, after :func:`bitnav.bridge.lora.add_lora`, the
