@@ -644,6 +644,47 @@ def test_instruction_first_loss_gradient_and_replies_do_not_depend_on_the_cache(
         assert tlm.generate(prompts, e, max_new_tokens=4, prefix_cache=False) == alone
 
 
+@pytest.mark.parametrize("layout", ["instruction_first", "memory_first"])
+def test_text_history_rows_that_share_their_trunk_give_the_whole_rows_loss_and_gradient(layout):
+    """Text-history decisions of one episode (the history at step t begins every later one's)
+    run their common tokens once (``share_trunks``): the loss and the adapters' gradient equal
+    those of the rows run whole, whatever the episodes, their order and the micro-batching.
+    Memory first, nothing but the chat header is cached: the rows of all episodes share it."""
+    from bitnav.bridge.lora import add_lora
+
+    tlm = use_layout(_tlm(seed=3), layout)
+    add_lora(tlm.lm, rank=2, alpha=4)
+    torch.manual_seed(6)
+    with torch.no_grad():
+        for n, q in tlm.lm.model.named_parameters():
+            if "lora_B" in n:
+                q.normal_(0, 0.5)  # adapters that change the model
+    path_a, path_b = [1, 1, 2, 1, 3, 3, 1, 1, 0], [2, 1, 1, 1, 1, 3]
+    decisions = [("Walk past the sofa and stop at the door.", path_a[:t]) for t in (5, 0, 8, 2, 1)]
+    decisions += [("Turn around and go down the hall.", path_b[:t]) for t in (3, 6, 3)]
+    order = [0, 5, 1, 2, 6, 3, 7, 4]  # the episodes interleaved, one decision twice
+    prompts = [tlm.format_prompt(nav_user_text("text_history", *decisions[i], layout)) for i in order]
+    answers = [["forward", "turn left", "turn right", "stop"][i % 4] for i in range(len(prompts))]
+    lora = [q for n, q in tlm.lm.model.named_parameters() if "lora_" in n]
+    got = []
+    for kw in ({}, {"share_trunks": True}):
+        for q in lora:
+            q.grad = None
+        out = tlm.loss(prompts, answers, None, **kw)
+        out["loss"].backward()
+        got.append((float(out["loss"].detach()), out["answer_tokens"], torch.cat([q.grad.flatten() for q in lora])))
+    assert got[1][1] == got[0][1] and abs(got[1][0] - got[0][0]) < 1e-5
+    assert torch.allclose(got[1][2], got[0][2], atol=1e-6) and float(got[0][2].abs().max()) > 1e-4
+    steps = []
+    for kw in ({}, {"share_trunks": True, "micro_tokens": 64}):  # a micro-batch an episode
+        opt = torch.optim.SGD(lora, lr=0.0)
+        steps.append((tlm.train_step(opt, prompts, answers, grad_clip=0, **kw), torch.cat([q.grad.flatten() for q in lora])))
+    assert abs(steps[1][0] - steps[0][0]) < 1e-5 and torch.allclose(steps[1][1], steps[0][1], atol=1e-6)
+    # instruction first, an episode's prefix is its instruction and question; the first decision
+    # (nothing done yet) is written as no_history, and its question is not cached
+    assert len(tlm._prefix_groups(prompts)) == (3 if layout == "instruction_first" else 1)
+
+
 def test_decisions_drawn_by_episode_keep_the_marginal_and_share_their_episode():
     from bitnav.training.navigate import DecisionDraw
 

@@ -12,7 +12,9 @@ no model run; val_unseen episodes and official actions.
 
 ``--time N`` also times N text-history training steps (LoRA r8, bf16 autocast, the same
 batches, interleaved) for consecutive groups and groups by length at ``--micro-tokens``, and
-groups by length at each ``--also-micro-tokens``: run it alone on the machine.
+groups by length at each ``--also-micro-tokens``, and shared trunks (``share_trunks``: an
+episode's decisions run the history they share once; what ``bitnav train-nav --setup
+text_history`` does since session 34): run it alone on the machine.
 
 ``.venv/bin/python tools/bench_micro_batches.py [--time 3] [--json docs/nav/micro_batches.json]``
 """
@@ -91,7 +93,8 @@ if a.time:
     opt = torch.optim.AdamW(tlm.trainable_parameters(), lr=0.0)  # lr 0: every step sees the same weights
     by_length = tlm._micro_batches
     picks = [draw(np.random.default_rng(1), 16) for _ in range(a.time)]
-    cells = [("consecutive", a.micro_tokens)] + [("by length", m) for m in [a.micro_tokens, *a.also_micro_tokens]]
+    cells = ([("consecutive", a.micro_tokens)] + [("by length", m) for m in [a.micro_tokens, *a.also_micro_tokens]]
+             + [("shared trunks", a.micro_tokens)])
     count = {}
 
     def one_step(cell):
@@ -102,7 +105,8 @@ if a.time:
             lambda prompts, b: consecutive([len(x) for x in tlm._encode(prompts)[0]], b))
         tlm._prefix_store.clear()
         prompts = nav_prompts(tlm, "text_history", eps, ep_idx[pick], t[pick], layout="instruction_first")
-        return tlm.train_step(opt, prompts, [action_word(v) for v in y[pick]], autocast_bf16=True, micro_tokens=budget)
+        return tlm.train_step(opt, prompts, [action_word(v) for v in y[pick]], autocast_bf16=True, micro_tokens=budget,
+                              share_trunks=how == "shared trunks")
 
     times, losses = interleaved_times(cells, one_step, a.time)
     base = float(np.median(times[cells[0]]))
@@ -111,7 +115,7 @@ if a.time:
         timing.append({"groups": cell[0], "micro_tokens": cell[1], "median_s": round(med, 2),
                        "speedup_vs_consecutive": round(base / med, 2), "loss": round(losses[cell], 4),
                        "times_s": [round(x, 2) for x in times[cell]]})
-        print(f"text_history step, {cell[0]:<11} at {cell[1]:>5} tokens: median {med:6.2f} s  x{base / med:.2f}"
+        print(f"text_history step, {cell[0]:<13} at {cell[1]:>5} tokens: median {med:6.2f} s  x{base / med:.2f}"
               f"  loss {losses[cell]:.4f}")
 if a.json:
     write_json(a.json, {"what": "prompt tokens a navigator training step runs (16 decisions, 8 an episode, "

@@ -26,6 +26,14 @@ from .prompts import chat
 IMAGE_SEGMENT = "<|vision_start|><|image_pad|><|vision_end|>"
 
 
+def _by_prefix(prompt_ids: Sequence[list[int]], n_pre: Sequence[int]) -> list[list[int]]:
+    """Row indices grouped by their first ``n_pre`` tokens (the cached prefix), in row order."""
+    groups: dict[tuple, list[int]] = {}
+    for i, (p, n) in enumerate(zip(prompt_ids, n_pre)):
+        groups.setdefault(tuple(p[:n]), []).append(i)
+    return list(groups.values())
+
+
 class TrajectoryLM:
     def __init__(self, encoder: TrajectoryEncoder, projector: TrajectoryProjector, lm: LanguageModel):
         check_compatible(projector, encoder.config, lm.hidden_size, lm.name)
@@ -162,7 +170,7 @@ class TrajectoryLM:
     # ---------------------------------------------------------------- training
     def loss(self, prompts: Sequence[str], answers: Sequence[str], e_traj: torch.Tensor | None,
              images=None, autocast_bf16: bool = False, prefix_cache: bool = True,
-             answer_logits_only: bool = True) -> dict:
+             answer_logits_only: bool = True, share_trunks: bool = False) -> dict:
         """Cross-entropy on the answer tokens only (prompt and padding masked with -100).
 
         Args:
@@ -175,9 +183,14 @@ class TrajectoryLM:
                 answers end them, and vocabulary logits computed at the answer positions only,
                 not at every prompt position; the loss is unchanged (tested), the memory of a
                 long prompt (text history) is not spent on logits nobody reads.
+            share_trunks: (causal models without images or memory tokens) rows of one cached
+                prefix whose tokens begin alike run those tokens once (see
+                :meth:`_shared_trunk_loss`); the loss is unchanged (tested).
         """
         prompt_ids, n_pre, extra = self._encode(prompts, images, prefix_cache)
         tok = self.lm.tokenizer
+        if share_trunks and self.lm.kind == "causal" and not images and e_traj is None:
+            return self._shared_trunk_loss(prompt_ids, answers, n_pre, autocast_bf16)
         if self.lm.kind == "causal" and not images and answer_logits_only:
             return self._answer_only_loss(prompt_ids, answers, e_traj, n_pre, autocast_bf16)
         rows, labels = [], []
@@ -209,6 +222,70 @@ class TrajectoryLM:
                 att = self._attach_prefix(kw, att, prompt_ids, n_pre, bf16)
             with self.injector.inject(e_traj) if e_traj is not None else contextlib.nullcontext():
                 logits = self.lm.model(input_ids=ids, attention_mask=att, logits_to_keep=K + 1, **kw).logits
+        loss = torch.nn.functional.cross_entropy(logits.float()[:, :-1].reshape(-1, logits.shape[-1]),
+                                                 target.reshape(-1), ignore_index=-100)
+        return {"loss": loss, "answer_tokens": int((target != -100).sum())}
+
+    def _shared_trunk_loss(self, prompt_ids, answers, n_pre: list[int], bf16: bool) -> dict:
+        """:meth:`loss` with the tokens that rows of one cached prefix share run once.
+
+        The text-history navigator's decisions of one episode are such rows: the history at
+        step t is the start of the history at every later step. Rows are grouped by their
+        cached prefix; a group's trunk is its longest row's tokens after the prefix, as far
+        as any other row of the group begins with them (every row keeps at least its last
+        prompt token for itself). The trunks run once, batched, after their prefixes; then
+        every row runs only what follows its share of its trunk, and its answer, attending to
+        the trunk's keys and values up to that share. Attention is causal, so a token's keys
+        and values do not depend on what follows it: the loss and its gradient are those of
+        the rows run whole, at the cost of the trunks plus the rows' remainders.
+        """
+        from transformers import DynamicCache
+
+        tok = self.lm.tokenizer
+        bodies = [p[n:] for p, n in zip(prompt_ids, n_pre)]
+        groups = _by_prefix(prompt_ids, n_pre)
+        shared = [0] * len(bodies)  # tokens of its trunk that row i reads from the trunk's cache
+        trunks, trunk_of = [], [0] * len(bodies)
+        for g, rows in enumerate(groups):
+            longest = max(rows, key=lambda i: len(bodies[i]))
+            for i in rows:
+                a, b = bodies[i], bodies[longest]
+                k = 0
+                while k < min(len(a), len(b)) and a[k] == b[k]:
+                    k += 1
+                shared[i] = max(min(k, len(a) - 1), 0)
+                trunk_of[i] = g
+            trunks.append(bodies[longest][:max(shared[i] for i in rows)])
+        heads = [rows[0] for rows in groups]
+        ans = [tok(a, add_special_tokens=False)["input_ids"] + [self.eos_id] for a in answers]
+        K = max(len(a) for a in ans)
+        with self._autocast(bf16):
+            # the trunks, after their prefixes, right-padded: their keys and values, with grad
+            # an empty trunk runs one pad token that no row reads (masked below): a row of the
+            # batch that attends to nothing at all could give NaN keys
+            t_ids, t_att = self._pad([t if t else [self.pad_id] for t in trunks])
+            t_pre = [n_pre[h] for h in heads]
+            kw = {"position_ids": self._positions(t_pre, t_att)}
+            full_att = t_att
+            if any(t_pre):
+                full_att = self._attach_prefix(kw, t_att, [prompt_ids[h] for h in heads], t_pre, bf16)
+            out = self.lm.model(input_ids=t_ids, attention_mask=full_att, use_cache=True, logits_to_keep=1, **kw)
+            P = full_att.shape[1] - t_ids.shape[1]  # the prefix slots in front of the trunks
+            C = max(shared)
+            index = torch.as_tensor(trunk_of, device=self.device)
+            past_att = full_att[index][:, :P + C].clone()
+            for i, c in enumerate(shared):
+                past_att[i, P + c:] = 0
+            layers = [(layer.keys[index][:, :, :P + C], layer.values[index][:, :, :P + C]) for layer in out.cache.layers]
+            # every row's remainder and answer, left-padded so that the answers end the rows
+            ids, att = self._pad([b[c:] + a for b, c, a in zip(bodies, shared, ans)], left=True)
+            pos = self._positions([n + c for n, c in zip(n_pre, shared)], att)
+            logits = self.lm.model(input_ids=ids, attention_mask=torch.cat([past_att, att], dim=1), position_ids=pos,
+                                   cache=DynamicCache(layers, config=self.lm.model.config),
+                                   logits_to_keep=K + 1).logits
+        target = torch.full((len(ans), K), -100, dtype=torch.long, device=self.device)
+        for i, a in enumerate(ans):
+            target[i, K - len(a):] = torch.tensor(a)
         loss = torch.nn.functional.cross_entropy(logits.float()[:, :-1].reshape(-1, logits.shape[-1]),
                                                  target.reshape(-1), ignore_index=-100)
         return {"loss": loss, "answer_tokens": int((target != -100).sum())}
@@ -275,7 +352,7 @@ class TrajectoryLM:
                    before_step: Callable | None = None, loss_scale: Callable[[int], float] | None = None,
                    prefix_cache: bool = True, micro_tokens: int | None = None,
                    extra_loss: Callable[[], torch.Tensor] | None = None,
-                   extra_parameters: Sequence[torch.nn.Parameter] = ()) -> float:
+                   extra_parameters: Sequence[torch.nn.Parameter] = (), share_trunks: bool = False) -> float:
         """One optimiser step. The optimiser must hold projector parameters only (and
         ``extra_parameters``).
 
@@ -287,7 +364,9 @@ class TrajectoryLM:
         so that long prompts fit in memory; the step is the same (the loss is the mean over
         every answer token of the batch either way). ``extra_loss()``: a further loss whose
         gradient joins the answer tokens' before the update (an auxiliary objective; its own
-        weights are ``extra_parameters``). Returns the unscaled answer-token loss.
+        weights are ``extra_parameters``). ``share_trunks``: see :meth:`loss` (prompts without
+        memory tokens; a micro-batch is then the rows of one cached prefix, whose shared
+        tokens run once). Returns the unscaled answer-token loss.
         """
         trainable = self.trainable_parameters() + list(extra_parameters)
         own = {id(p) for p in trainable}
@@ -299,7 +378,13 @@ class TrajectoryLM:
         # no memory given: a prompt without a <traj> token (the navigator's text setups, LoRA only)
         e = (None if actions_list is None and encoder_inputs is None
              else self.trajectory_vectors(actions_list, encoder_inputs))
-        chunks = self._micro_batches(prompts, micro_tokens) if micro_tokens and not images else [range(len(prompts))]
+        share_trunks = share_trunks and e is None and not images
+        if share_trunks and micro_tokens:
+            chunks = self._prefix_groups(prompts)
+        elif micro_tokens and not images:
+            chunks = self._micro_batches(prompts, micro_tokens)
+        else:
+            chunks = [range(len(prompts))]
         tok = self.lm.tokenizer
         n_all = sum(len(tok(a, add_special_tokens=False)["input_ids"]) + 1 for a in answers)
         scale = loss_scale(n_all) if loss_scale else 1.0
@@ -311,7 +396,7 @@ class TrajectoryLM:
         for idx in chunks:
             sub_e = None if e is None else e_in[torch.from_numpy(np.flatnonzero(np.isin(rows, idx)))]
             out = self.loss([prompts[i] for i in idx], [answers[i] for i in idx], sub_e, images, autocast_bf16,
-                            prefix_cache=prefix_cache)
+                            prefix_cache=prefix_cache, share_trunks=share_trunks)
             part = out["loss"] * (out["answer_tokens"] / n_all)  # this chunk's share of the batch mean
             (part * scale).backward()
             total += float(part.detach())
@@ -409,6 +494,11 @@ class TrajectoryLM:
 
     def _placeholders(self, prompt: str) -> int:
         return prompt.count(self.injector.token)
+
+    def _prefix_groups(self, prompts: Sequence[str]) -> list[list[int]]:
+        """The prompts' indices grouped by their cached prefix, in batch order."""
+        ids, n_pre, _ = self._encode(prompts)
+        return _by_prefix(ids, n_pre)
 
     def _micro_batches(self, prompts: Sequence[str], budget: int) -> list[list[int]]:
         """Groups of prompts, each about ``budget`` tokens once padded to its longest.

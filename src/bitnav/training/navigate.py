@@ -228,7 +228,7 @@ def _train_nav(cfg: NavConfig, resume: bool, rank: int, world: int, run_dir: Pat
         scale = lambda k: k * world / sum_scalar(k)  # noqa: E731  every answer token of the global batch alike
         loss = tlm.train_step(opt, prompts, answers, encoder_inputs=inputs, autocast_bf16=cfg.bf16,
                               grad_clip=cfg.grad_clip, before_step=average_gradients, loss_scale=scale,
-                              micro_tokens=cfg.micro_tokens)
+                              micro_tokens=cfg.micro_tokens, share_trunks=cfg.setup == "text_history")
         return {"loss": mean_scalar(loss)}
 
     def validate() -> dict:
