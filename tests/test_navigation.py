@@ -648,7 +648,8 @@ def test_instruction_first_loss_gradient_and_replies_do_not_depend_on_the_cache(
 def test_text_history_rows_that_share_their_trunk_give_the_whole_rows_loss_and_gradient(layout):
     """Text-history decisions of one episode (the history at step t begins every later one's)
     run their common tokens once (``share_trunks``): the loss and the adapters' gradient equal
-    those of the rows run whole, whatever the episodes, their order and the micro-batching.
+    those of the rows run whole, whatever the episodes, their order and the micro-batching,
+    and so do the four actions' scores.
     Memory first, nothing but the chat header is cached: the rows of all episodes share it."""
     from bitnav.bridge.lora import add_lora
 
@@ -683,6 +684,8 @@ def test_text_history_rows_that_share_their_trunk_give_the_whole_rows_loss_and_g
     # instruction first, an episode's prefix is its instruction and question; the first decision
     # (nothing done yet) is written as no_history, and its question is not cached
     assert len(tlm._prefix_groups(prompts)) == (3 if layout == "instruction_first" else 1)
+    scores = [tlm.candidate_log_probs(prompts, None, NAV_ACTIONS, share_trunks=on) for on in (False, True)]
+    assert torch.allclose(scores[1], scores[0], atol=1e-5)
 
 
 def test_decisions_drawn_by_episode_keep_the_marginal_and_share_their_episode():

@@ -227,68 +227,71 @@ class TrajectoryLM:
         return {"loss": loss, "answer_tokens": int((target != -100).sum())}
 
     def _shared_trunk_loss(self, prompt_ids, answers, n_pre: list[int], bf16: bool) -> dict:
-        """:meth:`loss` with the tokens that rows of one cached prefix share run once.
-
-        The text-history navigator's decisions of one episode are such rows: the history at
-        step t is the start of the history at every later step. Rows are grouped by their
-        cached prefix; a group's trunk is its longest row's tokens after the prefix, as far
-        as any other row of the group begins with them (every row keeps at least its last
-        prompt token for itself). The trunks run once, batched, after their prefixes; then
-        every row runs only what follows its share of its trunk, and its answer, attending to
-        the trunk's keys and values up to that share. Attention is causal, so a token's keys
-        and values do not depend on what follows it: the loss and its gradient are those of
-        the rows run whole, at the cost of the trunks plus the rows' remainders.
-        """
-        from transformers import DynamicCache
-
+        """:meth:`loss` with the tokens that rows of one cached prefix share run once
+        (:meth:`_trunks`); the same loss and gradient as the rows run whole (tested)."""
         tok = self.lm.tokenizer
-        bodies = [p[n:] for p, n in zip(prompt_ids, n_pre)]
-        groups = _by_prefix(prompt_ids, n_pre)
-        shared = [0] * len(bodies)  # tokens of its trunk that row i reads from the trunk's cache
-        trunks, trunk_of = [], [0] * len(bodies)
-        for g, rows in enumerate(groups):
-            longest = max(rows, key=lambda i: len(bodies[i]))
-            for i in rows:
-                a, b = bodies[i], bodies[longest]
-                k = 0
-                while k < min(len(a), len(b)) and a[k] == b[k]:
-                    k += 1
-                shared[i] = max(min(k, len(a) - 1), 0)
-                trunk_of[i] = g
-            trunks.append(bodies[longest][:max(shared[i] for i in rows)])
-        heads = [rows[0] for rows in groups]
         ans = [tok(a, add_special_tokens=False)["input_ids"] + [self.eos_id] for a in answers]
         K = max(len(a) for a in ans)
         with self._autocast(bf16):
-            # the trunks, after their prefixes, right-padded: their keys and values, with grad
-            # an empty trunk runs one pad token that no row reads (masked below): a row of the
-            # batch that attends to nothing at all could give NaN keys
-            t_ids, t_att = self._pad([t if t else [self.pad_id] for t in trunks])
-            t_pre = [n_pre[h] for h in heads]
-            kw = {"position_ids": self._positions(t_pre, t_att)}
-            full_att = t_att
-            if any(t_pre):
-                full_att = self._attach_prefix(kw, t_att, [prompt_ids[h] for h in heads], t_pre, bf16)
-            out = self.lm.model(input_ids=t_ids, attention_mask=full_att, use_cache=True, logits_to_keep=1, **kw)
-            P = full_att.shape[1] - t_ids.shape[1]  # the prefix slots in front of the trunks
-            C = max(shared)
-            index = torch.as_tensor(trunk_of, device=self.device)
-            past_att = full_att[index][:, :P + C].clone()
-            for i, c in enumerate(shared):
-                past_att[i, P + c:] = 0
-            layers = [(layer.keys[index][:, :, :P + C], layer.values[index][:, :, :P + C]) for layer in out.cache.layers]
+            rest, past_att, cache = self._trunks(prompt_ids, n_pre, bf16)
             # every row's remainder and answer, left-padded so that the answers end the rows
-            ids, att = self._pad([b[c:] + a for b, c, a in zip(bodies, shared, ans)], left=True)
-            pos = self._positions([n + c for n, c in zip(n_pre, shared)], att)
+            ids, att = self._pad([r + a for r, a in zip(rest, ans)], left=True)
+            pos = self._positions([len(p) - len(r) for p, r in zip(prompt_ids, rest)], att)
             logits = self.lm.model(input_ids=ids, attention_mask=torch.cat([past_att, att], dim=1), position_ids=pos,
-                                   cache=DynamicCache(layers, config=self.lm.model.config),
-                                   logits_to_keep=K + 1).logits
+                                   cache=cache, logits_to_keep=K + 1).logits
         target = torch.full((len(ans), K), -100, dtype=torch.long, device=self.device)
         for i, a in enumerate(ans):
             target[i, K - len(a):] = torch.tensor(a)
         loss = torch.nn.functional.cross_entropy(logits.float()[:, :-1].reshape(-1, logits.shape[-1]),
                                                  target.reshape(-1), ignore_index=-100)
         return {"loss": loss, "answer_tokens": int((target != -100).sum())}
+
+    def _trunks(self, prompt_ids, n_pre: list[int], bf16: bool, repeat: int = 1):
+        """Run once the tokens that rows of one cached prefix begin with alike.
+
+        The text-history navigator's decisions of one episode are such rows: the history at
+        step t is the start of the history at every later step. Rows are grouped by their
+        cached prefix; a group's trunk is its longest row's tokens after the prefix, as far as
+        any other row of the group begins with them (every row keeps at least its last prompt
+        token for itself). The trunks run once, batched, after their prefixes (with the
+        adapters, and with gradient where it is on). Attention is causal, so a token's keys and
+        values do not depend on what follows it: a row that runs only the rest of its tokens,
+        attending to its trunk's keys and values up to its share, computes what the whole row
+        computes, at the cost of the trunks plus the rows' remainders.
+
+        Returns, per row (each ``repeat`` times, in a row), the tokens it has left to run, the
+        attention mask of what it attends to before them (prefix slots and trunk), and the
+        cache that holds those keys and values. Call it under :meth:`_autocast`."""
+        from transformers import DynamicCache
+
+        bodies = [p[n:] for p, n in zip(prompt_ids, n_pre)]
+        groups = _by_prefix(prompt_ids, n_pre)
+        shared, trunk_of, trunks = [0] * len(bodies), [0] * len(bodies), []
+        for g, rows in enumerate(groups):
+            longest = bodies[max(rows, key=lambda i: len(bodies[i]))]
+            for i in rows:
+                k = 0
+                while k < min(len(bodies[i]), len(longest)) and bodies[i][k] == longest[k]:
+                    k += 1
+                shared[i], trunk_of[i] = max(min(k, len(bodies[i]) - 1), 0), g
+            trunks.append(longest[:max(shared[i] for i in rows)])
+        heads = [rows[0] for rows in groups]
+        # right-padded; an empty trunk runs one pad token that no row reads (masked below), as a
+        # row that attends to nothing at all could give NaN keys
+        t_ids, t_att = self._pad([t if t else [self.pad_id] for t in trunks])
+        t_pre = [n_pre[h] for h in heads]
+        kw = {"position_ids": self._positions(t_pre, t_att)}
+        full_att = self._attach_prefix(kw, t_att, [prompt_ids[h] for h in heads], t_pre, bf16) if any(t_pre) else t_att
+        out = self.lm.model(input_ids=t_ids, attention_mask=full_att, use_cache=True, logits_to_keep=1, **kw)
+        P, C = full_att.shape[1] - t_ids.shape[1], max(shared)  # prefix slots in front of the trunks; trunk read
+        shared = [c for c in shared for _ in range(repeat)]
+        index = torch.as_tensor([g for g in trunk_of for _ in range(repeat)], device=self.device)
+        past_att = full_att[index][:, :P + C].clone()
+        for i, c in enumerate(shared):
+            past_att[i, P + c:] = 0
+        layers = [(layer.keys[index][:, :, :P + C], layer.values[index][:, :, :P + C]) for layer in out.cache.layers]
+        rest = [bodies[i // repeat][shared[i]:] for i in range(len(shared))]
+        return rest, past_att, DynamicCache(layers, config=self.lm.model.config)
 
     def _positions(self, n_pre: list[int], att: torch.Tensor) -> torch.Tensor:
         """Position ids of padded rows that follow prefixes of ``n_pre`` tokens."""
@@ -417,7 +420,7 @@ class TrajectoryLM:
     @torch.no_grad()
     def candidate_log_probs(self, prompts: Sequence[str], e_traj: torch.Tensor | None, candidates: Sequence[str],
                             autocast_bf16: bool = False, prefix_cache: bool = True,
-                            share_prompt: bool = True, images=None) -> torch.Tensor:
+                            share_prompt: bool = True, images=None, share_trunks: bool = False) -> torch.Tensor:
         """log p(candidate + EOS | prompt) for every prompt and candidate answer, (N, C).
 
         Teacher-forced scoring of a closed answer set (the navigator's four actions): the
@@ -428,10 +431,15 @@ class TrajectoryLM:
         rows, and only the last few positions' logits are computed. Positions are passed
         explicitly, so padding never shifts them; both ways give the same scores (tested).
         ``images`` (Qwen3-VL: a list of images per prompt, e.g. the current view) take the
-        per-pair rows.
+        per-pair rows. ``share_trunks`` (causal models, no memory token, no images): prompts
+        of one cached prefix run the tokens they begin with alike once (:meth:`_trunks`; the
+        text-history navigator's decisions of one episode), then every (prompt, candidate)
+        pair its remainder; the same scores (tested).
         """
         tok = self.lm.tokenizer
         cand_ids = [tok(c, add_special_tokens=False)["input_ids"] + [self.eos_id] for c in candidates]
+        if share_trunks and self.lm.kind == "causal" and not images and e_traj is None:
+            return self._trunk_log_probs(prompts, cand_ids, autocast_bf16, prefix_cache)
         if share_prompt and self.lm.kind == "causal" and not images:
             return self._shared_prompt_log_probs(prompts, e_traj, cand_ids, autocast_bf16, prefix_cache)
         K = max(len(c) for c in cand_ids)
@@ -455,6 +463,24 @@ class TrajectoryLM:
         picked = logp.gather(-1, tail[..., None])[..., 0]  # (R, K)
         keep = torch.stack([torch.arange(K) >= K - len(cand_ids[i % len(candidates)]) for i in range(len(rows))])
         return (picked * keep.to(picked.device)).sum(1).view(len(prompts), len(candidates)).cpu()
+
+    def _trunk_log_probs(self, prompts: Sequence[str], cand_ids: list[list[int]], bf16: bool,
+                         prefix_cache: bool) -> torch.Tensor:
+        """:meth:`candidate_log_probs` with shared trunks (see :meth:`_trunks`)."""
+        C, K = len(cand_ids), max(len(c) for c in cand_ids)
+        prompt_ids, n_pre, _ = self._encode(prompts, prefix_cache=prefix_cache)
+        with self._autocast(bf16):
+            rest, past_att, cache = self._trunks(prompt_ids, n_pre, bf16, repeat=C)
+            rows = [r + cand_ids[i % C] for i, r in enumerate(rest)]
+            ids, att = self._pad(rows, left=True)  # (N * C, L): every answer ends its row
+            pos = self._positions([len(prompt_ids[i // C]) - len(r) for i, r in enumerate(rest)], att)
+            logits = self.lm.model(input_ids=ids, attention_mask=torch.cat([past_att, att], dim=1), position_ids=pos,
+                                   cache=cache, logits_to_keep=K + 1).logits
+        logp = torch.log_softmax(logits.float()[:, :-1], dim=-1)  # (R, K, V): position i predicts i + 1
+        tail = ids[:, -K:]
+        picked = logp.gather(-1, tail[..., None])[..., 0]
+        keep = torch.stack([torch.arange(K) >= K - len(cand_ids[i % C]) for i in range(len(rows))])
+        return (picked * keep.to(picked.device)).sum(1).view(len(prompts), C).cpu()
 
     def _shared_prompt_log_probs(self, prompts, e_traj, cand_ids: list[list[int]], bf16: bool,
                                  prefix_cache: bool) -> torch.Tensor:

@@ -114,7 +114,8 @@ def action_scores(tlm: TrajectoryLM, setup: str, prompts: list[str], inputs: tor
     made with ``n_images``); the CPU navigator of this project is blind and passes none."""
     e = tlm.projector(inputs.to(tlm.device)) if inputs is not None and setup in NAV_TOKEN_SETUPS \
         else None
-    return tlm.candidate_log_probs(prompts, e, NAV_ACTIONS, autocast_bf16=bf16, images=images).numpy()
+    return tlm.candidate_log_probs(prompts, e, NAV_ACTIONS, autocast_bf16=bf16, images=images,
+                                   share_trunks=setup == "text_history").numpy()
 
 
 def classification_report(y_true: np.ndarray, y_pred: np.ndarray, t: np.ndarray, bins=STEP_BINS) -> dict:
