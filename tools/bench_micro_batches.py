@@ -14,7 +14,9 @@ no model run; val_unseen episodes and official actions.
 batches, interleaved) for consecutive groups and groups by length at ``--micro-tokens``, and
 groups by length at each ``--also-micro-tokens``, and shared trunks (``share_trunks``: an
 episode's decisions run the history they share once; what ``bitnav train-nav --setup
-text_history`` does since session 34): run it alone on the machine.
+text_history`` does since session 34): run it alone on the machine. ``--time-eval N`` times
+the scoring of every decision of N val_unseen episodes (batches of 16 in episode order, as
+``bitnav eval nav`` scores them) with and without shared trunks.
 
 ``.venv/bin/python tools/bench_micro_batches.py [--time 3] [--json docs/nav/micro_batches.json]``
 """
@@ -37,6 +39,7 @@ p.add_argument("--batches", type=int, default=50)
 p.add_argument("--micro-tokens", type=int, default=4096)
 p.add_argument("--also-micro-tokens", type=int, nargs="*", default=[1024])
 p.add_argument("--time", type=int, default=0, help="time this many training steps each way (0: count only)")
+p.add_argument("--time-eval", type=int, default=0, help="time the scoring of this many episodes' decisions each way")
 a = p.parse_args()
 
 
@@ -117,7 +120,33 @@ if a.time:
                        "times_s": [round(x, 2) for x in times[cell]]})
         print(f"text_history step, {cell[0]:<13} at {cell[1]:>5} tokens: median {med:6.2f} s  x{base / med:.2f}"
               f"  loss {losses[cell]:.4f}")
+scoring = []
+if a.time_eval:
+    from bitnav.data.navigation import NAV_ACTIONS
+
+    sub = eps[20:20 + a.time_eval]  # held-out episodes, past the 20 that training validates on
+    e_idx, e_t, _ = decision_steps(sub)
+    prompts = nav_prompts(tlm, "text_history", sub, e_idx, e_t, layout="instruction_first")
+    out = {}
+
+    def score(share):
+        tlm._prefix_store.clear()
+        out[share] = torch.cat([tlm.candidate_log_probs(prompts[s:s + 16], None, NAV_ACTIONS, autocast_bf16=True,
+                                                        share_trunks=share) for s in range(0, len(prompts), 16)])
+        return out[share]
+
+    times, _ = interleaved_times([False, True], score, 1)
+    agree = float((out[False].argmax(1) == out[True].argmax(1)).float().mean())
+    for share in (False, True):
+        med = float(np.median(times[share]))
+        scoring.append({"shared_trunks": share, "episodes": a.time_eval, "decisions": len(prompts), "median_s": round(med, 2),
+                        "speedup": round(float(np.median(times[False])) / med, 2)})
+        print(f"scoring {len(prompts)} decisions of {a.time_eval} episodes, shared trunks {share!s:<5}: {med:6.2f} s"
+              f"  x{scoring[-1]['speedup']:.2f}")
+    print(f"same argmax (bf16) on {agree:.4f} of the decisions; largest score difference "
+          f"{float((out[False] - out[True]).abs().max()):.4f}")
+    scoring.append({"argmax_agreement_bf16": agree})
 if a.json:
     write_json(a.json, {"what": "prompt tokens a navigator training step runs (16 decisions, 8 an episode, "
                                 "instruction first, SmolLM2 tokens after the cached prefix), val_unseen draws",
-                        "machine": environment(), "micro_tokens": a.micro_tokens, "rows": rows, "timing": timing})
+                        "machine": environment(), "micro_tokens": a.micro_tokens, "rows": rows, "timing": timing, "scoring": scoring})
