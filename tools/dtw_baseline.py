@@ -2,7 +2,7 @@
 
 The benchmark's geometric baselines are the dead-reckoned end pose and the path resampled at
 32 points of arc length. This one aligns the whole dead-reckoned route of a query (its
-positions after every forward step, from the start) with each gallery path's by dynamic time
+positions after every step that moves, from the start; ``bitnav.features.route``) with each gallery path's by dynamic time
 warping (Euclidean cost, normalised by the two lengths), and ranks the gallery by that
 distance, alone and plus w times the end-pose distance (x, y, sin, cos). w is chosen on the
 greedy queries and used for every setting. No learning; val_unseen, official actions as the
@@ -22,49 +22,15 @@ from __future__ import annotations
 
 import argparse
 
-import numba
 import numpy as np
 
 from bitnav.evaluation.cross_source import DEFAULT_POLICIES, real_executions
-from bitnav.features.motion import end_pose, motion_features_ragged
+from bitnav.features.motion import end_pose
+from bitnav.features.route import dtw_matrix, routes
 from bitnav.io import write_json
 
 WEIGHTS = (0.0, 0.25, 0.5, 1.0, 2.0, 4.0)
 Z_WEIGHTS = (0.0, 0.05, 0.1, 0.2, 0.5, 1.0)
-
-
-def route_points(actions_list) -> tuple[np.ndarray, np.ndarray]:
-    """Dead-reckoned positions of each trajectory, the start and after every step that moves,
-    packed: (sum of lengths, 2) and the offsets."""
-    feats, off = motion_features_ragged(actions_list, "7d", dtype=np.float64)
-    rows = []
-    for i in range(len(off) - 1):
-        c = np.vstack([np.zeros((1, 2)), feats[off[i]:off[i + 1], :2]])
-        rows.append(c[np.concatenate([[True], np.linalg.norm(np.diff(c, axis=0), axis=1) > 1e-9])])
-    offsets = np.concatenate([[0], np.cumsum([len(r) for r in rows])]).astype(np.int64)
-    return np.ascontiguousarray(np.vstack(rows)), offsets
-
-
-@numba.njit(cache=True)
-def _dtw(a, b):
-    n, m = a.shape[0], b.shape[0]
-    D = np.full((n + 1, m + 1), np.inf)
-    D[0, 0] = 0.0
-    for i in range(1, n + 1):
-        for j in range(1, m + 1):
-            d = np.sqrt((a[i - 1, 0] - b[j - 1, 0]) ** 2 + (a[i - 1, 1] - b[j - 1, 1]) ** 2)
-            D[i, j] = d + min(D[i - 1, j], D[i, j - 1], D[i - 1, j - 1])
-    return D[n, m] / (n + m)
-
-
-@numba.njit(cache=True)
-def dtw_matrix(Q, qo, G, go):
-    """DTW distance of every packed query route to every packed gallery route, (nq, ng)."""
-    out = np.empty((len(qo) - 1, len(go) - 1))
-    for i in range(len(qo) - 1):
-        for j in range(len(go) - 1):
-            out[i, j] = _dtw(Q[qo[i]:qo[i + 1]], G[go[j]:go[j + 1]])
-    return out
 
 
 def _unit(x: np.ndarray) -> np.ndarray:
@@ -90,13 +56,12 @@ def main(argv=None) -> dict:
 
         model = TrajectoryEncoder.from_pretrained(a.encoder)
     ex = real_executions(a.vlnce, "val_unseen", list(DEFAULT_POLICIES), progress=False)
-    G, go = route_points(ex["gt"])
+    gallery = routes(ex["gt"])
     g_end = end_pose(ex["gt"])
     g_z = _unit(model.embed_actions(ex["gt"], output="z")) if model is not None else None
     cells = {}
     for pol, queries in ex["queries"].items():
-        Q, qo = route_points(queries)
-        D = dtw_matrix(Q, qo, G, go)
+        D = dtw_matrix(routes(queries), gallery)
         E = np.linalg.norm(end_pose(queries)[:, None] - g_end[None], axis=2)
         cells[pol] = {"end_pose": top1(E), "dtw": top1(D), "dtw_plus_end": {str(w): top1(D + w * E) for w in WEIGHTS}}
         if model is not None:

@@ -43,6 +43,8 @@ class TrainConfig:
     heading_grad: float = 0.0  # share of the heading slot's gradient let through to h-bar (0: stop-gradient)
     distill_from: str | None = None  # a frozen teacher encoder (folder) whose batch neighbourhoods z should copy
     distill_weight: float = 0.0  # >0: add this times losses/distill.py's KL to the teacher (needs distill_from)
+    route_weight: float = 0.0  # >0: add this times the KL to the batch's route neighbourhoods (DTW; features/route.py)
+    route_sigma: float = 0.1  # metres: the route teacher's logits are -DTW / route_sigma
     threads: int | None = None  # torch threads per process (default: torch's choice)
     checkpoint_every: int = 200  # optimiser steps between resumable checkpoints
     keep_checkpoints: int = 2
@@ -80,6 +82,8 @@ class TrainConfig:
             raise InputError("groups_per_batch must be at least 2: negatives come from other groups")
         if self.backward_init and not self.init_from:
             raise InputError("training option backward_init needs init_from (a causal GRU the Bi-GRU starts from)")
+        if self.route_weight and self.encoder.feature_set != "7d":
+            raise InputError("route_weight needs the 7d feature set (the routes are read from its positions)")
         if bool(self.distill_weight) != bool(self.distill_from):
             raise InputError("training options distill_from and distill_weight go together: a teacher encoder "
                              "folder and a weight > 0")
@@ -107,8 +111,9 @@ class TrainConfig:
         check_int("training", "seed", self.seed, low=0)  # numpy refuses negative seeds
         for name in ("lr", "tau"):
             check_float("training", name, getattr(self, name), low=0, low_open=True)
-        for name in ("weight_decay", "grad_clip", "summary_weight", "distill_weight", "backward_init"):
+        for name in ("weight_decay", "grad_clip", "summary_weight", "distill_weight", "backward_init", "route_weight"):
             check_float("training", name, getattr(self, name), low=0)
+        check_float("training", "route_sigma", self.route_sigma, low=0, low_open=True)
         for name in ("momentum", "min_lr_ratio", "hard_negative_ratio", "heading_grad"):
             check_float("training", name, getattr(self, name), low=0, high=1)
 

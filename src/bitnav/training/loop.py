@@ -14,8 +14,9 @@ from ..data.sampler import GroupBatchSampler
 from ..errors import InputError
 from ..evaluation.encoder_eval import evaluate_encoder
 from ..features.motion import end_pose
+from ..features.route import dtw_matrix, routes_from_positions
 from ..io import write_json
-from ..losses.distill import similarity_distillation
+from ..losses.distill import route_distillation, similarity_distillation
 from ..losses.infonce import multi_positive_infonce
 from ..losses.summary import SlotScores, readout_width, summary_readout_loss
 from ..models.encoder import TrajectoryEncoder, count_parameters
@@ -198,7 +199,8 @@ def _train(cfg: TrainConfig, resume: bool, interrupt_after, rank: int, world: in
         epoch, s = divmod(global_step, spe)
         micro = batches_of(epoch)[s * cfg.accum_steps:(s + 1) * cfg.accum_steps]
         return train_step(model, opt, [train_ft.batch(m) for m in micro], cfg.tau, cfg.grad_clip, cfg.bf16,
-                          readout, cfg.summary_weight, cfg.summary_targets, teacher, cfg.distill_weight)
+                          readout, cfg.summary_weight, cfg.summary_targets, teacher, cfg.distill_weight,
+                          cfg.route_weight, cfg.route_sigma)
 
     def validate() -> dict:
         m = evaluate_encoder(model, val_table, cfg.tau, cfg.groups_per_batch)
@@ -243,13 +245,16 @@ def load_teacher(cfg: TrainConfig) -> TrajectoryEncoder:
 def train_step(model: TrajectoryEncoder, opt: torch.optim.Optimizer, micro_batches, tau: float,
                grad_clip: float = 1.0, bf16: bool = False, readout: torch.nn.Module | None = None,
                summary_weight: float = 0.0, summary_targets: str = "all",
-               teacher: TrajectoryEncoder | None = None, distill_weight: float = 0.0) -> dict:
+               teacher: TrajectoryEncoder | None = None, distill_weight: float = 0.0,
+               route_weight: float = 0.0, route_sigma: float = 0.1) -> dict:
     """One optimiser step over one or more micro-batches ``(x, lengths, group_id)``.
 
     The loss is Eq. (15), plus ``summary_weight`` times the summary read-out's error when a
     ``readout`` is given (losses/summary.py; ``summary_targets`` names its target set), plus
     ``distill_weight`` times the KL to a frozen ``teacher``'s batch neighbourhoods
-    (losses/distill.py, at the same tau).
+    (losses/distill.py, at the same tau), plus ``route_weight`` times the KL to the batch's
+    route neighbourhoods (logits -DTW / ``route_sigma`` of the dead-reckoned routes in the 7-D
+    features' first two columns; features/route.py).
     Gradients are averaged over the micro-batches and, under torchrun, over ranks before
     clipping. Returns the loss (averaged over ranks),
     its summary part and the gradient norm.
@@ -257,7 +262,7 @@ def train_step(model: TrajectoryEncoder, opt: torch.optim.Optimizer, micro_batch
     params = [p for p in list(model.parameters()) + (list(readout.parameters()) if readout is not None else [])
               if p.requires_grad]
     opt.zero_grad(set_to_none=True)
-    loss_sum, summary_sum, distill_sum = 0.0, 0.0, 0.0
+    loss_sum, summary_sum, distill_sum, route_sum = 0.0, 0.0, 0.0, 0.0
     for x, lengths, y in micro_batches:
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
             z = model(x, lengths).z
@@ -272,6 +277,11 @@ def train_step(model: TrajectoryEncoder, opt: torch.optim.Optimizer, micro_batch
             distill = similarity_distillation(z.float(), z_teacher, tau)
             loss = loss + distill_weight * distill
             distill_sum += float(distill.detach()) / len(micro_batches)
+        if route_weight:
+            dtw = torch.from_numpy(dtw_matrix(routes_from_positions(x[..., :2].numpy(), lengths.tolist())))
+            route = route_distillation(z.float(), dtw.to(z.device), tau, route_sigma)
+            loss = loss + route_weight * route
+            route_sum += float(route.detach()) / len(micro_batches)
         loss = loss / len(micro_batches)
         loss.backward()
         loss_sum += float(loss.detach())
@@ -284,4 +294,6 @@ def train_step(model: TrajectoryEncoder, opt: torch.optim.Optimizer, micro_batch
         out["summary_ce" if summary_targets == "heading_class" else "summary_mse"] = mean_scalar(summary_sum)
     if teacher is not None:
         out["distill_kl"] = mean_scalar(distill_sum)
+    if route_weight:
+        out["route_kl"] = mean_scalar(route_sum)
     return out
