@@ -37,6 +37,20 @@ def _tlm(seed=0):
     return TrajectoryLM(enc, projector_for(enc.config, "pooled", lm.hidden_size, lm.name), lm)
 
 
+def _with_changing_adapters(tlm, seed):
+    """``tlm`` with LoRA r2 adapters whose B is random, so that they change the model (fresh
+    adapters start at B = 0 and change nothing)."""
+    from bitnav.bridge.lora import add_lora
+
+    add_lora(tlm.lm, rank=2, alpha=4)
+    torch.manual_seed(seed)
+    with torch.no_grad():
+        for n, p in tlm.lm.model.named_parameters():
+            if "lora_B" in n:
+                p.normal_(0, 0.5)
+    return tlm
+
+
 def test_nav_prompts():
     assert nav_user_text("bite", "Go left.", [1, 2]).startswith(TRAJ_TOKEN)
     assert "Instruction: Go left." in nav_user_text("no_history", "Go left.", [])
@@ -550,15 +564,7 @@ def test_with_lora_the_shared_header_is_read_by_the_base_model(shared):
     from <traj> on, so training (adapters changing) and evaluation read the same header."""
     from transformers import DynamicCache
 
-    from bitnav.bridge.lora import add_lora
-
-    tlm = _tlm(seed=1)
-    add_lora(tlm.lm, rank=2, alpha=4)
-    torch.manual_seed(5)
-    with torch.no_grad():
-        for n, p in tlm.lm.model.named_parameters():
-            if "lora_B" in n:
-                p.normal_(0, 0.5)  # adapters that change the model
+    tlm = _with_changing_adapters(_tlm(seed=1), seed=5)
     prompts = [tlm.format_prompt(nav_user_text("bite", "Walk to the door.", [1, 1, 2]))]
     e = torch.randn(1, tlm.lm.hidden_size)
     got = tlm.candidate_log_probs(prompts, e, NAV_ACTIONS, share_prompt=shared)
@@ -651,15 +657,7 @@ def test_text_history_rows_that_share_their_trunk_give_the_whole_rows_loss_and_g
     those of the rows run whole, whatever the episodes, their order and the micro-batching,
     and so do the four actions' scores.
     Memory first, nothing but the chat header is cached: the rows of all episodes share it."""
-    from bitnav.bridge.lora import add_lora
-
-    tlm = use_layout(_tlm(seed=3), layout)
-    add_lora(tlm.lm, rank=2, alpha=4)
-    torch.manual_seed(6)
-    with torch.no_grad():
-        for n, q in tlm.lm.model.named_parameters():
-            if "lora_B" in n:
-                q.normal_(0, 0.5)  # adapters that change the model
+    tlm = _with_changing_adapters(use_layout(_tlm(seed=3), layout), seed=6)
     path_a, path_b = [1, 1, 2, 1, 3, 3, 1, 1, 0], [2, 1, 1, 1, 1, 3]
     decisions = [("Walk past the sofa and stop at the door.", path_a[:t]) for t in (5, 0, 8, 2, 1)]
     decisions += [("Turn around and go down the hall.", path_b[:t]) for t in (3, 6, 3)]

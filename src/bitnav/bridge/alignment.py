@@ -466,9 +466,12 @@ class TrajectoryLM:
 
     def _trunk_log_probs(self, prompts: Sequence[str], cand_ids: list[list[int]], bf16: bool,
                          prefix_cache: bool) -> torch.Tensor:
-        """:meth:`candidate_log_probs` with shared trunks (see :meth:`_trunks`)."""
+        """:meth:`candidate_log_probs` with shared trunks (see :meth:`_trunks`); prompts that
+        share no prefix (the closed loop's, one an episode) take the shared-prompt path."""
         C, K = len(cand_ids), max(len(c) for c in cand_ids)
         prompt_ids, n_pre, _ = self._encode(prompts, prefix_cache=prefix_cache)
+        if all(len(g) == 1 for g in _by_prefix(prompt_ids, n_pre)):
+            return self._shared_prompt_log_probs(prompts, None, cand_ids, bf16, prefix_cache)
         with self._autocast(bf16):
             rest, past_att, cache = self._trunks(prompt_ids, n_pre, bf16, repeat=C)
             rows = [r + cand_ids[i % C] for i, r in enumerate(rest)]

@@ -278,7 +278,7 @@ def train_step(model: TrajectoryEncoder, opt: torch.optim.Optimizer, micro_batch
             loss = loss + distill_weight * distill
             distill_sum += float(distill.detach()) / len(micro_batches)
         if route_weight:
-            dtw = torch.from_numpy(dtw_matrix(routes_from_positions(x[..., :2].numpy(), lengths.tolist())))
+            dtw = torch.from_numpy(dtw_matrix(routes_from_positions(x[..., :2].detach().cpu().numpy(), lengths.tolist())))
             route = route_distillation(z.float(), dtw.to(z.device), tau, route_sigma)
             loss = loss + route_weight * route
             route_sum += float(route.detach()) / len(micro_batches)
