@@ -1,6 +1,6 @@
 """Step the trajectory memory with each action and ask the language model about the path.
 
-    .venv/bin/python examples/memory_loop.py [--encoder models/bite_r2r_7d_gru_wide] [--projector models/projector_smollm2_wide]
+    .venv/bin/python examples/memory_loop.py [--encoder models/bite_r2r_7d_gru_route] [--projector models/projector_smollm2_route]
 
 Uses SmolLM2-135M-Instruct on the CPU (``--lm qwen3-vl:PATH`` runs Qwen3-VL on a GPU
 machine the same way).
@@ -17,8 +17,8 @@ from bitnav.models import TrajectoryEncoder
 from bitnav.queries import QUERIES, answers
 
 ap = argparse.ArgumentParser()
-ap.add_argument("--encoder", default="models/bite_r2r_7d_gru_wide")  # the default memory encoder
-ap.add_argument("--projector", default="models/projector_smollm2_wide")  # aligned to it
+ap.add_argument("--encoder", default="models/bite_r2r_7d_gru_route")  # the default memory encoder
+ap.add_argument("--projector", default="models/projector_smollm2_route")  # aligned to it
 ap.add_argument("--lm", default="smollm2")
 args = ap.parse_args()
 

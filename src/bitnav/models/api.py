@@ -35,8 +35,11 @@ def embed(checkpoint, trajectories, output: str = "z") -> np.ndarray:
 # sessions 7-19, still ``gru``, which the shipped navigators read) and docs/qa/first_pair/.
 # ``bigru`` (the paper's BITE) is since session 27 the Bi-GRU started from the default GRU;
 # the first Bi-GRU, models/bite_r2r_7d, stays in models/ as the first projector's pair.
-SHIPPED = {"default": "bite_r2r_7d_gru_wide", "bigru": "bite_r2r_7d_bigru_from_gru", "gru": "bite_r2r_7d_gru",
-           "projector": "projector_smollm2_wide", "projector_encoder": "bite_r2r_7d_gru_wide",
+# Since session 35 the default is that GRU fine-tuned with the route teacher (the first encoder
+# at 0.97 cross-source on every follower setting) with its realigned projector; the session-20
+# pair stays in models/ (docs/qa/route_pair/).
+SHIPPED = {"default": "bite_r2r_7d_gru_route", "bigru": "bite_r2r_7d_bigru_from_gru", "gru": "bite_r2r_7d_gru",
+           "projector": "projector_smollm2_route", "projector_encoder": "bite_r2r_7d_gru_route",
            "summary_projector": "projector_smollm2_summary"}
 
 
