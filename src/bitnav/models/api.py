@@ -33,11 +33,11 @@ def embed(checkpoint, trajectories, output: str = "z") -> np.ndarray:
 # causal GRU trained with the wider range of follower executions and its projector; the
 # earlier pairs stay in models/ with their results in docs/qa/gru_pair/ (the causal GRU of
 # sessions 7-19, still ``gru``, which the shipped navigators read) and docs/qa/first_pair/.
-# ``bigru`` (the paper's BITE) is since session 27 the Bi-GRU started from the default GRU;
-# the first Bi-GRU, models/bite_r2r_7d, stays in models/ as the first projector's pair.
-# Since session 35 the default is that GRU fine-tuned with the route teacher (the first encoder
-# at 0.97 cross-source on every follower setting) with its realigned projector; the session-20
-# pair stays in models/ (docs/qa/route_pair/).
+# ``bigru`` (the paper's BITE) is since session 27 the Bi-GRU started from the session-20 default
+# GRU; the first Bi-GRU, models/bite_r2r_7d, stays in models/ as the first projector's pair.
+# Since session 35 the default is the session-20 GRU fine-tuned with the route teacher (the first
+# encoder at 0.97 cross-source on every follower setting), with its projector realigned; the
+# session-20 pair stays in models/ (docs/qa/route_pair/).
 SHIPPED = {"default": "bite_r2r_7d_gru_route", "bigru": "bite_r2r_7d_bigru_from_gru", "gru": "bite_r2r_7d_gru",
            "projector": "projector_smollm2_route", "projector_encoder": "bite_r2r_7d_gru_route",
            "summary_projector": "projector_smollm2_summary"}
