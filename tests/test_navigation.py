@@ -749,3 +749,65 @@ def test_last_action_probe_memories_end_before_the_stop():
     assert [m[-1] for m in mem] == last.tolist()
     mem, _ = prefixes(eps, per_episode=2, rng=np.random.default_rng(0))
     assert len(mem) == 3 and all(0 not in m for m in mem)
+
+
+def test_text_history_scoring_reuses_the_history_an_earlier_call_ran():
+    """Scoring an episode's decisions batch after batch (the open loop) or step after step (the
+    closed loop, one decision per episode per call) runs each history once: a call starts from
+    the longest trunk an earlier call kept. The scores equal those of the rows run whole, and
+    kept histories go when the adapters change (a stale one would give the old adapters'
+    scores)."""
+    tlm = _with_changing_adapters(use_layout(_tlm(seed=4), "instruction_first"), seed=7)
+    path_a, path_b = [1, 1, 2, 1, 3, 3, 1, 1, 2, 2, 1, 0], [2, 1, 1, 1, 1, 3, 3, 1]
+    ins_a, ins_b = "Walk past the sofa and stop at the door.", "Turn around and go down the hall."
+
+    def prompts(decisions):
+        return [tlm.format_prompt(nav_user_text("text_history", ins, h, "instruction_first")) for ins, h in decisions]
+
+    run = []
+    tlm.lm.model.get_input_embeddings().register_forward_hook(lambda m, args, out: run.append(args[0].numel()))
+
+    def scores(decisions, **kw):
+        run.clear()
+        out = tlm.candidate_log_probs(prompts(decisions), None, NAV_ACTIONS, **kw)
+        return out, sum(run)
+
+    # open loop: an episode's decisions in order, four a batch, the second episode's first
+    # batch beside the first's last
+    batches = [[(ins_a, path_a[:t]) for t in (1, 2, 3, 4)], [(ins_a, path_a[:t]) for t in (5, 6, 7, 8)],
+               [(ins_a, path_a[:t]) for t in (9, 10, 11)] + [(ins_b, path_b[:1])],
+               [(ins_b, path_b[:t]) for t in (2, 3, 4, 5)]]
+    # closed loop: both episodes one step a call
+    steps = [[(ins_a, path_a[:t]), (ins_b, path_b[:t])] for t in range(1, 8)]
+    hit = tlm._history_hit
+    trunks = {}  # per episode (its prefix): its trunk's history tokens, and how many came from an earlier call
+
+    def spy(seq, n_pre, bf16):
+        cut, kv = hit(seq, n_pre, bf16)
+        trunks[tuple(seq[:n_pre])] = (len(seq) - n_pre, cut - n_pre)
+        return cut, kv
+
+    tlm._history_hit = spy
+    for calls in (batches, steps):
+        tlm._history_store.clear()
+        ran_before = {}
+        for decisions in calls:
+            whole, _ = scores(decisions, share_trunks=False)
+            fresh, ran_fresh = scores(decisions, share_trunks=True, reuse_history=False)
+            trunks.clear()
+            got, ran = scores(decisions, share_trunks=True)
+            assert torch.allclose(got, whole, atol=1e-5) and torch.allclose(fresh, whole, atol=1e-5)
+            # what an episode's earlier trunk ran is not run again, but for the chat tail that
+            # closed its prompt (a few tokens)
+            assert all(reused >= ran_before[ep] - 8 for ep, (_, reused) in trunks.items() if ep in ran_before), trunks
+            ran_before.update({ep: n for ep, (n, _) in trunks.items()})
+        assert ran < ran_fresh  # the longest histories: fewer tokens run than without the kept ones
+    # the adapters change in place: the kept histories are the old adapters', and go
+    before, _ = scores(steps[-1], share_trunks=True)
+    with torch.no_grad():
+        for n, q in tlm.lm.model.named_parameters():
+            if "lora_B" in n:
+                q.mul_(-1.0)
+    got, _ = scores(steps[-1], share_trunks=True)
+    whole, _ = scores(steps[-1], share_trunks=False)
+    assert torch.allclose(got, whole, atol=1e-5) and not torch.allclose(got, before, atol=1e-3)

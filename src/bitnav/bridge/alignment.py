@@ -24,6 +24,9 @@ from .projector import TrajectoryProjector, check_compatible, input_dim, project
 from .prompts import chat
 
 IMAGE_SEGMENT = "<|vision_start|><|image_pad|><|vision_end|>"
+# the scoring cache of text histories (see TrajectoryLM._history_hit): at most this many
+# sequences and this many tokens in all (SmolLM2-135M: about 46 kB of keys and values a token)
+HISTORY_ENTRIES, HISTORY_TOKENS = 64, 65_536
 
 
 def _by_prefix(prompt_ids: Sequence[list[int]], n_pre: Sequence[int]) -> list[list[int]]:
@@ -47,6 +50,9 @@ class TrajectoryLM:
         self.device = next(lm.model.parameters()).device
         # keys/values of prompt prefixes (before <traj>, or through ``cache_through``), least recent first
         self._prefix_store: OrderedDict = OrderedDict()
+        # keys/values of text-history trunks run with the adapters, for scoring (see _history_hit)
+        self._history_store: OrderedDict = OrderedDict()
+        self._history_stamp: tuple | None = None
         # a text whose end also closes a prompt's cached prefix when it comes before <traj>
         # (the navigator's instruction-first layout: instruction and question are read once per episode)
         self.cache_through: str | None = None
@@ -246,7 +252,7 @@ class TrajectoryLM:
                                                  target.reshape(-1), ignore_index=-100)
         return {"loss": loss, "answer_tokens": int((target != -100).sum())}
 
-    def _trunks(self, prompt_ids, n_pre: list[int], bf16: bool, repeat: int = 1):
+    def _trunks(self, prompt_ids, n_pre: list[int], bf16: bool, repeat: int = 1, reuse: bool = False):
         """Run once the tokens that rows of one cached prefix begin with alike.
 
         The text-history navigator's decisions of one episode are such rows: the history at
@@ -258,6 +264,10 @@ class TrajectoryLM:
         values do not depend on what follows it: a row that runs only the rest of its tokens,
         attending to its trunk's keys and values up to its share, computes what the whole row
         computes, at the cost of the trunks plus the rows' remainders.
+
+        ``reuse`` (scoring only, no gradient): a trunk starts from the longest start of it that
+        an earlier call ran (:meth:`_history_hit`): the decisions of an episode scored batch
+        after batch, or step after step in the closed loop, run only what their history added.
 
         Returns, per row (each ``repeat`` times, in a row), the tokens it has left to run, the
         attention mask of what it attends to before them (prefix slots and trunk), and the
@@ -276,39 +286,99 @@ class TrajectoryLM:
                 shared[i], trunk_of[i] = max(min(k, len(bodies[i]) - 1), 0), g
             trunks.append(longest[:max(shared[i] for i in rows)])
         heads = [rows[0] for rows in groups]
-        # right-padded; an empty trunk runs one pad token that no row reads (masked below), as a
-        # row that attends to nothing at all could give NaN keys
-        t_ids, t_att = self._pad([t if t else [self.pad_id] for t in trunks])
         t_pre = [n_pre[h] for h in heads]
-        kw = {"position_ids": self._positions(t_pre, t_att)}
-        full_att = self._attach_prefix(kw, t_att, [prompt_ids[h] for h in heads], t_pre, bf16) if any(t_pre) else t_att
+        seqs = [prompt_ids[h][:n] + t for h, n, t in zip(heads, t_pre, trunks)]  # each trunk after its prefix
+        hits = [self._history_hit(q, n, bf16) if reuse else (n, None) for q, n in zip(seqs, t_pre)]
+        cut = [c for c, _ in hits]  # each sequence's tokens whose keys and values come from a cache
+        runs = [q[c:] for q, c in zip(seqs, cut)]
+        given = {tuple(q[:c]): [(k[:, :, :c], v[:, :, :c]) for k, v in kv] for q, (c, kv) in zip(seqs, hits) if kv}
+        # right-padded; an empty run is one pad token that no row reads (masked below), as a
+        # row that attends to nothing at all could give NaN keys
+        t_ids, t_att = self._pad([r if r else [self.pad_id] for r in runs])
+        kw = {"position_ids": self._positions(cut, t_att)}
+        full_att = self._attach_prefix(kw, t_att, seqs, cut, bf16, given) if any(cut) else t_att
         out = self.lm.model(input_ids=t_ids, attention_mask=full_att, use_cache=True, logits_to_keep=1, **kw)
-        P, C = full_att.shape[1] - t_ids.shape[1], max(shared)  # prefix slots in front of the trunks; trunk read
-        shared = [c for c in shared for _ in range(repeat)]
+        P = full_att.shape[1] - t_ids.shape[1]  # cache slots in front of the runs, left-padded
+        if reuse:
+            for g, (q, c, r) in enumerate(zip(seqs, cut, runs)):
+                self._keep_history(q, t_pre[g], [(torch.cat([layer.keys[g:g + 1, :, P - c:P],
+                                                             layer.keys[g:g + 1, :, P:P + len(r)]], dim=2),
+                                                  torch.cat([layer.values[g:g + 1, :, P - c:P],
+                                                             layer.values[g:g + 1, :, P:P + len(r)]], dim=2))
+                                                 for layer in out.cache.layers])
+        # a row reads the first n_pre + shared tokens of its trunk's sequence: those under its
+        # cut sit in the last slots before P, the rest in the run's slots from P on
+        reads = [n + c for n, c in zip(n_pre, shared)]
+        C = max(max(r - cut[g], 0) for r, g in zip(reads, trunk_of))
+        past_att = torch.zeros((len(bodies) * repeat, P + C), dtype=full_att.dtype, device=self.device)
+        for i, (r, g) in enumerate(zip(reads, trunk_of)):
+            c = cut[g]
+            past_att[i * repeat:(i + 1) * repeat, P - c:P - c + min(r, c)] = 1
+            past_att[i * repeat:(i + 1) * repeat, P:P + max(r - c, 0)] = 1
         index = torch.as_tensor([g for g in trunk_of for _ in range(repeat)], device=self.device)
-        past_att = full_att[index][:, :P + C].clone()
-        for i, c in enumerate(shared):
-            past_att[i, P + c:] = 0
         layers = [(layer.keys[index][:, :, :P + C], layer.values[index][:, :, :P + C]) for layer in out.cache.layers]
-        rest = [bodies[i // repeat][shared[i]:] for i in range(len(shared))]
+        rest = [bodies[i // repeat][shared[i // repeat]:] for i in range(len(bodies) * repeat)]
         return rest, past_att, DynamicCache(layers, config=self.lm.model.config)
+
+    def _history_hit(self, seq: list[int], n_pre: int, bf16: bool) -> tuple[int, list | None]:
+        """The longest start of ``seq`` past its ``n_pre`` prefix tokens whose keys and values
+        an earlier scoring call kept (:meth:`_keep_history`): its length and those keys and
+        values per layer, or (``n_pre``, None).
+
+        Kept entries hold a sequence's prefix as the base model encodes it and the rest as
+        the adapters do, so an entry serves only a sequence of the same prefix length. They
+        are dropped whenever an adapter weight has changed since they were kept (an optimiser
+        step or a load moves its version counter) or the precision differs."""
+        stamp = (bf16,) + tuple((id(q), q._version) for n, q in self.lm.model.named_parameters() if "lora_" in n)
+        if stamp != self._history_stamp:
+            self._history_store.clear()
+            self._history_stamp = stamp
+        arr = np.asarray(seq)
+        best, found = n_pre, None
+        for key, (tokens, n, kv) in self._history_store.items():
+            m = min(len(tokens), len(arr))
+            if n != n_pre or m <= best:
+                continue
+            diff = np.flatnonzero(tokens[:m] != arr[:m])
+            k = int(diff[0]) if len(diff) else m
+            if k > best:
+                best, found = k, key
+        if found is None:
+            return n_pre, None
+        self._history_store.move_to_end(found)
+        return best, self._history_store[found][2]
+
+    def _keep_history(self, seq: list[int], n_pre: int, kv: list) -> None:
+        """Keep the keys and values of ``seq`` (per layer, (1, heads, len(seq), dim)) for
+        :meth:`_history_hit`; kept sequences that ``seq`` begins with go (it holds them)."""
+        arr = np.asarray(seq)
+        for key in [key for key, (tokens, n, _) in self._history_store.items()
+                    if n == n_pre and len(tokens) <= len(arr) and (arr[:len(tokens)] == tokens).all()]:
+            del self._history_store[key]
+        self._history_store[tuple(seq)] = (arr, n_pre, kv)
+        while len(self._history_store) > 1 and (len(self._history_store) > HISTORY_ENTRIES or sum(
+                len(t) for t, _, _ in self._history_store.values()) > HISTORY_TOKENS):
+            self._history_store.popitem(last=False)
 
     def _positions(self, n_pre: list[int], att: torch.Tensor) -> torch.Tensor:
         """Position ids of padded rows that follow prefixes of ``n_pre`` tokens."""
         return (torch.as_tensor(n_pre, device=att.device)[:, None] + att.cumsum(1) - 1).clamp(min=0)
 
-    def _attach_prefix(self, kw: dict, att: torch.Tensor, prompt_ids, n_pre: list[int], bf16: bool) -> torch.Tensor:
+    def _attach_prefix(self, kw: dict, att: torch.Tensor, prompt_ids, n_pre: list[int], bf16: bool,
+                       given: dict | None = None) -> torch.Tensor:
         """Put the rows' prefix caches into ``kw``; returns the attention mask with the
         prefixes' positions in front, (B, P + S), P the longest prefix.
 
         Rows that share a prefix (the chat header of every QA prompt; the instruction of every
         decision of one episode) share its keys and values; shorter prefixes are left-padded,
-        masked. Their keys were computed at their true positions, so padding moves nothing."""
+        masked. Their keys were computed at their true positions, so padding moves nothing.
+        ``given`` maps a prefix to keys and values already at hand (a kept text history);
+        the others are the base model's (:meth:`_prefix_kv`)."""
         from transformers import DynamicCache
 
         prefixes = [tuple(p[:n]) for p, n in zip(prompt_ids, n_pre)]
         uniq = list(dict.fromkeys(q for q in prefixes if q))
-        kvs = {q: self._prefix_kv(q, bf16) for q in uniq}
+        kvs = {q: given[q] if given and q in given else self._prefix_kv(q, bf16) for q in uniq}
         P = max(len(q) for q in uniq)
         B = len(prefixes)
         pre_att = att.new_zeros(B, P)
@@ -377,6 +447,7 @@ class TrajectoryLM:
             raise ValueError("the optimiser holds parameters outside the projector and the language model's "
                              "adapters; only those train")
         self.projector.train()
+        self._history_store.clear()  # scoring's kept histories: the adapters are about to change
         optimizer.zero_grad(set_to_none=True)
         # no memory given: a prompt without a <traj> token (the navigator's text setups, LoRA only)
         e = (None if actions_list is None and encoder_inputs is None
@@ -420,7 +491,8 @@ class TrajectoryLM:
     @torch.no_grad()
     def candidate_log_probs(self, prompts: Sequence[str], e_traj: torch.Tensor | None, candidates: Sequence[str],
                             autocast_bf16: bool = False, prefix_cache: bool = True,
-                            share_prompt: bool = True, images=None, share_trunks: bool = False) -> torch.Tensor:
+                            share_prompt: bool = True, images=None, share_trunks: bool = False,
+                            reuse_history: bool = True) -> torch.Tensor:
         """log p(candidate + EOS | prompt) for every prompt and candidate answer, (N, C).
 
         Teacher-forced scoring of a closed answer set (the navigator's four actions): the
@@ -434,12 +506,15 @@ class TrajectoryLM:
         per-pair rows. ``share_trunks`` (causal models, no memory token, no images): prompts
         of one cached prefix run the tokens they begin with alike once (:meth:`_trunks`; the
         text-history navigator's decisions of one episode), then every (prompt, candidate)
-        pair its remainder; the same scores (tested).
+        pair its remainder; the same scores (tested). With ``reuse_history`` too, a trunk
+        begins where the longest kept trunk it starts with ends (an earlier call's: the same
+        episode's earlier decisions), so that a history is run once however it is scored; the
+        same scores again (tested).
         """
         tok = self.lm.tokenizer
         cand_ids = [tok(c, add_special_tokens=False)["input_ids"] + [self.eos_id] for c in candidates]
         if share_trunks and self.lm.kind == "causal" and not images and e_traj is None:
-            return self._trunk_log_probs(prompts, cand_ids, autocast_bf16, prefix_cache)
+            return self._trunk_log_probs(prompts, cand_ids, autocast_bf16, prefix_cache, reuse_history)
         if share_prompt and self.lm.kind == "causal" and not images:
             return self._shared_prompt_log_probs(prompts, e_traj, cand_ids, autocast_bf16, prefix_cache)
         K = max(len(c) for c in cand_ids)
@@ -465,15 +540,16 @@ class TrajectoryLM:
         return (picked * keep.to(picked.device)).sum(1).view(len(prompts), len(candidates)).cpu()
 
     def _trunk_log_probs(self, prompts: Sequence[str], cand_ids: list[list[int]], bf16: bool,
-                         prefix_cache: bool) -> torch.Tensor:
-        """:meth:`candidate_log_probs` with shared trunks (see :meth:`_trunks`); prompts that
-        share no prefix (the closed loop's, one an episode) take the shared-prompt path."""
+                         prefix_cache: bool, reuse: bool = True) -> torch.Tensor:
+        """:meth:`candidate_log_probs` with shared trunks (see :meth:`_trunks`); without
+        ``reuse``, prompts that share no prefix (the closed loop's, one an episode) take the
+        shared-prompt path."""
         C, K = len(cand_ids), max(len(c) for c in cand_ids)
         prompt_ids, n_pre, _ = self._encode(prompts, prefix_cache=prefix_cache)
-        if all(len(g) == 1 for g in _by_prefix(prompt_ids, n_pre)):
+        if not reuse and all(len(g) == 1 for g in _by_prefix(prompt_ids, n_pre)):
             return self._shared_prompt_log_probs(prompts, None, cand_ids, bf16, prefix_cache)
         with self._autocast(bf16):
-            rest, past_att, cache = self._trunks(prompt_ids, n_pre, bf16, repeat=C)
+            rest, past_att, cache = self._trunks(prompt_ids, n_pre, bf16, repeat=C, reuse=reuse)
             rows = [r + cand_ids[i % C] for i, r in enumerate(rest)]
             ids, att = self._pad(rows, left=True)  # (N * C, L): every answer ends its row
             pos = self._positions([len(prompt_ids[i // C]) - len(r) for i, r in enumerate(rest)], att)
