@@ -16,11 +16,16 @@ groups by length at each ``--also-micro-tokens``, and shared trunks (``share_tru
 episode's decisions run the history they share once; what ``bitnav train-nav --setup
 text_history`` does since session 34): run it alone on the machine. ``--time-eval N`` times
 the scoring of every decision of N val_unseen episodes (batches of 16 in episode order, as
-``bitnav eval nav`` scores them) with and without shared trunks.
+``bitnav eval nav`` scores them): rows whole, shared trunks, and shared trunks that also start
+from the histories earlier batches ran (``reuse_history``, since session 36).
+``--time-closed N`` times the free-space closed loop of N episodes (every episode one decision
+a call) with and without the kept histories, and checks that both take the same actions.
+``--fp32``: score in float32 (a CPU without bfloat16 instructions emulates the autocast).
 
-``.venv/bin/python tools/bench_micro_batches.py [--time 3] [--json docs/nav/micro_batches.json]``
+``.venv/bin/python tools/bench_micro_batches.py [--time 3] [--time-eval 3] [--time-closed 2] [--json docs/nav/micro_batches.json]``
 """
 import argparse
+import time
 
 import numpy as np
 import torch
@@ -40,6 +45,8 @@ p.add_argument("--micro-tokens", type=int, default=4096)
 p.add_argument("--also-micro-tokens", type=int, nargs="*", default=[1024])
 p.add_argument("--time", type=int, default=0, help="time this many training steps each way (0: count only)")
 p.add_argument("--time-eval", type=int, default=0, help="time the scoring of this many episodes' decisions each way")
+p.add_argument("--time-closed", type=int, default=0, help="time the closed loop of this many episodes each way")
+p.add_argument("--fp32", action="store_true", help="score in float32, not under bfloat16 autocast")
 a = p.parse_args()
 
 
@@ -120,7 +127,26 @@ if a.time:
                        "times_s": [round(x, 2) for x in times[cell]]})
         print(f"text_history step, {cell[0]:<13} at {cell[1]:>5} tokens: median {med:6.2f} s  x{base / med:.2f}"
               f"  loss {losses[cell]:.4f}")
+
+
+def once(cells, run):
+    """One timed run of each cell, in order, after an untimed short scoring call that warms the
+    model up (the arms run minutes each; a second round would double the bench for little)."""
+    from bitnav.data.navigation import NAV_ACTIONS
+
+    tlm.candidate_log_probs(nav_prompts(tlm, "text_history", eps[:1], np.array([0]), np.array([3]),
+                                        layout="instruction_first"), None, NAV_ACTIONS, autocast_bf16=not a.fp32)
+    out = {}
+    for c in cells:
+        t0 = time.perf_counter()
+        run(c)
+        out[c] = [time.perf_counter() - t0]
+    return out
+
+
 scoring = []
+ARMS = {"rows whole": {"share_trunks": False}, "shared trunks": {"share_trunks": True, "reuse_history": False},
+        "shared trunks + kept histories": {"share_trunks": True, "reuse_history": True}}
 if a.time_eval:
     from bitnav.data.navigation import NAV_ACTIONS
 
@@ -129,24 +155,58 @@ if a.time_eval:
     prompts = nav_prompts(tlm, "text_history", sub, e_idx, e_t, layout="instruction_first")
     out = {}
 
-    def score(share):
+    def score(arm):
         tlm._prefix_store.clear()
-        out[share] = torch.cat([tlm.candidate_log_probs(prompts[s:s + 16], None, NAV_ACTIONS, autocast_bf16=True,
-                                                        share_trunks=share) for s in range(0, len(prompts), 16)])
-        return out[share]
+        tlm._history_store.clear()
+        out[arm] = torch.cat([tlm.candidate_log_probs(prompts[s:s + 16], None, NAV_ACTIONS, autocast_bf16=not a.fp32,
+                                                      **ARMS[arm]) for s in range(0, len(prompts), 16)])
+        return out[arm]
 
-    times, _ = interleaved_times([False, True], score, 1)
-    agree = float((out[False].argmax(1) == out[True].argmax(1)).float().mean())
-    for share in (False, True):
-        med = float(np.median(times[share]))
-        scoring.append({"shared_trunks": share, "episodes": a.time_eval, "decisions": len(prompts), "median_s": round(med, 2),
-                        "speedup": round(float(np.median(times[False])) / med, 2)})
-        print(f"scoring {len(prompts)} decisions of {a.time_eval} episodes, shared trunks {share!s:<5}: {med:6.2f} s"
-              f"  x{scoring[-1]['speedup']:.2f}")
-    print(f"same argmax (bf16) on {agree:.4f} of the decisions; largest score difference "
-          f"{float((out[False] - out[True]).abs().max()):.4f}")
-    scoring.append({"argmax_agreement_bf16": agree})
+    times = once(list(ARMS), score)
+    base = float(np.median(times["rows whole"]))
+    for arm in ARMS:
+        med = float(np.median(times[arm]))
+        scoring.append({"arm": arm, "shared_trunks": ARMS[arm]["share_trunks"], "episodes": a.time_eval,
+                        "decisions": len(prompts), "precision": "float32" if a.fp32 else "bfloat16 autocast",
+                        "median_s": round(med, 2), "speedup": round(base / med, 2),
+                        "argmax_agreement_with_rows_whole": float((out[arm].argmax(1) == out["rows whole"].argmax(1))
+                                                                  .float().mean()),
+                        "largest_score_difference": float((out[arm] - out["rows whole"]).abs().max())})
+        print(f"scoring {len(prompts)} decisions of {a.time_eval} episodes, {arm:<30}: {med:6.2f} s  x{base / med:.2f}"
+              f"  same argmax {scoring[-1]['argmax_agreement_with_rows_whole']:.4f}, largest difference "
+              f"{scoring[-1]['largest_score_difference']:.2e}")
+closed = []
+if a.time_closed:
+    from bitnav.evaluation.navigation import closed_loop
+
+    sub = eps[20:20 + a.time_closed]
+    plain = tlm.candidate_log_probs
+    loops = {}
+
+    def loop(reuse):
+        tlm._prefix_store.clear()
+        tlm._history_store.clear()
+        tlm.candidate_log_probs = lambda *args, **kw: plain(*args, **kw, reuse_history=reuse)
+        try:
+            loops[reuse] = closed_loop(tlm, "text_history", sub, progress=False, bf16=not a.fp32, keep_actions=True,
+                                       layout="instruction_first")
+        finally:
+            tlm.candidate_log_probs = plain
+        return loops[reuse]
+
+    times = once([False, True], loop)
+    same = [r["actions"] for r in loops[False]["per_episode"]] == [r["actions"] for r in loops[True]["per_episode"]]
+    decisions = sum(len(r["actions"]) for r in loops[True]["per_episode"])
+    base = float(np.median(times[False]))
+    for reuse in (False, True):
+        med = float(np.median(times[reuse]))
+        closed.append({"kept_histories": reuse, "episodes": a.time_closed, "decisions": decisions,
+                       "precision": "float32" if a.fp32 else "bfloat16 autocast", "median_s": round(med, 2),
+                       "speedup": round(base / med, 2), "same_actions": same})
+        print(f"closed loop, {a.time_closed} episodes, {decisions} decisions, kept histories {reuse!s:<5}: {med:7.2f} s"
+              f"  x{base / med:.2f}  same actions: {same}")
 if a.json:
     write_json(a.json, {"what": "prompt tokens a navigator training step runs (16 decisions, 8 an episode, "
                                 "instruction first, SmolLM2 tokens after the cached prefix), val_unseen draws",
-                        "machine": environment(), "micro_tokens": a.micro_tokens, "rows": rows, "timing": timing, "scoring": scoring})
+                        "machine": environment(), "micro_tokens": a.micro_tokens, "rows": rows, "timing": timing, "scoring": scoring,
+                        "closed_loop": closed})

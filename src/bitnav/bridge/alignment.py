@@ -252,7 +252,7 @@ class TrajectoryLM:
                                                  target.reshape(-1), ignore_index=-100)
         return {"loss": loss, "answer_tokens": int((target != -100).sum())}
 
-    def _trunks(self, prompt_ids, n_pre: list[int], bf16: bool, repeat: int = 1, reuse: bool = False):
+    def _trunks(self, prompt_ids, n_pre: list[int], bf16: bool, reuse: bool = False):
         """Run once the tokens that rows of one cached prefix begin with alike.
 
         The text-history navigator's decisions of one episode are such rows: the history at
@@ -269,8 +269,7 @@ class TrajectoryLM:
         an earlier call ran (:meth:`_history_hit`): the decisions of an episode scored batch
         after batch, or step after step in the closed loop, run only what their history added.
 
-        Returns, per row (each ``repeat`` times, in a row), the tokens it has left to run, the
-        attention mask of what it attends to before them (prefix slots and trunk), and the
+        Returns, per row, the tokens it has left to run, the attention mask of what it attends to before them (prefix slots and trunk), and the
         cache that holds those keys and values. Call it under :meth:`_autocast`."""
         from transformers import DynamicCache
 
@@ -310,14 +309,14 @@ class TrajectoryLM:
         # cut sit in the last slots before P, the rest in the run's slots from P on
         reads = [n + c for n, c in zip(n_pre, shared)]
         C = max(max(r - cut[g], 0) for r, g in zip(reads, trunk_of))
-        past_att = torch.zeros((len(bodies) * repeat, P + C), dtype=full_att.dtype, device=self.device)
+        past_att = torch.zeros((len(bodies), P + C), dtype=full_att.dtype, device=self.device)
         for i, (r, g) in enumerate(zip(reads, trunk_of)):
             c = cut[g]
-            past_att[i * repeat:(i + 1) * repeat, P - c:P - c + min(r, c)] = 1
-            past_att[i * repeat:(i + 1) * repeat, P:P + max(r - c, 0)] = 1
-        index = torch.as_tensor([g for g in trunk_of for _ in range(repeat)], device=self.device)
+            past_att[i, P - c:P - c + min(r, c)] = 1
+            past_att[i, P:P + max(r - c, 0)] = 1
+        index = torch.as_tensor(trunk_of, device=self.device)
         layers = [(layer.keys[index][:, :, :P + C], layer.values[index][:, :, :P + C]) for layer in out.cache.layers]
-        rest = [bodies[i // repeat][shared[i // repeat]:] for i in range(len(bodies) * repeat)]
+        rest = [b[c:] for b, c in zip(bodies, shared)]
         return rest, past_att, DynamicCache(layers, config=self.lm.model.config)
 
     def _history_hit(self, seq: list[int], n_pre: int, bf16: bool) -> tuple[int, list | None]:
@@ -544,27 +543,21 @@ class TrajectoryLM:
         """:meth:`candidate_log_probs` with shared trunks (see :meth:`_trunks`); without
         ``reuse``, prompts that share no prefix (the closed loop's, one an episode) take the
         shared-prompt path."""
-        C, K = len(cand_ids), max(len(c) for c in cand_ids)
         prompt_ids, n_pre, _ = self._encode(prompts, prefix_cache=prefix_cache)
         if not reuse and all(len(g) == 1 for g in _by_prefix(prompt_ids, n_pre)):
             return self._shared_prompt_log_probs(prompts, None, cand_ids, bf16, prefix_cache)
         with self._autocast(bf16):
-            rest, past_att, cache = self._trunks(prompt_ids, n_pre, bf16, repeat=C, reuse=reuse)
-            rows = [r + cand_ids[i % C] for i, r in enumerate(rest)]
-            ids, att = self._pad(rows, left=True)  # (N * C, L): every answer ends its row
-            pos = self._positions([len(prompt_ids[i // C]) - len(r) for i, r in enumerate(rest)], att)
-            logits = self.lm.model(input_ids=ids, attention_mask=torch.cat([past_att, att], dim=1), position_ids=pos,
-                                   cache=cache, logits_to_keep=K + 1).logits
-        logp = torch.log_softmax(logits.float()[:, :-1], dim=-1)  # (R, K, V): position i predicts i + 1
-        tail = ids[:, -K:]
-        picked = logp.gather(-1, tail[..., None])[..., 0]
-        keep = torch.stack([torch.arange(K) >= K - len(cand_ids[i % C]) for i in range(len(rows))])
-        return (picked * keep.to(picked.device)).sum(1).view(len(prompts), C).cpu()
+            rest, past_att, cache = self._trunks(prompt_ids, n_pre, bf16, reuse=reuse)
+            ids, att = self._pad(rest, left=True)  # (N, L): every prompt's remainder ends its row
+            pos = self._positions([len(p) - len(r) for p, r in zip(prompt_ids, rest)], att)
+            att = torch.cat([past_att, att], dim=1)
+            out = self.lm.model(input_ids=ids, attention_mask=att, position_ids=pos, cache=cache, use_cache=True,
+                                logits_to_keep=1)
+            return self._answers_after(out, att, pos[:, -1], cand_ids).cpu()
 
     def _shared_prompt_log_probs(self, prompts, e_traj, cand_ids: list[list[int]], bf16: bool,
                                  prefix_cache: bool) -> torch.Tensor:
         """:meth:`candidate_log_probs` with each prompt computed once (causal models, no images)."""
-        C, N = len(cand_ids), len(prompts)
         prompt_ids, n_pre, _ = self._encode(prompts, prefix_cache=prefix_cache)
         ids, att = self._pad([p[n:] for p, n in zip(prompt_ids, n_pre)], left=True)  # (N, L): prompts end rows
         pos = self._positions(n_pre, att)
@@ -575,27 +568,43 @@ class TrajectoryLM:
             with self.injector.inject(e_traj) if e_traj is not None else contextlib.nullcontext():
                 out = self.lm.model(input_ids=ids, attention_mask=att, position_ids=pos, use_cache=True,
                                     logits_to_keep=1, **kw)
-            first = torch.log_softmax(out.logits.float()[:, -1], dim=-1)  # (N, V): each answer's first token
-            K = max(len(c) for c in cand_ids) - 1  # answer tokens after the first, as inputs
-            score = torch.stack([first[:, c[0]] for c in cand_ids], dim=1)  # (N, C)
-            if K:
-                cache = out.cache
-                cache.batch_repeat_interleave(C)
-                rest = torch.full((N * C, K), self.pad_id, dtype=torch.long, device=self.device)
-                rest_att = torch.zeros((N * C, K), dtype=torch.long, device=self.device)
-                for r in range(N * C):  # right-padded: a row's padding follows its answer
-                    c = cand_ids[r % C][:-1]
-                    rest[r, :len(c)] = torch.tensor(c)
-                    rest_att[r, :len(c)] = 1
-                last = pos[:, -1].repeat_interleave(C)[:, None]
-                logits = self.lm.model(input_ids=rest, attention_mask=torch.cat(
-                    [att.repeat_interleave(C, dim=0), rest_att], dim=1), position_ids=last + 1 + torch.arange(K),
-                    cache=cache).logits
-                logp = torch.log_softmax(logits.float(), dim=-1)  # (N*C, K, V): position k predicts answer k + 1
-                for j, c in enumerate(cand_ids):
-                    for k, a in enumerate(c[1:]):
-                        score[:, j] += logp[j::C, k, a]
+            score = self._answers_after(out, att, pos[:, -1], cand_ids)
         return score.cpu()
+
+    def _answers_after(self, out, att: torch.Tensor, last: torch.Tensor, cand_ids: list[list[int]]) -> torch.Tensor:
+        """log p(candidate + EOS) (N, C) after N prompts that ``out`` ran through their last
+        token: its logits there and its cache, ``att`` the prompts' attention mask, ``last``
+        (N,) their last tokens' positions. Call it under :meth:`_autocast`.
+
+        The candidates' tokens after the first run in one row per prompt, one span a
+        candidate, with a 4-D mask: a span attends to its prompt and to its own earlier
+        tokens, at the positions it would have alone. So the prompt's keys and values are
+        not copied once per candidate (for a text history of a thousand tokens those copies
+        were most of the scoring time)."""
+        first = torch.log_softmax(out.logits.float()[:, -1], dim=-1)  # (N, V): each answer's first token
+        score = torch.stack([first[:, c[0]] for c in cand_ids], dim=1)  # (N, C)
+        spans = [c[:-1] for c in cand_ids]  # the inputs after the first token; each predicts the next
+        Q = sum(len(c) for c in spans)
+        if not Q:
+            return score
+        N, S = att.shape
+        ids = torch.tensor([t for c in spans for t in c], device=self.device).expand(N, Q)
+        offset = torch.tensor([k for c in spans for k in range(len(c))], device=self.device)
+        own = torch.zeros((Q, Q), dtype=torch.bool, device=self.device)
+        s0 = 0
+        for c in spans:  # causal within a span, nothing across spans
+            own[s0:s0 + len(c), s0:s0 + len(c)] = torch.ones(len(c), len(c), dtype=torch.bool).tril()
+            s0 += len(c)
+        mask = torch.cat([att.bool()[:, None, None, :].expand(N, 1, Q, S), own.expand(N, 1, Q, Q)], dim=-1)
+        logits = self.lm.model(input_ids=ids, attention_mask=mask, position_ids=last[:, None] + 1 + offset,
+                               cache=out.cache).logits
+        logp = torch.log_softmax(logits.float(), dim=-1)  # (N, Q, V): a span's token k predicts its answer's k + 1
+        s0 = 0
+        for j, c in enumerate(cand_ids):
+            for k, a in enumerate(c[1:]):
+                score[:, j] += logp[:, s0 + k, a]
+            s0 += len(c) - 1
+        return score
 
     def _placeholders(self, prompt: str) -> int:
         return prompt.count(self.injector.token)
