@@ -811,3 +811,20 @@ def test_text_history_scoring_reuses_the_history_an_earlier_call_ran():
     got, _ = scores(steps[-1], share_trunks=True)
     whole, _ = scores(steps[-1], share_trunks=False)
     assert torch.allclose(got, whole, atol=1e-5) and not torch.allclose(got, before, atol=1e-3)
+
+
+@pytest.mark.parametrize("attention", ["sdpa", "eager"])
+def test_the_answers_spans_give_each_answer_alone(attention):
+    """The candidates' tokens after the first run as spans of one row under a 4-D mask (boolean
+    for SDPA, additive for eager attention): each answer's score equals that answer run alone
+    after its prompt, with and without the memory token."""
+    tlm = use_layout(_tlm(seed=5), "instruction_first")
+    tlm.lm.model.config._attn_implementation = attention
+    prompts = [tlm.format_prompt(nav_user_text("bite", ins, h, "instruction_first")) for ins, h in _EPISODES]
+    e = tlm.trajectory_vectors(encoder_inputs=torch.randn(len(prompts), tlm.projector.config.in_dim)).detach()
+    got = tlm.candidate_log_probs(prompts, e, NAV_ACTIONS)
+    alone = tlm.candidate_log_probs(prompts, e, NAV_ACTIONS, share_prompt=False)  # a row per (prompt, answer)
+    assert torch.allclose(got, alone, atol=1e-5)
+    text = [tlm.format_prompt(nav_user_text("text_history", ins, h, "instruction_first")) for ins, h in _EPISODES]
+    assert torch.allclose(tlm.candidate_log_probs(text, None, NAV_ACTIONS, share_trunks=True),
+                          tlm.candidate_log_probs(text, None, NAV_ACTIONS, share_prompt=False), atol=1e-5)

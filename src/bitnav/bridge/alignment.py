@@ -269,8 +269,9 @@ class TrajectoryLM:
         an earlier call ran (:meth:`_history_hit`): the decisions of an episode scored batch
         after batch, or step after step in the closed loop, run only what their history added.
 
-        Returns, per row, the tokens it has left to run, the attention mask of what it attends to before them (prefix slots and trunk), and the
-        cache that holds those keys and values. Call it under :meth:`_autocast`."""
+        Returns, per row, the tokens it has left to run, the attention mask of what it attends
+        to before them (prefix slots and trunk), and the cache that holds those keys and
+        values. Call it under :meth:`_autocast`."""
         from transformers import DynamicCache
 
         bodies = [p[n:] for p, n in zip(prompt_ids, n_pre)]
@@ -596,6 +597,8 @@ class TrajectoryLM:
             own[s0:s0 + len(c), s0:s0 + len(c)] = torch.ones(len(c), len(c), dtype=torch.bool).tril()
             s0 += len(c)
         mask = torch.cat([att.bool()[:, None, None, :].expand(N, 1, Q, S), own.expand(N, 1, Q, Q)], dim=-1)
+        if getattr(self.lm.model.config, "_attn_implementation", "sdpa") != "sdpa":  # eager adds its mask
+            mask = torch.zeros(mask.shape, device=self.device).masked_fill(~mask, torch.finfo(torch.float32).min)
         logits = self.lm.model(input_ids=ids, attention_mask=mask, position_ids=last[:, None] + 1 + offset,
                                cache=out.cache).logits
         logp = torch.log_softmax(logits.float(), dim=-1)  # (N, Q, V): a span's token k predicts its answer's k + 1
