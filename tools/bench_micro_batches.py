@@ -16,8 +16,9 @@ groups by length at each ``--also-micro-tokens``, and shared trunks (``share_tru
 episode's decisions run the history they share once; what ``bitnav train-nav --setup
 text_history`` does since session 34): run it alone on the machine. ``--time-eval N`` times
 the scoring of every decision of N val_unseen episodes (batches of 16 in episode order, as
-``bitnav eval nav`` scores them): rows whole, shared trunks, and shared trunks that also start
-from the histories earlier batches ran (``reuse_history``, since session 36).
+``bitnav eval nav`` scores them): "rows whole" (each prompt run whole, once; its answers after
+it), shared trunks, and shared trunks that also start from the histories earlier batches ran
+(``reuse_history``, since session 36).
 ``--time-closed N`` times the free-space closed loop of N episodes (every episode one decision
 a call) with and without the kept histories, and checks that both take the same actions.
 ``--fp32``: score in float32 (a CPU without bfloat16 instructions emulates the autocast).
