@@ -80,9 +80,12 @@ NAVIGATORS = sorted(p.name for p in MODELS.iterdir() if (p / "nav_config.json").
 
 
 def test_the_trained_navigators_are_shipped():
-    assert {"nav_smollm2_bite", "nav_smollm2_summary", "nav_smollm2_no_history", "nav_smollm2_bite_only",
-            "nav_smollm2_text_history"} \
-        <= set(NAVIGATORS)
+    from bitnav.evaluation.navigation_run import NAV_MODELS, shipped_navigators
+
+    assert set(NAV_MODELS) <= set(NAVIGATORS)
+    assert [p.name for p in shipped_navigators()] == list(NAV_MODELS)  # the default table's rows, in order
+    setups = [json.loads((MODELS / n / "nav_config.json").read_text())["nav"]["setup"] for n in NAV_MODELS]
+    assert sorted(setups) == sorted(["bite", "summary", "no_history", "text_history", "bite_only"])
 
 
 @pytest.mark.parametrize("name", NAVIGATORS)

@@ -52,8 +52,11 @@ from .navigation import (
 
 log = logging.getLogger(__name__)
 
-NAV_MODELS = ("nav_smollm2_bite", "nav_smollm2_summary", "nav_smollm2_no_history", "nav_smollm2_text_history",
-              "nav_smollm2_bite_only")  # the shipped navigators, under models/
+# The shipped navigators under models/ that `bitnav eval nav` runs by default, one per setup. Each ends with
+# 1,200 steps of LoRA r8 on q/v: after 400 steps of the projector alone (the token setups), after 400 steps of
+# LoRA (no history), or alone (text history, which has no projector to train first). README, "Navigator".
+NAV_MODELS = ("nav_smollm2_bite_two_stage", "nav_smollm2_summary_two_stage", "nav_smollm2_no_history_long",
+              "nav_smollm2_text_history_long", "nav_smollm2_bite_only_two_stage")
 
 
 def shipped_navigators() -> list[Path]:
