@@ -28,7 +28,7 @@ from bitnav.evaluation.nav_baselines import (
 )
 from bitnav.evaluation.nav_report import nav_table, turn_direction_table
 from bitnav.evaluation.navigation import closed_loop_row, stop_ranking
-from bitnav.evaluation.navigation_run import merge_nav_results
+from bitnav.evaluation.navigation_run import keep_rows, merge_nav_results
 
 STOP, FWD, LEFT, RIGHT = 0, 1, 2, 3
 
@@ -126,6 +126,13 @@ def test_eval_results_carry_the_baselines_through_a_merge_into_the_table():
         merge_nav_results([{**b, "closed_loop_episodes": 0}] + [{**again, "closed_loop_episodes": 0}] * 2)
     with pytest.raises(InputError, match="setup 'two' is in more than one result"):  # a row with no config
         merge_nav_results([{**b, "closed_loop_episodes": 0}] * 2)
+    kept = keep_rows(tagged, ["two [nav_two_longer]", "two"])  # nav-report --rows: a table drawn from a merged file
+    assert list(kept["setups"]) == ["two [nav_two_longer]", "two"] and list(tagged["setups"])[0] == "two"
+    assert kept["episode_ids"] == ids and keep_rows(merged, ["one"])["action_prior"] is base
+    with pytest.raises(InputError, match="no row 'three'.*'two', 'one'"):
+        keep_rows(merged, ["one", "three"])
+    with pytest.raises(InputError, match="more than once"):
+        keep_rows(merged, ["one", "one"])
     table = nav_table(merged["setups"], None, merged["action_prior"])
     assert "| baseline: repeat last action |" in table and "| baseline: last-action bigram, balanced rule |" in table
     assert len({line.count("|") for line in table.strip().splitlines()}) == 1  # every row has every column

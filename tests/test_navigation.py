@@ -407,6 +407,10 @@ def test_train_nav_then_eval_nav(vlnce_root, tmp_path, monkeypatch):
     merged = main(["eval", "nav-report", str(tmp_path / "a.json"), str(tmp_path / "b.json"),
                    "--json", str(tmp_path / "m.json"), "--versus", "text_history"])
     assert list(merged["setups"]) == [bite_label, "text_history"]
+    drawn = main(["eval", "nav-report", str(tmp_path / "m.json"), "--rows", "text_history", "--json",
+                  str(tmp_path / "drawn.json")])  # one row of a merged file, as from its own evaluation
+    assert list(drawn["setups"]) == ["text_history"]
+    assert drawn["setups"]["text_history"]["open_loop"] == saved["setups"]["text_history"]["open_loop"]
     assert set(merged["paired_differences"]["rows"]) == {bite_label, *(f"baseline: {p}" for p in saved["action_prior"])}
     with pytest.raises(SystemExit):
         main(["eval", "nav-report", str(tmp_path / "a.json"), "--json", str(tmp_path / "m2.json"), "--versus", "bite"])

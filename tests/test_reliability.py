@@ -361,6 +361,9 @@ PROBES: dict[str, Callable[[Path, Path], Probe]] = {
         "not a navigator config"),
     "eval nav-report: not a nav result": lambda i, w: Probe(
         ["eval", "nav-report", _file(w / "l.json", "[1]"), "--json", w / "n.json"], "not a `bitnav eval nav` result"),
+    "eval nav-report --rows: a row the results lack": lambda i, w: Probe(
+        ["eval", "nav-report", _file(w / "r.json", '{"episode_ids": [], "setups": {"bite": {"open_loop": {}}}}'),
+         "--rows", "bite", "summary", "--json", w / "n.json"], "no row 'summary'"),
     "eval qa-report: not UTF-8": lambda i, w: Probe(
         ["eval", "qa-report", _bytes(w / "b.json", b"\xff\xfe{")], "not a `bitnav eval qa` result"),
     "eval qa-report: results that cannot merge": lambda i, w: Probe(

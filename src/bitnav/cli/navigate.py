@@ -121,16 +121,21 @@ def register_report(esub) -> None:
                    help="recompute the rows that need no navigator (last-action baselines, path expert) on the "
                         "results' episodes: for results written before those rows existed")
     r.add_argument("--vlnce", metavar="DIR", help="with --references: the VLN-CE data folder (default: as eval nav)")
+    r.add_argument("--rows", nargs="+", metavar="ROW",
+                   help="keep only these rows, in this order (their names as in the results' tables): one merged "
+                        "file serves every table drawn from it")
     r.add_argument("--versus", metavar="ROW", help=VERSUS_HELP)
     r.set_defaults(func=cmd_nav_report)
 
 
 def cmd_nav_report(args) -> dict:
-    from ..evaluation.navigation_run import add_reference_rows, merge_nav_results, write_nav_report
+    from ..evaluation.navigation_run import add_reference_rows, keep_rows, merge_nav_results, write_nav_report
     from ..io import read_json
 
     results = [read_json(p, "nav result") for p in args.results]
     merged = merge_nav_results(results, names=args.results)
+    if args.rows:
+        merged = keep_rows(merged, args.rows)
     if args.references:
         merged = add_reference_rows(merged, args.vlnce)
     return write_nav_report(merged, args.json, args.versus)

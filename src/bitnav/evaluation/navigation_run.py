@@ -375,6 +375,20 @@ def merge_nav_results(results: Sequence[dict], names: Sequence[str] | None = Non
     return out
 
 
+def keep_rows(result: dict, rows: Sequence[str]) -> dict:
+    """``result`` with only the setups named in ``rows``, in that order (``nav-report --rows``):
+    one merged file serves every table drawn from it. The reference rows (floor, action
+    priors, path expert) stay; the paired differences are recomputed when it is written."""
+    setups = result["setups"]
+    unknown = [r for r in rows if r not in setups]
+    if unknown:
+        raise InputError(f"--rows: no row {unknown[0]!r} in the results (they have: "
+                         f"{', '.join(repr(name) for name in setups)})")
+    if len(set(rows)) < len(rows):
+        raise InputError("--rows: a row is named more than once")
+    return {**result, "setups": {r: setups[r] for r in rows}}
+
+
 def write_nav_report(result: dict, out_json, versus: str | None = None) -> dict:
     """Write ``out_json``, its Markdown table and its figures folder; returns the result. Where
     two or more rows kept their predictions, the table is followed by their paired differences
