@@ -1,6 +1,8 @@
 """The action-prior baselines of the navigator, against counts written out by hand."""
 
+import json
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -314,3 +316,31 @@ def test_stop_ranking_equals_a_loop_over_thresholds_and_the_bigram_ranks_by_the_
     row["open_loop"]["stop_ranking"] = rank
     table = nav_table({"one": row})
     assert f"| {rank['average_precision']:.3f} | {rank['best_f1']:.3f} |" in table
+
+
+def test_the_reproduction_check_counts_alike_decisions_and_refuses_other_episodes(tmp_path):
+    """tools/compare_nav_decisions.py on records made by hand: the first two of three episodes
+    re-scored, one decision of six changed."""
+    import sys
+    sys.path.insert(0, str(Path(__file__).parents[1] / "tools"))
+    from compare_nav_decisions import compare, main
+
+    def result(ids, labels, argmax, p_stop):
+        pred = {"argmax": argmax, "balanced_rule": argmax, "p_stop": " ".join(f"{p:.4f}" for p in p_stop)}
+        y, a = np.array(list(labels), int), np.array(list(argmax), int)
+        bal = float(np.mean([np.mean(a[y == c] == c) for c in np.unique(y)]))
+        return {"episode_ids": ids, "decisions": {"labels": labels},
+                "setups": {"bite": {"precision": "bfloat16", "open_loop": {"balanced": bal, "predictions": pred}}}}
+
+    ref = result(["a", "b", "c"], "1120" + "130" + "10", "1120" + "110" + "10", [0, 0, .1, .9, 0, 0, .8, 0, .7])
+    new = result(["a", "b"], "1120130", "1110110", [0, 0, .1, .9, 0, 0, .5])
+    res = compare(new, ref)
+    assert (res["episodes"], res["decisions"], res["stops"]) == (2, 7, 2)
+    row = res["rows"]["bite"]
+    assert row["alike_argmax"] == pytest.approx(6 / 7) and row["p_stop_gap_max"] == pytest.approx(0.3)
+    assert row["here"]["stop_f1"] == row["reference"]["stop_f1"] == 1.0  # both stop where the path does
+    with pytest.raises(InputError, match="first episodes"):
+        compare(result(["b"], "130", "110", [0, 0, .8]), ref)
+    (tmp_path / "n.json").write_text(json.dumps({**new, "decisions": {}}))
+    (tmp_path / "r.json").write_text(json.dumps(ref))
+    assert main([str(tmp_path / "n.json"), str(tmp_path / "r.json")]) == 2  # no records: one line, status 2
