@@ -482,7 +482,9 @@ def test_scores_at_the_major_turns_alone_equal_those_of_the_whole_open_loop(vlnc
     assert got == turn_direction_report(eps, whole["episode"], whole["t"], whole["scores"])
 
 
-def test_batched_closed_loop_takes_the_actions_of_one_episode_at_a_time(vlnce_root):
+def test_batched_closed_loop_takes_the_actions_of_one_episode_at_a_time(vlnce_root, monkeypatch):
+    from bitnav.data.navigation import step_limit
+    from bitnav.evaluation import navigation
     from bitnav.evaluation.navigation import closed_loop
 
     tlm = _tlm(seed=3)
@@ -498,6 +500,29 @@ def test_batched_closed_loop_takes_the_actions_of_one_episode_at_a_time(vlnce_ro
     rare_stop = closed_loop(tlm, "bite", eps, max_ratio=0.5, progress=False, keep_actions=True,
                             trained_prior=np.array([0.5, 0.25, 0.25, 1e-30]))  # NAV_IDS order: stop last
     assert all(r["actions"] == [0] for r in rare_stop["per_episode"]) and rare_stop["stopped"] == 1.0
+
+    class Bar:  # the progress bar counts decisions; an episode that stops early adds what it leaves
+        made: list = []
+
+        def __init__(self, total=None, **kw):
+            self.total, self.n, self.updates = total, 0, 0
+            Bar.made.append(self)
+
+        def update(self, k=1):
+            self.n, self.updates = self.n + k, self.updates + 1
+
+        def set_postfix(self, **kw):
+            pass
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(navigation, "tqdm", Bar)
+    budget = sum(step_limit(e, 0.5) for e in eps)
+    for prior in (None, np.array([0.5, 0.25, 0.25, 1e-30])):  # running to the limit; stopping at once
+        closed_loop(tlm, "bite", eps, max_ratio=0.5, batch_size=3, trained_prior=prior)
+        bar = Bar.made[-1]
+        assert bar.total == bar.n == budget and bar.updates > len(eps) * (prior is None)
     from bitnav.data.navigation import PathExpert
     from bitnav.training.navigate import expert_mixture
 

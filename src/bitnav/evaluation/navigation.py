@@ -265,7 +265,11 @@ def closed_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], m
         return mem.embedding(source)  # the robot's loop: one memory step per decision
 
     rows = []
-    bar = tqdm(total=len(episodes), desc=f"closed loop {setup}", unit="ep", disable=not progress)
+    # counted in decisions, each episode's budget its step limit: the bar moves every batch, though
+    # episodes that never stop all end at their limit; one that stops early adds what it leaves
+    limits = [step_limit(ep, max_ratio) for ep in episodes]
+    bar = tqdm(total=sum(limits), desc=f"closed loop {setup}", unit="decision", disable=not progress)
+    ended = 0
     for s in range(0, len(episodes), batch_size):
         chunk = list(episodes[s:s + batch_size])
         mems = [TrajectoryMemory(tlm.encoder) if token and source != "summary" else None for _ in chunk]
@@ -282,8 +286,11 @@ def closed_loop(tlm: TrajectoryLM, setup: str, episodes: Sequence[NavEpisode], m
             for i, a in zip(running, choice.tolist()):
                 a = int(a) if executed is None else int(executed(s + i, taken[i], int(a)))
                 taken[i].append(a)
-                if a == STOP or len(taken[i]) >= step_limit(chunk[i], max_ratio):
-                    bar.update(1)
+                bar.update(1)
+                if a == STOP or len(taken[i]) >= limits[s + i]:
+                    bar.update(limits[s + i] - len(taken[i]))
+                    ended += 1
+                    bar.set_postfix(episodes=f"{ended}/{len(episodes)}", refresh=False)
                     continue
                 if mems[i] is not None:
                     mems[i].step(int(a))
