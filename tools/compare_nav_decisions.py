@@ -23,12 +23,9 @@ import numpy as np
 from sklearn.metrics import balanced_accuracy_score, f1_score
 
 from bitnav.errors import InputError
+from bitnav.evaluation.nav_stats import decode_actions, decode_scores
 from bitnav.features.actions import STOP
 from bitnav.io import read_json, write_json, write_text
-
-
-def _codes(s: str) -> np.ndarray:
-    return np.array([int(c) for c in s], dtype=int)
 
 
 def _figures(y: np.ndarray, pred: np.ndarray) -> dict:
@@ -49,7 +46,7 @@ def compare(new: dict, ref: dict) -> dict:
     n = len(labels)
     if labels != ref["decisions"]["labels"][:n]:
         raise InputError("the two results' official actions differ (another data folder?)")
-    y = _codes(labels)
+    y = decode_actions(labels)
     rows = {}
     for name, row in new["setups"].items():
         if name not in ref["setups"]:
@@ -58,18 +55,17 @@ def compare(new: dict, ref: dict) -> dict:
         b = ref["setups"][name]["open_loop"].get("predictions")
         if not a or not b:
             continue
-        here, there = _figures(y, _codes(a["argmax"])), _figures(y, _codes(b["argmax"][:n]))
+        here, there = _figures(y, decode_actions(a["argmax"])), _figures(y, decode_actions(b["argmax"][:n]))
         if abs(here["balanced"] - row["open_loop"]["balanced"]) > 1e-6:
             raise InputError(f"{name}: its records do not give the balanced accuracy it reports")
-        pa = np.array(a["p_stop"].split(), float)
-        pb = np.array(b["p_stop"].split(), float)[:n]
+        pa, pb = decode_scores(a["p_stop"]), decode_scores(b["p_stop"])[:n]
         rows[name] = {
             "precision": row.get("precision"), "reference_precision": ref["setups"][name].get("precision"),
-            "alike_argmax": float(np.mean(_codes(a["argmax"]) == _codes(b["argmax"][:n]))),
-            "alike_balanced_rule": float(np.mean(_codes(a["balanced_rule"]) == _codes(b["balanced_rule"][:n]))),
+            "alike_argmax": float(np.mean(decode_actions(a["argmax"]) == decode_actions(b["argmax"][:n]))),
+            "alike_balanced_rule": float(np.mean(decode_actions(a["balanced_rule"]) == decode_actions(b["balanced_rule"][:n]))),
             "p_stop_gap_max": float(np.abs(pa - pb).max()), "p_stop_gap_mean": float(np.abs(pa - pb).mean()),
-            "reference": {**there, "balanced_rule": _figures(y, _codes(b["balanced_rule"][:n]))["balanced"]},
-            "here": {**here, "balanced_rule": _figures(y, _codes(a["balanced_rule"]))["balanced"]},
+            "reference": {**there, "balanced_rule": _figures(y, decode_actions(b["balanced_rule"][:n]))["balanced"]},
+            "here": {**here, "balanced_rule": _figures(y, decode_actions(a["balanced_rule"]))["balanced"]},
         }
     if not rows:
         raise InputError("the two results share no row with per-decision records")
