@@ -164,3 +164,27 @@ def test_ablation_grid_tiny(tmp_path, encoder_dir):
     assert len(r["cells"]) == 16
     for f in ("ablation.json", "ablation.md", "arch_loss.png", "feature_recall.png"):
         assert (tmp_path / "abl" / f).exists()
+
+
+def test_the_converged_grid_keeps_seeds_curves_and_a_report(tmp_path, encoder_dir, vlnce_small):
+    """Seeds in their own folders, cross-source figures at every validation, patience, and a
+    report drawn from the folder alone (ablation.md over seeds, curves.png)."""
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("encoder: {hidden_size: 8, head_hidden: 8, embed_dim: 8}\npatience: 1\n"
+                   f"val_cross_source: [greedy, threshold-10]\nvlnce: {vlnce_small}\n")
+    grid = tmp_path / "grid"
+    args = ["ablate", "--data", str(encoder_dir / "g.parquet"), "--val", str(encoder_dir / "g.parquet"),
+            "--out", str(grid), "--steps", "12", "--val-max-groups", "0", "--config", str(cfg), "--features", "7d",
+            "--archs", "gru", "lstm", "--seeds", "0", "1", "--no-progress"]
+    r = main(args)
+    assert sorted(c["cell"] for c in r["cells"]) == ["gru_7d_s0", "gru_7d_s1", "lstm_7d_s0", "lstm_7d_s1"]
+    for c in r["cells"]:
+        assert 0 <= c["cross_source/min"] <= min(c["cross_source/greedy"], c["cross_source/threshold-10"])
+        assert c["timesteps_per_second"] > 0 and c["parameters"] > 0
+    gru = next(row for row in r["summary"] if row["arch"] == "gru")
+    assert gru["seeds"] == [0, 1] and gru["recall@9"]["sd"] is not None
+    for f in ("ablation.json", "ablation.md", "arch_loss.png", "feature_recall.png", "curves.png"):
+        (grid / f).unlink()
+    again = main(["ablate", "--report", "--out", str(grid)])
+    assert again["cells"] == r["cells"] and "Over seeds" in (grid / "ablation.md").read_text()
+    assert (grid / "curves.png").exists()

@@ -75,7 +75,8 @@ def test_poses_give_the_same_features_as_ideal_actions(actions, x0, y0, th0, fs)
     ideal = motion_features(actions, fs, dtype=np.float64)
     np.testing.assert_allclose(motion_features_from_poses(poses, actions, fs, dtype=np.float64), ideal, atol=1e-6)
     # without the actions, flags are inferred from motion; stop and forward differ by motion
-    np.testing.assert_allclose(motion_features_from_poses(poses, None, fs, dtype=np.float64), ideal, atol=1e-6)
+    if fs != "7d_cmd":  # which reads the commands' own dead reckoning, so it needs them
+        np.testing.assert_allclose(motion_features_from_poses(poses, None, fs, dtype=np.float64), ideal, atol=1e-6)
 
 
 def test_poses_carry_slip_into_the_features():

@@ -255,3 +255,18 @@ def test_bad_training_inputs(groups, tmp_path):
     ]:
         r = subprocess.run([sys.executable, "-m", "bitnav", *args], capture_output=True, text=True)
         assert r.returncode == 2 and msg in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_patience_stops_a_run_once_the_best_has_stood(groups, tmp_path, monkeypatch):
+    """With ``patience`` p a run stops after p validations that do not beat the best, keeps
+    best/ from the best step, and stays stopped when resumed."""
+    import bitnav.training.loop as loop
+
+    figures = iter([0.5, 0.7, 0.6, 0.6, 0.9, 0.9, 0.9])
+    monkeypatch.setattr(loop, "evaluate_encoder", lambda *a, **k: {"recall@9": next(figures)})
+    cfg = _cfg(groups, tmp_path / "p", epochs=7, patience=2)
+    summary = train(cfg)
+    spe = summary["global_step"] // 4  # validations at the ends of epochs 1..4: 0.5, 0.7, 0.6, 0.6
+    assert summary["stopped_early"] and summary["best_step"] == 2 * spe and summary["epochs_done"] == 4
+    again = train(cfg, resume=True)
+    assert again["global_step"] == summary["global_step"] and again["stopped_early"]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from ..errors import InputError
 from ..models.config import ARCHS
-from .common import add_vlnce_arg, check_run_folder, positive_int, probability
+from .common import add_vlnce_arg, check_run_folder, nonnegative_int, positive_int, probability
 
 
 def register(sub) -> None:
@@ -20,16 +20,22 @@ def register(sub) -> None:
                    help="arch: feature set x architecture (default); recipe: random or hard-negative batches x "
                         "augmented groups or groups with real follower executions (needs --exec-data), scored "
                         "within-group and on the cross-source benchmark, for one --archs architecture")
-    p.add_argument("--data", required=True, help="training group file")
+    p.add_argument("--report", action="store_true",
+                   help="draw ablation.json, ablation.md and the figures from the cells --out holds; train nothing")
+    p.add_argument("--data", help="training group file")
     p.add_argument("--exec-data", help="recipe grid: group file built with `bitnav data build --executions`")
     p.add_argument("--hard-ratio", type=probability, default=0.5, help="recipe grid: share of hard batches (default 0.5)")
     add_vlnce_arg(p)
-    p.add_argument("--val", required=True, help="validation group file")
+    p.add_argument("--val", help="validation group file")
     p.add_argument("--out", default="runs/ablate", help="ablation folder (default runs/ablate)")
     p.add_argument("--features", nargs="+", default=["2d", "3d", "5d", "7d"], choices=["2d", "3d", "5d", "7d"])
     p.add_argument("--archs", nargs="+", default=list(ARCHS), choices=list(ARCHS))
-    p.add_argument("--steps", type=positive_int, default=300, help="optimiser steps per cell (default 300)")
-    p.add_argument("--val-max-groups", type=positive_int, default=300)
+    p.add_argument("--seeds", nargs="+", type=nonnegative_int, metavar="N",
+                   help="train each cell with each seed (folders ARCH_FEATURES_sN; default: the config's seed)")
+    p.add_argument("--steps", type=positive_int, default=300,
+                   help="optimiser steps per cell at most (default 300; with patience in --config a cell stops "
+                        "once validation Recall@9 has stopped rising)")
+    p.add_argument("--val-max-groups", type=nonnegative_int, default=300, help="validation groups (0: all; default 300)")
     p.add_argument("--config", metavar="YAML", help="base training options (TrainConfig fields)")
     p.add_argument("--threads", type=positive_int)
     p.add_argument("--no-progress", action="store_true")
@@ -37,10 +43,17 @@ def register(sub) -> None:
 
 
 def cmd_ablate(args) -> dict:
-    from ..training.ablation import grid_base_config, markdown_table, run_grid
+    from ..training.ablation import grid_base_config, grid_report, markdown_table, run_grid
 
     check_run_folder(args.out, "ablation folder")
-    base = grid_base_config(args.data, args.val, args.steps, args.val_max_groups, args.config, args.threads,
+    if args.report:
+        result = grid_report(args.out)
+        print(markdown_table(result["cells"]))
+        print(f"wrote {args.out}/ablation.json, ablation.md, arch_loss.png, feature_recall.png, curves.png")
+        return result
+    if not (args.data and args.val):
+        raise InputError("--data and --val are required to train a grid (--report only draws one)")
+    base = grid_base_config(args.data, args.val, args.steps, args.val_max_groups or None, args.config, args.threads,
                             progress=not args.no_progress)
     if args.grid == "recipe":
         from ..training.recipes import recipes_table, run_recipe_ablation
@@ -52,7 +65,7 @@ def cmd_ablate(args) -> dict:
         print(recipes_table(result))
         print(f"wrote {args.out}/recipes.json, recipes.md, recipes.png")
         return result
-    result = run_grid(base, args.out, tuple(args.features), tuple(args.archs))
+    result = run_grid(base, args.out, tuple(args.features), tuple(args.archs), seeds=tuple(args.seeds or [None]))
     print(markdown_table(result["cells"]))
-    print(f"wrote {args.out}/ablation.json, ablation.md, arch_loss.png, feature_recall.png")
+    print(f"wrote {args.out}/ablation.json, ablation.md, arch_loss.png, feature_recall.png, curves.png")
     return result

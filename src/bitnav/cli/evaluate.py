@@ -64,7 +64,8 @@ def register(sub) -> None:
                                      "oracles: the end pose from the odometry, and from the commands. "
                                      "Writes the JSON, a Markdown table and a figure beside it.")
     add_vlnce_arg(rb)
-    rb.add_argument("--checkpoint", help="encoder folder (default: the shipped default)")
+    rb.add_argument("--checkpoint", nargs="+", metavar="DIR",
+                    help="encoder folders, compared side by side (default: the shipped default)")
     rb.add_argument("--split", default="val_unseen", help="a split with gt actions (default val_unseen)")
     rb.add_argument("--presets", nargs="+", metavar="MODEL", default=list(ROBOT_PRESETS),
                     help=f"motion models (default: all of {', '.join(ROBOT_PRESETS)})")
@@ -211,14 +212,15 @@ def cmd_robustness(args) -> dict:
         check_writable(path, "--json" if path == out else "a file beside --json")
     for name in args.presets:
         get_model(name)  # an unknown preset fails before any work
-    checkpoint = args.checkpoint or str(shipped_model("default"))
-    encoders = _named_encoders([checkpoint], args.device)
-    name = next(iter(encoders))
+    checkpoints = args.checkpoint or [str(shipped_model("default"))]
+    encoders = _named_encoders(checkpoints, args.device)
+    names = list(encoders)
     execs = real_executions(args.vlnce, args.split, ["greedy"], progress=not args.no_progress,
                             max_paths=args.max_paths)
     res = robustness(encoders, execs["queries"]["greedy"], execs["gt"], args.presets, args.levels, args.seed)
-    res.update(split=args.split, checkpoint=_shown(resolve_checkpoint(checkpoint)), encoder=name)
-    table = robustness_table(res, name)
+    res.update(split=args.split, checkpoint=_shown(resolve_checkpoint(checkpoints[0])), encoder=names[0],
+               checkpoints=[_shown(resolve_checkpoint(c)) for c in checkpoints], encoders=names)
+    table = robustness_table(res, names)
     if args.qa:
         from ..bridge.alignment import TrajectoryLM
         from ..evaluation.robustness import robustness_qa, robustness_qa_table
@@ -230,7 +232,7 @@ def cmd_robustness(args) -> dict:
         table += "\n" + robustness_qa_table(res["qa"])
     write_json(out, res)
     write_text(md, table)
-    plot_robustness(res, name, png)
+    plot_robustness(res, names, png)
     print(table, end="")
     print(f"wrote {out}, {md} and {png}")
     return res

@@ -9,6 +9,7 @@ from ..errors import InputError
 from ..features.actions import Kinematics
 from ..features.motion import motion_features_ragged
 from .groups import GroupTable, read_groups
+from .robot import NoisyExecutions
 
 
 class FeatureTable:
@@ -24,6 +25,7 @@ class FeatureTable:
         self.flat, self.offsets = motion_features_ragged(table.actions, feature_set, kin)  # (sum T, F)
         self.lengths = np.diff(self.offsets)
         self.feature_set = feature_set
+        self.kin = kin
 
     @classmethod
     def from_file(cls, path, feature_set: str, kin: Kinematics = Kinematics(), max_groups=None) -> "FeatureTable":
@@ -37,9 +39,16 @@ class FeatureTable:
     def __len__(self) -> int:
         return len(self.lengths)
 
-    def batch(self, idx) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Padded features (B, T_max, F), lengths (B,), group ids (B,) for rows ``idx``."""
+    def batch(self, idx, noise: NoisyExecutions | None = None, share: float = 0.0, add: bool = False,
+              seed=None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Padded features (B, T_max, F), lengths (B,), group ids (B,) for rows ``idx``.
+
+        With ``noise``, a ``share`` of the rows (drawn from ``numpy.random.default_rng(seed)``)
+        are executed by its motion models and read from their measured poses: in place of
+        the lattice rows, or, with ``add``, as extra members of the same groups after them."""
         idx = np.asarray(idx, dtype=np.int64)
+        if noise is not None and share > 0:
+            return self._noisy_batch(idx, noise, share, add, seed)
         lengths = self.lengths[idx]
         T = int(lengths.max())
         rows = np.concatenate([np.arange(self.offsets[i], self.offsets[i + 1]) for i in idx])
@@ -47,3 +56,20 @@ class FeatureTable:
         mask = np.arange(T)[None, :] < lengths[:, None]  # (B, T)
         x[mask] = self.flat[rows]
         return torch.from_numpy(x), torch.from_numpy(lengths), torch.from_numpy(self.group_id[idx])
+
+    def _noisy_batch(self, idx: np.ndarray, noise: NoisyExecutions, share: float, add: bool, seed):
+        rng = np.random.default_rng(seed)
+        picked = np.flatnonzero(rng.random(len(idx)) < share)
+        feats = [self.flat[self.offsets[i]:self.offsets[i + 1]] for i in idx]
+        noisy = [noise.features(self.table.actions[idx[j]], rng, self.feature_set, self.kin) for j in picked]
+        groups = self.group_id[idx]
+        if add:
+            feats, groups = feats + noisy, np.concatenate([groups, groups[picked]])
+        else:
+            for j, f in zip(picked, noisy):
+                feats[j] = f
+        lengths = np.fromiter((len(f) for f in feats), np.int64, len(feats))
+        x = np.zeros((len(feats), int(lengths.max()), self.flat.shape[1]), dtype=np.float32)
+        for j, f in enumerate(feats):
+            x[j, :len(f)] = f
+        return torch.from_numpy(x), torch.from_numpy(lengths), torch.from_numpy(groups)

@@ -226,3 +226,29 @@ def execute_many(actions_list: Sequence, model: str | MotionModel, seed: int = 0
                  kin: Kinematics = Kinematics()) -> list[Execution]:
     """:func:`execute` on each trajectory, trajectory ``i`` with the seed ``(seed, i)``."""
     return [execute(a, model, (seed, i), kin) for i, a in enumerate(actions_list)]
+
+
+@dataclass(frozen=True)
+class NoisyExecutions:
+    """Noisy executions for training: a trajectory's commands executed by one of ``presets``
+    (drawn uniformly), its noise scaled by ``U(levels)``, and featurised from the measured
+    poses (the commands set the flags and the ``cmd:`` columns)."""
+
+    presets: tuple[str, ...]
+    levels: tuple[float, float] = (1.0, 1.0)
+
+    def __post_init__(self):
+        for p in self.presets:
+            get_model(p)
+        lo, hi = self.levels
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
+            raise InputError(f"noise levels must be 0 <= lo <= hi, got {list(self.levels)}")
+
+    def features(self, actions, rng: np.random.Generator, feature_set: str = "7d",
+                 kin: Kinematics = Kinematics()) -> np.ndarray:
+        """Features (T, F) of one noisy execution of ``actions``; every draw comes from ``rng``."""
+        from ..features.motion import motion_features_from_poses
+
+        model = scaled(get_model(self.presets[int(rng.integers(len(self.presets)))]), float(rng.uniform(*self.levels)))
+        run = execute(actions, model, int(rng.integers(2**63)), kin)
+        return motion_features_from_poses(run.measured_poses, run.commands, feature_set, kin=kin)

@@ -58,8 +58,9 @@ def robustness(encoders: dict[str, TrajectoryEncoder], commands: Sequence[np.nda
         for level in levels:
             model = base if level == 1.0 else scaled(base, level)
             runs = execute_many(commands, model, seed)
-            feats = [motion_features_from_poses(e.measured_poses, e.commands) for e in runs]
-            measured_end = np.stack([f[-1, :4] for f in feats]).astype(np.float32)  # c_x, c_y, sin, cos
+            feats = {fs: [motion_features_from_poses(e.measured_poses, e.commands, fs) for e in runs]
+                     for fs in {m.config.feature_set for m in encoders.values()} | {"7d"}}
+            measured_end = np.stack([f[-1, :4] for f in feats["7d"]]).astype(np.float32)  # c_x, c_y, sin, cos
             true_end = np.stack([motion_features_from_poses(e.true_poses, e.commands)[-1, :4] for e in runs])
             row = {"preset": name, "level": level, "model": model.to_dict(),
                    "odometry_oracle": _short(rank_metrics(measured_end, g_pose, target, "euclidean")),
@@ -67,7 +68,7 @@ def robustness(encoders: dict[str, TrajectoryEncoder], commands: Sequence[np.nda
                    "true_end_drift_m": _quantiles(np.linalg.norm(true_end[:, :2] - end_pose(list(commands))[:, :2], axis=1)),
                    "odometry_error_m": _quantiles(np.linalg.norm(measured_end[:, :2] - true_end[:, :2], axis=1))}
             for n, m in encoders.items():
-                row[f"{n}/measured"] = _short(rank_metrics(embed_features(m, feats), g_emb[n], target))
+                row[f"{n}/measured"] = _short(rank_metrics(embed_features(m, feats[m.config.feature_set]), g_emb[n], target))
                 row[f"{n}/commands"] = _short(on_commands[n])
             rows.append(row)
     return {"paths": len(gallery), "seed": seed, "rows": rows}
@@ -81,34 +82,42 @@ def _quantiles(x: np.ndarray) -> dict:
     return {"p50": float(np.median(x)), "p90": float(np.percentile(x, 90))}
 
 
-def robustness_table(result: dict, encoder: str) -> str:
-    """Markdown: a row per preset and level, top-1 of the memory and the two oracles."""
+def robustness_table(result: dict, encoders: Sequence[str]) -> str:
+    """Markdown: a row per preset and level, top-1 of each memory on the measured poses, the
+    two oracles, and the first memory on the commands."""
+    encoders = [encoders] if isinstance(encoders, str) else list(encoders)
+    first = encoders[0]
+    heads = [f"memory on measured poses ({e})" if len(encoders) > 1 else "memory on measured poses" for e in encoders]
     lines = [f"cross-source top-1 over {result['paths']} paths (query: the commands executed by the motion model; "
              "gallery: gt actions on the lattice)", "",
-             "| motion model | level | memory on measured poses | odometry oracle (end pose) | memory on the commands "
+             "| motion model | level | " + " | ".join(heads) + " | odometry oracle (end pose) | memory on the commands "
              "| command oracle (end pose) | true drift p50 / p90 (m) |",
-             "|---|---|---|---|---|---|---|"]
+             "|---|---|" + "---|" * len(encoders) + "---|---|---|---|"]
     for r in result["rows"]:
         d = r["true_end_drift_m"]
-        lines.append(f"| {r['preset']} | {r['level']:g} | {r[f'{encoder}/measured']['top1']:.3f} | "
-                     f"{r['odometry_oracle']['top1']:.3f} | {r[f'{encoder}/commands']['top1']:.3f} | "
+        cells = " | ".join(f"{r[f'{e}/measured']['top1']:.3f}" for e in encoders)
+        lines.append(f"| {r['preset']} | {r['level']:g} | {cells} | "
+                     f"{r['odometry_oracle']['top1']:.3f} | {r[f'{first}/commands']['top1']:.3f} | "
                      f"{r['command_oracle']['top1']:.3f} | {d['p50']:.2f} / {d['p90']:.2f} |")
     return "\n".join(lines) + "\n"
 
 
-def plot_robustness(result: dict, encoder: str, path) -> None:
-    """Top-1 against the motion model (in the order given), the memory beside the oracles."""
+def plot_robustness(result: dict, encoders: Sequence[str], path) -> None:
+    """Top-1 against the motion model (in the order given), each memory beside the oracles."""
     from ..plotting import pyplot, save_figure
 
+    encoders = [encoders] if isinstance(encoders, str) else list(encoders)
     plt = pyplot()
     rows = result["rows"]
     labels = [r["preset"] if r["level"] == 1.0 else f"{r['preset']} x{r['level']:g}" for r in rows]
     x = np.arange(len(rows))
     fig, ax = plt.subplots(figsize=(max(6, 1.1 * len(rows)), 4))
-    for key, label, style in ((f"{encoder}/measured", "memory on measured poses", "o-"),
-                              ("odometry_oracle", "odometry oracle (end pose)", "s--"),
-                              (f"{encoder}/commands", "memory on the commands", "^:"),
-                              ("command_oracle", "command oracle (end pose)", "v:")):
+    lines = [(f"{e}/measured", f"memory on measured poses ({e})" if len(encoders) > 1 else "memory on measured poses",
+              "o-") for e in encoders]
+    lines += [("odometry_oracle", "odometry oracle (end pose)", "s--"),
+              (f"{encoders[0]}/commands", "memory on the commands", "^:"),
+              ("command_oracle", "command oracle (end pose)", "v:")]
+    for key, label, style in lines:
         ax.plot(x, [r[key]["top1"] for r in rows], style, label=label)
     ax.set_xticks(x, labels, rotation=30, ha="right")
     ax.set_ylim(0, 1.02)
@@ -140,8 +149,8 @@ def robustness_qa(tlm, commands: Sequence[np.ndarray], presets: Sequence[str], q
     rows = []
     for name in presets:
         runs = execute_many(commands, get_model(name), seed)
-        feats = [motion_features_from_poses(r.measured_poses[:t + 1], r.commands[:t]) for i, t in items
-                 for r in [runs[i]]]
+        feats = [motion_features_from_poses(r.measured_poses[:t + 1], r.commands[:t], tlm.encoder.config.feature_set)
+                 for i, t in items for r in [runs[i]]]
         for q in queries:
             question = QUERIES[q].question
             prompts = [tlm.format_prompt(user_text("bite", question, actions=commands[i][:t])) for i, t in items]

@@ -12,6 +12,10 @@ Feature sets (columns, in order):
 - ``3d``: [delta_x, sin theta, cos theta], where delta_x is the step's displacement along
   the current heading (d for an ideal forward step, 0 otherwise)
 - ``2d``: [f_fwd, f_turn]
+- ``7d_cmd``: the 7-D features of the motion, then [c_x, c_y, sin theta, cos theta, d_theta]
+  dead-reckoned from the commands (``cmd:`` columns): both channels of a robot's step, the
+  measured motion and what was sent. On the lattice both halves are equal; from measured
+  poses (:func:`motion_features_from_poses`) the first half is the odometry's.
 
 Angles are in radians, positions in metres.
 """
@@ -32,8 +36,10 @@ FEATURE_SETS: dict[str, tuple[str, ...]] = {
     "5d": ("c_x", "c_y", "d_theta", "f_fwd", "f_turn"),
     "3d": ("delta_x", "sin_theta", "cos_theta"),
     "2d": ("f_fwd", "f_turn"),
+    "7d_cmd": ("c_x", "c_y", "sin_theta", "cos_theta", "d_theta", "f_fwd", "f_turn",
+               "cmd:c_x", "cmd:c_y", "cmd:sin_theta", "cmd:cos_theta", "cmd:d_theta"),
 }
-_COL = {name: i for i, name in enumerate(FEATURE_COLUMNS)}
+CMD = "cmd:"  # a column of the commands' dead reckoning, not of the measured motion
 
 
 def feature_dim(feature_set: str) -> int:
@@ -44,7 +50,12 @@ def feature_dim(feature_set: str) -> int:
 def _columns(feature_set: str) -> list[int]:
     if feature_set not in FEATURE_SETS:
         raise InputError(f"unknown feature set {feature_set!r} (choose from {', '.join(FEATURE_SETS)})")
-    return [_COL[c] for c in FEATURE_SETS[feature_set]]
+    return list(range(len(FEATURE_SETS[feature_set])))
+
+
+def needs_commands(feature_set: str) -> bool:
+    """Whether a feature set reads the commands' own dead reckoning (``cmd:`` columns)."""
+    return any(c.startswith(CMD) for c in FEATURE_SETS[feature_set])
 
 
 @dataclass
@@ -74,19 +85,27 @@ COLUMN_VALUE = {
 
 
 def feature_row(feature_set: str, c, theta: float, d_theta: float, f_fwd: float, f_turn: float,
-                delta_x: float, dtype=np.float32) -> np.ndarray:
-    """One step's features (F,) from its geometric state (the streaming memory's row)."""
+                delta_x: float, dtype=np.float32, cmd: tuple | None = None) -> np.ndarray:
+    """One step's features (F,) from its geometric state (the streaming memory's row);
+    ``cmd`` is the commands' state ``(c, theta, d_theta)`` for the ``cmd:`` columns (default:
+    the same state)."""
     state = (c, theta, d_theta, f_fwd, f_turn, delta_x)
-    return np.array([COLUMN_VALUE[name](*state) for name in FEATURE_SETS[feature_set]], dtype=dtype)
+    cmd_state = state if cmd is None else (*cmd, f_fwd, f_turn, delta_x)
+    return np.array([COLUMN_VALUE[name[len(CMD):]](*cmd_state) if name.startswith(CMD) else COLUMN_VALUE[name](*state)
+                     for name in FEATURE_SETS[feature_set]], dtype=dtype)
 
 
-def _stack(state: Integrated, feature_set: str, dtype) -> np.ndarray:
-    """Only the requested columns are computed, straight into the output dtype."""
-    cols = FEATURE_SETS[feature_set] if feature_set in FEATURE_SETS else _columns(feature_set)
+def _stack(state: Integrated, feature_set: str, dtype, cmd: Integrated | None = None) -> np.ndarray:
+    """Only the requested columns are computed, straight into the output dtype; ``cmd:``
+    columns read ``cmd`` (default: ``state`` itself, as on the lattice)."""
+    _columns(feature_set)
+    cols = FEATURE_SETS[feature_set]
     args = (state.c, state.theta, state.d_theta, state.f_fwd, state.f_turn, state.delta_x)
+    cmd = state if cmd is None else cmd
+    cmd_args = (cmd.c, cmd.theta, cmd.d_theta, cmd.f_fwd, cmd.f_turn, cmd.delta_x)
     out = np.empty((len(state.theta), len(cols)), dtype=dtype)  # (T, F)
     for j, name in enumerate(cols):
-        out[:, j] = COLUMN_VALUE[name](*args)
+        out[:, j] = COLUMN_VALUE[name[len(CMD):]](*cmd_args) if name.startswith(CMD) else COLUMN_VALUE[name](*args)
     return out
 
 
@@ -163,7 +182,7 @@ def motion_features_ragged(actions_list: Sequence[Sequence[int]] | Sequence[np.n
 
 def motion_features_from_poses(poses, actions=None, feature_set: str = "7d",
                                move_eps: float = 0.02, turn_eps_deg: float = 1.0,
-                               dtype=np.float32) -> np.ndarray:
+                               dtype=np.float32, kin: Kinematics = Kinematics()) -> np.ndarray:
     """Motion features from measured poses (odometry, or VLN-CE ground-truth locations).
 
     Args:
@@ -171,9 +190,10 @@ def motion_features_from_poses(poses, actions=None, feature_set: str = "7d",
             after each of the T steps. Theta is counter-clockwise and forward is
             (cos theta, sin theta); any world frame works, the result is expressed in the
             start's local frame, so sliding, collisions and drift reach the features.
-        actions: optional (T,) action ids; when given they set f_fwd and f_turn. Without
-            them a step counts as forward when it moved more than ``move_eps`` metres and
-            as a turn when it rotated more than ``turn_eps_deg`` degrees.
+        actions: optional (T,) action ids; when given they set f_fwd and f_turn (and the
+            ``cmd:`` columns of ``7d_cmd``, which needs them). Without them a step counts as
+            forward when it moved more than ``move_eps`` metres and as a turn when it
+            rotated more than ``turn_eps_deg`` degrees.
     Returns:
         array (T, F).
     """
@@ -193,6 +213,9 @@ def motion_features_from_poses(poses, actions=None, feature_set: str = "7d",
     step = np.diff(c, axis=0)  # (T, 2)
     d_theta = np.diff(theta)
     heading = np.column_stack([np.cos(theta[1:]), np.sin(theta[1:])])
+    _columns(feature_set)
+    if needs_commands(feature_set) and actions is None:
+        raise InputError(f"feature set {feature_set} reads the commands as well as the poses: pass the actions")
     if actions is not None:
         a = parse_actions(actions)
         if a.size != p.shape[0] - 1:
@@ -204,7 +227,7 @@ def motion_features_from_poses(poses, actions=None, feature_set: str = "7d",
         f_turn = (np.abs(d_theta) > np.radians(turn_eps_deg)).astype(np.float64)
     state = Integrated(c=c[1:], theta=theta[1:], d_theta=d_theta, f_fwd=f_fwd, f_turn=f_turn,
                        delta_x=(step * heading).sum(axis=1))
-    return _stack(state, feature_set, dtype)
+    return _stack(state, feature_set, dtype, integrate_actions(actions, kin) if needs_commands(feature_set) else None)
 
 
 def end_pose(actions_list: Sequence, kin: Kinematics = Kinematics()) -> np.ndarray:

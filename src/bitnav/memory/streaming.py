@@ -42,7 +42,7 @@ from tqdm.auto import tqdm
 
 from ..errors import InputError
 from ..features.actions import FORWARD, TURN_LEFT, TURN_RIGHT, parse_action
-from ..features.motion import FEATURE_SETS, feature_row
+from ..features.motion import FEATURE_SETS, feature_row, needs_commands
 from ..models.encoder import EncoderOutput, TrajectoryEncoder
 from .kernels import GRUCell, GRUStack, Head, Rows, check_weights
 
@@ -149,6 +149,7 @@ class TrajectoryMemory:
         self.t = 0
         self._k = 0  # heading in turn units (action steps)
         self._c = np.zeros(2)
+        self._cmd = (np.zeros(2), 0, 0)  # the commands' dead reckoning (c, heading units, last turn), for cmd: columns
         self._theta = 0.0
         self._pose0 = None if start_pose is None else _pose_array(start_pose, "start_pose")
         self._last_raw_theta = None if start_pose is None else float(self._pose0[2])
@@ -167,24 +168,45 @@ class TrajectoryMemory:
             self._a2 = {d: Rows(3 * H) for d in ("fwd", "bwd")} if len(self._cells) > 1 else None
             self._per_step += [self._h1f, self._gi1f, self._gi1b, *(self._a2 or {}).values()]
 
-    def _row(self, c, theta, d_theta, f_fwd, f_turn, delta_x) -> np.ndarray:
-        return feature_row(self.feature_set, c, theta, d_theta, f_fwd, f_turn, delta_x)
+    def _row(self, c, theta, d_theta, f_fwd, f_turn, delta_x, cmd=None) -> np.ndarray:
+        return feature_row(self.feature_set, c, theta, d_theta, f_fwd, f_turn, delta_x, cmd=cmd)
+
+    def _advance_commands(self, a) -> tuple:
+        """The commands' dead reckoning after action ``a`` (not stored until the step is taken)."""
+        c, k, _ = self._cmd
+        d_k = 1 if a == TURN_LEFT else (-1 if a == TURN_RIGHT else 0)
+        k += d_k
+        if a == FORWARD:
+            theta = k * self.kin.turn_angle
+            c = c + self.kin.step_length * np.array([math.cos(theta), math.sin(theta)])
+        return c, k, d_k
+
+    def _cmd_state(self, cmd) -> tuple:
+        c, k, d_k = cmd
+        return c, k * self.kin.turn_angle, d_k * self.kin.turn_angle
 
     def step(self, action=None, pose=None) -> None:
-        """Advance by one decision step: an action, or a measured pose (x, y, theta)."""
+        """Advance by one decision step: an action, or a measured pose (x, y, theta), or
+        both (a ``7d_cmd`` memory needs both for a pose step: what was sent and what moved)."""
         if pose is None and action is None:
             raise InputError("step() needs an action or a pose")
         a = None if action is None else parse_action(action)
+        if pose is not None and a is None and needs_commands(self.feature_set):
+            raise InputError(f"a {self.feature_set} memory reads the command as well as the pose: "
+                             "step(action, pose=...); the memory was not changed")
         if pose is None:
             d_k = 1 if a == TURN_LEFT else (-1 if a == TURN_RIGHT else 0)
             self._k += d_k
             theta = self._k * self.kin.turn_angle
             delta = self.kin.step_length if a == FORWARD else 0.0
             self._c = self._c + delta * np.array([math.cos(theta), math.sin(theta)])
+            self._cmd = self._advance_commands(a)
             row = self._row(self._c, theta, d_k * self.kin.turn_angle, float(a == FORWARD),
-                            float(a in (TURN_LEFT, TURN_RIGHT)), delta)
+                            float(a in (TURN_LEFT, TURN_RIGHT)), delta, cmd=self._cmd_state(self._cmd))
         else:
-            row = self._pose_row(pose, a)
+            cmd = self._advance_commands(a) if a is not None else self._cmd
+            row = self._pose_row(pose, a, cmd)
+            self._cmd = cmd
         if self._keep_rows:
             self._rows.append(row)
         if self.window is not None:  # a window reads only the last rows: memory stays O(window)
@@ -239,7 +261,7 @@ class TrajectoryMemory:
             for d, cell in self._cells[1].items():
                 self._a2[d].append(cell.input_gates(self._h[None], slice(0, H))[0])
 
-    def _pose_row(self, pose, a) -> np.ndarray:
+    def _pose_row(self, pose, a, cmd) -> np.ndarray:
         p = _pose_array(pose, "pose")
         if self._pose0 is None:
             raise InputError("pose steps need reset(start_pose=(x, y, theta)) first")
@@ -263,7 +285,7 @@ class TrajectoryMemory:
             f_fwd, f_turn = float(a == FORWARD), float(a in (TURN_LEFT, TURN_RIGHT))
         else:
             f_fwd, f_turn = float(np.linalg.norm(step) > self.move_eps), float(abs(d_theta) > self.turn_eps)
-        return self._row(c, self._theta, d_theta, f_fwd, f_turn, delta_x)
+        return self._row(c, self._theta, d_theta, f_fwd, f_turn, delta_x, cmd=self._cmd_state(cmd))
 
     # ---------------------------------------------------------------- read-out
     def _read(self) -> dict[str, np.ndarray]:

@@ -8,6 +8,7 @@ from pathlib import Path
 import yaml
 
 from ..configs import check_float, check_int, check_type, from_known_keys
+from ..data.robot import NoisyExecutions
 from ..errors import InputError
 from ..losses.summary import HEADING_CLASSES, SUMMARY_TARGET_SETS
 from ..models.autotune import check_impl_choice
@@ -46,6 +47,10 @@ class TrainConfig:
     distill_weight: float = 0.0  # >0: add this times losses/distill.py's KL to the teacher (needs distill_from)
     route_weight: float = 0.0  # >0: add this times the KL to the batch's route neighbourhoods (DTW; features/route.py)
     route_sigma: float = 0.1  # metres: the route teacher's logits are -DTW / route_sigma
+    motion_noise: list[str] = field(default_factory=list)  # motion models (bitnav.data.robot presets) for noisy executions
+    motion_noise_levels: list[float] = field(default_factory=lambda: [1.0, 1.0])  # each execution's noise scaled by U(lo, hi)
+    motion_noise_share: float = 0.5  # share of a batch's trajectories executed with noise (motion_noise only)
+    motion_noise_add: bool = False  # False: those trajectories are read from their measured poses; True: the noisy copies join their groups beside them
     threads: int | None = None  # torch threads per process (default: torch's choice)
     device: str = "auto"  # cpu, cuda, cuda:N or auto (CUDA when there is a GPU)
     impl: str = "auto"  # the recurrence: auto (measured on the first batch, models/autotune.py), scan or nn
@@ -54,7 +59,10 @@ class TrainConfig:
     log_every: int = 20
     val_every: int = 1  # epochs between validations
     val_max_groups: int | None = None  # validate on the first N groups only (faster)
+    val_cross_source: list[str] = field(default_factory=list)  # follower settings also scored at every validation (cross-source top-1 on val_unseen)
+    vlnce: str | None = None  # VLN-CE folder of val_cross_source (default: $BITNAV_DATA, else ../shared/data/r2r_vlnce_v1-3)
     select_metric: str = "recall@9"  # best checkpoint by this validation figure (higher is better)
+    patience: int | None = None  # stop once this many validations in a row have not beaten the best (until it stops rising)
     max_steps: int | None = None  # stop after this many optimiser steps in all (budget runs, tests)
     progress: bool = True
 
@@ -72,7 +80,7 @@ class TrainConfig:
             raise InputError(f"unknown schedule {self.schedule!r} (choose cosine or constant)")
         if self.summary_targets not in SUMMARY_TARGET_SETS:
             raise InputError(f"unknown summary_targets {self.summary_targets!r} (choose {', '.join(SUMMARY_TARGET_SETS)})")
-        if self.summary_weight and self.encoder.feature_set != "7d":
+        if self.summary_weight and self.encoder.feature_set not in ("7d", "7d_cmd"):
             raise InputError("summary_weight needs the 7d feature set (its targets are read from the 7-D features)")
         if self.heading_grad and not self.encoder.heading_dims:
             raise InputError("training option heading_grad is for an encoder with a heading slot (encoder option heading_dims)")
@@ -86,8 +94,14 @@ class TrainConfig:
             raise InputError("groups_per_batch must be at least 2: negatives come from other groups")
         if self.backward_init and not self.init_from:
             raise InputError("training option backward_init needs init_from (a causal GRU the Bi-GRU starts from)")
-        if self.route_weight and self.encoder.feature_set != "7d":
+        if self.route_weight and self.encoder.feature_set not in ("7d", "7d_cmd"):
             raise InputError("route_weight needs the 7d feature set (the routes are read from its positions)")
+        if not isinstance(self.val_cross_source, list) or not all(isinstance(p, str) for p in self.val_cross_source):
+            raise InputError(f"training option val_cross_source: expected a list of follower settings, got "
+                             f"{self.val_cross_source!r}")
+        if not isinstance(self.motion_noise, list) or not all(isinstance(p, str) for p in self.motion_noise):
+            raise InputError(f"training option motion_noise: expected a list of motion model names, got {self.motion_noise!r}")
+        self.noise()  # unknown presets and bad levels fail here, by name
         if bool(self.distill_weight) != bool(self.distill_from):
             raise InputError("training options distill_from and distill_weight go together: a teacher encoder "
                              "folder and a weight > 0")
@@ -96,9 +110,9 @@ class TrainConfig:
         """Paths, names and switches: a YAML file can hold any type in any field."""
         for name in ("data", "out", "optimizer", "schedule", "select_metric", "device", "impl"):
             check_type("training", name, getattr(self, name), str)
-        for name in ("val", "init_from", "distill_from"):
+        for name in ("val", "init_from", "distill_from", "vlnce"):
             check_type("training", name, getattr(self, name), str, optional=True)
-        for name in ("bf16", "progress"):
+        for name in ("bf16", "progress", "motion_noise_add"):
             check_type("training", name, getattr(self, name), bool)
         if not isinstance(self.freeze, list) or not all(isinstance(p, str) and p for p in self.freeze):
             raise InputError(f"training option freeze: expected a list of parameter-name prefixes, got {self.freeze!r}")
@@ -109,7 +123,7 @@ class TrainConfig:
         for name in ("epochs", "groups_per_batch", "accum_steps", "length_buckets", "checkpoint_every",
                      "keep_checkpoints", "log_every", "val_every"):
             check_int("training", name, getattr(self, name), low=1)
-        for name in ("threads", "val_max_groups", "max_steps"):
+        for name in ("threads", "val_max_groups", "max_steps", "patience"):
             check_int("training", name, getattr(self, name), low=1, optional=True)
         check_int("training", "warmup_steps", self.warmup_steps, low=0)
         check_int("training", "seed", self.seed, low=0)  # numpy refuses negative seeds
@@ -118,8 +132,17 @@ class TrainConfig:
         for name in ("weight_decay", "grad_clip", "summary_weight", "distill_weight", "backward_init", "route_weight"):
             check_float("training", name, getattr(self, name), low=0)
         check_float("training", "route_sigma", self.route_sigma, low=0, low_open=True)
-        for name in ("momentum", "min_lr_ratio", "hard_negative_ratio", "heading_grad"):
+        for name in ("momentum", "min_lr_ratio", "hard_negative_ratio", "heading_grad", "motion_noise_share"):
             check_float("training", name, getattr(self, name), low=0, high=1)
+
+    def noise(self) -> NoisyExecutions | None:
+        """The noisy executions of ``motion_noise`` (None without it)."""
+        if not self.motion_noise:
+            return None
+        lv = self.motion_noise_levels
+        if not (isinstance(lv, list) and len(lv) == 2 and all(isinstance(v, (int, float)) for v in lv)):
+            raise InputError(f"training option motion_noise_levels: expected [lo, hi], got {lv!r}")
+        return NoisyExecutions(tuple(self.motion_noise), (float(lv[0]), float(lv[1])))
 
     def to_dict(self) -> dict:
         d = asdict(self)

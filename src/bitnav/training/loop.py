@@ -14,8 +14,9 @@ from ..configs import field_defaults
 from ..data.feature_table import FeatureTable
 from ..data.sampler import GroupBatchSampler
 from ..errors import InputError
+from ..evaluation.cross_source import rank_metrics, real_executions
 from ..evaluation.encoder_eval import evaluate_encoder
-from ..features.motion import end_pose
+from ..features.motion import FEATURE_SETS, end_pose
 from ..features.route import dtw_matrix, routes_from_positions
 from ..io import write_json
 from ..losses.distill import route_distillation, similarity_distillation
@@ -31,7 +32,7 @@ from .runner import LoopHooks, LoopSettings, lr_at, run_folder, run_loop, write_
 
 log = logging.getLogger(__name__)
 # options a resumed run may change
-RESUMABLE = {"epochs", "max_steps", "threads", "progress", "device"}  # a run may move to another machine
+RESUMABLE = {"epochs", "max_steps", "patience", "threads", "progress", "device"}  # a run may move to another machine
 
 
 def build_optimizer(cfg: TrainConfig, params) -> torch.optim.Optimizer:
@@ -47,7 +48,8 @@ def init_weights(model: TrajectoryEncoder, start: TrajectoryEncoder, name: str, 
     except that the run may add a heading slot the start lacks (its W_3, W_4 keep their random
     init) and may widen a ``mean`` pooling to ``mean_last`` or ``mean_ends``: the columns of W_1
     (and W_3) that read the new part of h-bar start at zero, so the run starts from exactly
-    the start's z. A Bi-GRU run may also start from a causal GRU (``_init_bigru_from_gru``)."""
+    the start's z. A ``7d_cmd`` run may start from a ``7d`` encoder: the input weights of the
+    commands' columns start at zero (z as the start's on the measured motion). A Bi-GRU run may also start from a causal GRU (``_init_bigru_from_gru``)."""
     cfg, src = model.config, start.config
     if src.arch == "gru" and cfg.arch == "bigru":
         return _init_bigru_from_gru(model, start, name, backward_init)
@@ -61,9 +63,18 @@ def init_weights(model: TrajectoryEncoder, start: TrajectoryEncoder, name: str, 
     widen = src.pooling == "mean" and cfg.pooling != "mean"
     if widen:
         bare = dataclasses.replace(bare, pooling="mean")
+    more_input = (src.feature_set, cfg.feature_set) == ("7d", "7d_cmd")  # the commands' columns come after the 7-D ones
+    if more_input:
+        bare = dataclasses.replace(bare, feature_set="7d")
     if src != bare:
         raise InputError(f"{name}: encoder config {src.to_dict()} differs from the run's {cfg.to_dict()}")
     state = start.state_dict()
+    if more_input:
+        shapes = {k: v.shape for k, v in model.state_dict().items()}
+        for key, w in state.items():
+            if w.ndim == 2 and shapes[key][1] != w.shape[1]:  # the first layer's input weights
+                state[key] = torch.cat([w, w.new_zeros(w.shape[0], shapes[key][1] - w.shape[1])], dim=1)
+        log.info("%s reads 7d features: the input weights of the commands' columns start at zero", name)
     if widen:
         for key in ("head.fc1.weight", "head.fc3.weight"):
             if key in state:
@@ -215,8 +226,14 @@ def _train(cfg: TrainConfig, resume: bool, interrupt_after, rank: int, world: in
             epoch_batches[epoch] = list(sampler.batches())
         return epoch_batches[epoch]
 
-    def batch(members) -> tuple:
-        return tuple(t.to(device) for t in train_ft.batch(members))
+    noise = cfg.noise()
+    cols = FEATURE_SETS[cfg.encoder.feature_set]
+    route_columns = slice(cols.index("cmd:c_x"), cols.index("cmd:c_x") + 2) if "cmd:c_x" in cols else slice(0, 2)
+
+    def batch(members, key=None) -> tuple:  # key: (step, micro-batch), the seed of its noisy executions
+        noisy = dict(noise=noise, share=cfg.motion_noise_share, add=cfg.motion_noise_add,
+                     seed=(cfg.seed, rank, *key)) if noise is not None and key is not None else {}
+        return tuple(t.to(device) for t in train_ft.batch(members, **noisy))
 
     # the recurrence that is fastest here, measured on the first batches (or the one asked for);
     # the run's config records it, so a resumed run keeps it
@@ -236,20 +253,31 @@ def _train(cfg: TrainConfig, resume: bool, interrupt_after, rank: int, world: in
     def step(global_step: int) -> dict:
         epoch, s = divmod(global_step, spe)
         micro = batches_of(epoch)[s * cfg.accum_steps:(s + 1) * cfg.accum_steps]
-        return train_step(model, opt, [batch(m) for m in micro], cfg.tau, cfg.grad_clip, cfg.bf16,
+        return train_step(model, opt, [batch(m, (global_step, i)) for i, m in enumerate(micro)], cfg.tau, cfg.grad_clip, cfg.bf16,
                           readout, cfg.summary_weight, cfg.summary_targets, teacher, cfg.distill_weight,
-                          cfg.route_weight, cfg.route_sigma)
+                          cfg.route_weight, cfg.route_sigma, route_columns)
+
+    real = (real_executions(cfg.vlnce, "val_unseen", cfg.val_cross_source, progress=cfg.progress and main_proc)
+            if cfg.val_cross_source else None)
 
     def validate() -> dict:
         m = evaluate_encoder(model, val_table, cfg.tau, cfg.groups_per_batch)
-        return {k: v for k, v in m.items() if isinstance(v, (int, float))}
+        out = {k: v for k, v in m.items() if isinstance(v, (int, float))}
+        if real is not None:  # cross-source top-1 of every follower setting, and the lowest
+            model.eval()
+            gallery = model.embed_actions(real["gt"])
+            target = np.arange(len(gallery))
+            for p, q in real["queries"].items():
+                out[f"cross_source/{p}"] = float(rank_metrics(model.embed_actions(q), gallery, target)["top1"])
+            out["cross_source/min"] = min(out[f"cross_source/{p}"] for p in real["queries"])
+        return out
 
     def save_best(figures: dict, done: int) -> None:
         model.save_pretrained(run_dir / "best", extra={"train": cfg.to_dict(), "step": done,
                                                        **({"val": figures} if figures else {})})
 
     settings = LoopSettings(total, cfg.log_every, cfg.checkpoint_every, cfg.keep_checkpoints, cfg.select_metric,
-                            cfg.progress, f"train {cfg.encoder.arch}")
+                            cfg.progress, f"train {cfg.encoder.arch}", cfg.patience)
     epoch_end = lambda done: done % spe == 0  # noqa: E731
     hooks = LoopHooks(step, lambda s: lr_at(s, total, cfg.lr, cfg.warmup_steps, cfg.schedule, cfg.min_lr_ratio),
                       save_best, validate if val_table is not None else None,
@@ -262,7 +290,9 @@ def _train(cfg: TrainConfig, resume: bool, interrupt_after, rank: int, world: in
     summary = {"run": str(run_dir), "global_step": state["global_step"], "epochs_done": state["global_step"] // spe,
                "best": state["best"], "best_step": state["best_step"],
                "best_epoch": None if state["best_step"] is None else state["best_step"] / spe,
-               "train_seconds": round(state["train_seconds"], 1), "config": cfg.to_dict()}
+               "stopped_early": state["stopped_early"],
+               "train_seconds": round(state["train_seconds"], 1), "timesteps": state.get("timesteps"),
+               "config": cfg.to_dict()}
     if main_proc:
         write_json(run_dir / "results.json", summary)
     barrier()
@@ -284,15 +314,16 @@ def train_step(model: TrajectoryEncoder, opt: torch.optim.Optimizer, micro_batch
                grad_clip: float = 1.0, bf16: bool = False, readout: torch.nn.Module | None = None,
                summary_weight: float = 0.0, summary_targets: str = "all",
                teacher: TrajectoryEncoder | None = None, distill_weight: float = 0.0,
-               route_weight: float = 0.0, route_sigma: float = 0.1) -> dict:
+               route_weight: float = 0.0, route_sigma: float = 0.1, route_columns: slice = slice(0, 2)) -> dict:
     """One optimiser step over one or more micro-batches ``(x, lengths, group_id)``.
 
     The loss is Eq. (15), plus ``summary_weight`` times the summary read-out's error when a
     ``readout`` is given (losses/summary.py; ``summary_targets`` names its target set), plus
     ``distill_weight`` times the KL to a frozen ``teacher``'s batch neighbourhoods
     (losses/distill.py, at the same tau), plus ``route_weight`` times the KL to the batch's
-    route neighbourhoods (logits -DTW / ``route_sigma`` of the dead-reckoned routes in the 7-D
-    features' first two columns; features/route.py).
+    route neighbourhoods (logits -DTW / ``route_sigma`` of the routes in the features'
+    ``route_columns``: the 7-D features' positions, or ``7d_cmd``'s commanded ones, so that
+    the route of a noisy execution is the route it was sent along; features/route.py).
     Gradients are averaged over the micro-batches and, under torchrun, over ranks before
     clipping. Returns the loss (averaged over ranks),
     its summary part and the gradient norm.
@@ -316,7 +347,8 @@ def train_step(model: TrajectoryEncoder, opt: torch.optim.Optimizer, micro_batch
             loss = loss + distill_weight * distill
             distill_sum += float(distill.detach()) / len(micro_batches)
         if route_weight:
-            dtw = torch.from_numpy(dtw_matrix(routes_from_positions(x[..., :2].detach().cpu().numpy(), lengths.tolist())))
+            positions = x[..., route_columns].detach().cpu().numpy()
+            dtw = torch.from_numpy(dtw_matrix(routes_from_positions(positions, lengths.tolist())))
             route = route_distillation(z.float(), dtw.to(z.device), tau, route_sigma)
             loss = loss + route_weight * route
             route_sum += float(route.detach()) / len(micro_batches)
@@ -327,7 +359,8 @@ def train_step(model: TrajectoryEncoder, opt: torch.optim.Optimizer, micro_batch
     grad_norm = float(torch.nn.utils.clip_grad_norm_(params, grad_clip)) if grad_clip > 0 else float("nan")
     if np.isfinite(loss_sum):
         opt.step()  # a non-finite loss stops the run before these weights are kept
-    out = {"loss": mean_scalar(loss_sum), "grad_norm": grad_norm}
+    out = {"loss": mean_scalar(loss_sum), "grad_norm": grad_norm,
+           "timesteps": sum(int(lengths.sum()) for _, lengths, _ in micro_batches)}
     if readout is not None:
         out["summary_ce" if summary_targets == "heading_class" else "summary_mse"] = mean_scalar(summary_sum)
     if teacher is not None:

@@ -273,6 +273,7 @@ class LoopSettings:
     select_metric: str = "loss"  # validation figure that picks best/ (higher is better)
     progress: bool = True
     desc: str = "train"
+    patience: int | None = None  # stop once this many validations in a row have not beaten the best
 
 
 @dataclass
@@ -340,7 +341,8 @@ def run_loop(run_dir: Path, main_proc: bool, module: torch.nn.Module, optimizer:
              settings: LoopSettings, config: dict, hooks: LoopHooks, resume: bool = False,
              interrupt_after: int | None = None) -> dict:
     """Run optimiser steps ``global_step .. settings.total_steps`` and return the trainer state:
-    ``global_step``, ``best``, ``best_step``, ``train_seconds``, ``interrupted``.
+    ``global_step``, ``best``, ``best_step``, ``train_seconds``, ``interrupted``, ``stopped_early``
+    (with ``settings.patience``: the best had stood for that many validations).
 
     ``module`` is what the checkpoints hold (the trained module: encoder, projector), ``config``
     the driver's config dict stored in every checkpoint. ``interrupt_after``: stop after that
@@ -356,6 +358,7 @@ def run_loop(run_dir: Path, main_proc: bool, module: torch.nn.Module, optimizer:
         if main_proc:  # rows logged after that checkpoint, before the run stopped, are logged again
             drop_rows_after(run_dir / "metrics.jsonl", state["global_step"])
     state["interrupted"] = False
+    state.setdefault("stopped_early", False)
     total = settings.total_steps
 
     def checkpoint():
@@ -367,12 +370,18 @@ def run_loop(run_dir: Path, main_proc: bool, module: torch.nn.Module, optimizer:
         bar = tqdm(total=total, initial=state["global_step"], desc=settings.desc, unit="step",
                    disable=not (settings.progress and main_proc), dynamic_ncols=True)
         running = None
-        while state["global_step"] < total:
+        while state["global_step"] < total and not state["stopped_early"]:  # a run that stopped early is done
             loss, running = _one_step(run_dir, module, optimizer, hooks, state, logger, settings, running, bar)
             done = state["global_step"]
             last = done == total
             if hooks.validate is not None and (hooks.validate_at(done) or last):
                 _validation(module, hooks, state, logger, settings.select_metric, main_proc)
+                if settings.patience and state.get("since_best", 0) >= settings.patience and not last:
+                    log.info("step %d: %s has not beaten step %d's for %d validations; stopping", done,
+                             settings.select_metric, state["best_step"], settings.patience)
+                    state["stopped_early"] = True
+                    checkpoint()
+                    break
             stopping = stop.agreed()
             if done % settings.checkpoint_every == 0 or hooks.checkpoint_at(done) or last or stopping:
                 checkpoint()
@@ -430,6 +439,7 @@ def _one_step(run_dir, module, optimizer, hooks: LoopHooks, state: dict, logger,
                                "Lower the learning rate or raise the temperature.")
     state["global_step"] = done = s + 1
     state["train_seconds"] += time.perf_counter() - t0
+    state["timesteps"] = state.get("timesteps", 0) + int(out.get("timesteps", 0))  # trajectory steps trained on
     running = loss if running is None else 0.95 * running + 0.05 * loss
     bar.set_postfix(loss=f"{running:.4f}", lr=f"{rate:.2e}")
     bar.update(1)
@@ -449,9 +459,11 @@ def _validation(module, hooks: LoopHooks, state: dict, logger, key: str, main_pr
                   **{k: v for k, v in figures.items() if isinstance(v, (int, float))},
                   "val_seconds": time.perf_counter() - t0})
     log.info("val step %d: %s", done, ", ".join(f"{k} {v:.4f}" for k, v in figures.items() if isinstance(v, float)))
+    state["since_best"] = state.get("since_best", 0) + 1
     if state["best"] is None or figures[key] > state["best"][key]:
         state["best"] = {k: v for k, v in figures.items() if isinstance(v, (int, float))}
         state["best_step"] = done
+        state["since_best"] = 0
         if main_proc:
             hooks.save_best(figures, done)
 
