@@ -109,10 +109,12 @@ def test_one_seed_one_execution_and_level_zero_is_exact():
     assert not np.array_equal(one.measured_poses, other.measured_poses)
     assert np.allclose(execute(a, scaled(harsh, 0.0), seed=7).measured_poses, execute(a, "exact").measured_poses)
     assert "issue 56" in PRESETS["act_5pct_1deg"].source
+    for name in PRESETS:  # the robot encoder's training draws levels up to 3
+        execute(a, scaled(get_model(name), 3.0), seed=1)
 
 
 @pytest.mark.parametrize("bad", [dict(dist_sd=-0.1), dict(turn_sd_deg=float("nan")), dict(collision_p=1.5),
-                                 dict(collision_keep=(0.6, 0.2)), dict(dist_bias=2.0)])
+                                 dict(collision_keep=(0.6, 0.2)), dict(dist_bias=-1.0)])
 def test_bad_models_are_one_line(bad):
     with pytest.raises(InputError, match="motion model"):
         MotionModel("bad", **bad)
@@ -134,6 +136,10 @@ def test_eval_robustness_on_real_paths(vlnce_small, tmp_path):
     assert noisy["true_end_drift_m"]["p50"] > 0.1
     with pytest.raises(SystemExit):
         main(["eval", "robustness", "--vlnce", str(vlnce_small), "--presets", "segway", "--json", str(tmp_path / "x.json")])
+    assert not (tmp_path / "x.json").exists()
+    with pytest.raises(SystemExit):  # a preset that cannot scale that far fails before any work, too
+        main(["eval", "robustness", "--vlnce", str(vlnce_small), "--presets", "locobot_lite", "--levels", "100",
+              "--json", str(tmp_path / "x.json")])
     assert not (tmp_path / "x.json").exists()
 
 

@@ -49,6 +49,8 @@ def main() -> None:
     p.add_argument("--config", type=Path, required=True, help="the YAML the run was trained from (copied beside it)")
     p.add_argument("--train-command", required=True, help="the command(s) that trained it, for the card")
     p.add_argument("--val", default="data/r2r_val_unseen_groups.parquet", help="val_unseen group file")
+    p.add_argument("--robustness", action="store_true",
+                   help="also measure it on a robot's noisy poses (`bitnav eval robustness`, every preset), for the card")
     p.add_argument("--step", type=int, help="ship the resumable checkpoint of this step instead of best/ "
                    "(e.g. the end of a fine-tune whose validation figure stayed flat)")
     a = p.parse_args()
@@ -63,6 +65,8 @@ def main() -> None:
     bitnav("eval", "cross-source", "--checkpoint", d, "--json", f"{d}/cross_source.json")
     bitnav("eval", "probe", "--checkpoint", d, "--json", f"{d}/probes.json")
     bitnav("eval", "curve", str(a.run), "--out", f"{d}/training_curve.png")
+    if a.robustness:
+        bitnav("eval", "robustness", "--checkpoint", d, "--json", f"{d}/robustness.json", "--no-progress")
     write_json(a.dest / "fixed_input.json", fixed_input_record(TrajectoryEncoder.from_pretrained(a.dest)))
     print(encoder_card(a.dest, a.train_command))
 

@@ -201,7 +201,7 @@ def cmd_robustness(args) -> dict:
     from pathlib import Path
 
     from ..bridge.backends import bf16_is_native
-    from ..data.robot import get_model
+    from ..data.robot import get_model, scaled
     from ..evaluation.cross_source import real_executions
     from ..evaluation.robustness import plot_robustness, robustness, robustness_table
     from ..models.api import shipped_model
@@ -211,7 +211,8 @@ def cmd_robustness(args) -> dict:
     for path in (out, md, png):
         check_writable(path, "--json" if path == out else "a file beside --json")
     for name in args.presets:
-        get_model(name)  # an unknown preset fails before any work
+        for level in args.levels:
+            scaled(get_model(name), level)  # an unknown preset, or one that cannot scale that far, fails before any work
     checkpoints = args.checkpoint or [str(shipped_model("default"))]
     encoders = _named_encoders(checkpoints, args.device)
     names = list(encoders)

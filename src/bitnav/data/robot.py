@@ -70,11 +70,14 @@ class MotionModel:
                 raise InputError(f"motion model {self.name}: {k} must be a finite number >= 0, got {v!r}")
         if self.collision_p > 1:
             raise InputError(f"motion model {self.name}: collision_p is a probability, got {self.collision_p}")
-        for k in ("dist_bias", "turn_bias", "odo_drift_deg_per_m", "odo_drift_deg_per_rad"):
+        for k in ("dist_bias", "turn_bias"):  # fractions of a step or turn: above -1, or it would move backwards
             v = getattr(self, k)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and abs(v) < 1):
-                raise InputError(f"motion model {self.name}: {k} must be finite and below 1 in size, got {v!r}")
-        for k in ("heading_bias_deg", "lateral_bias_m", "turn_along_bias_m", "turn_lateral_bias_m"):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and -1 < v < 10):
+                raise InputError(f"motion model {self.name}: {k} must be a finite fraction in (-1, 10), got {v!r}")
+        v = self.odo_drift_deg_per_rad
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and abs(v) < 1):
+            raise InputError(f"motion model {self.name}: odo_drift_deg_per_rad must be finite and below 1 in size, got {v!r}")
+        for k in ("heading_bias_deg", "lateral_bias_m", "turn_along_bias_m", "turn_lateral_bias_m", "odo_drift_deg_per_m"):
             v = getattr(self, k)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and abs(v) < 90):
                 raise InputError(f"motion model {self.name}: {k} must be a finite number below 90 in size, got {v!r}")

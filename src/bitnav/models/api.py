@@ -34,6 +34,8 @@ SHIPPED = {
     "bigru": "bite_r2r_7d_bigru_from_gru",       # the paper's Bi-GRU BITE (exact memory)
     "projector": "projector_smollm2_route",      # QA projector into SmolLM2, aligned to ``default``
     "summary_projector": "projector_smollm2_summary",  # the fixed summary-token baseline
+    "robot": "bite_r2r_7d_cmd_robot",            # the memory on a robot: measured poses and commands (7d_cmd)
+    "robot_projector": "projector_smollm2_robot",  # QA projector into SmolLM2, aligned to ``robot``
     # the navigators of `bitnav eval nav`, in table order
     "nav_bite": "nav_smollm2_bite_route",        # on ``default``
     "nav_summary": "nav_smollm2_summary_two_stage",

@@ -88,11 +88,23 @@ def encoder_card(folder: str | Path, train_command: str) -> Path:
         rows = [(o, probes[o]["q1"], probes[o]["q2"]) for o in ("z", "pooled", "majority") if o in probes]
         sections["Linear probes (Sec. IV-C protocol)"] = (
             f"`bitnav eval probe --checkpoint {folder}`\n\n" + markdown_table(("input", "Q1", "Q2"), rows))
+    rob = _read(folder, "robustness.json")
+    if rob:
+        name = next(k.split("/")[0] for k in rob["rows"][0] if k.endswith("/measured"))
+        rows = [(r["preset"] if r["level"] == 1.0 else f"{r['preset']} x{r['level']:g}", r[f"{name}/measured"]["top1"],
+                 r["odometry_oracle"]["top1"], r["command_oracle"]["top1"]) for r in rob["rows"]]
+        sections["On a robot: measured, noisy poses (val_unseen)"] = (
+            f"`bitnav eval robustness --checkpoint {folder}`: each path's follower commands executed by a motion "
+            "model of `bitnav.data.robot`, the memory stepped with the measured poses (and the commands); the "
+            f"gallery is the official actions of all {rob['paths']} paths on the lattice; top-1.\n\n"
+            + markdown_table(("motion model", "memory", "odometry oracle (end pose)", "command oracle (end pose)"), rows))
     arch = cfg.get("arch", "?")
+    reads = ("a robot's measured poses together with the commands it sent (both channels; on the R2R lattice, "
+             "forward 0.25 m and turns of 15 degrees, they agree)" if cfg.get("feature_set") == "7d_cmd" else
+             "action sequences on the R2R lattice (forward 0.25 m, turns of 15 degrees)")
     summary = (f"BITE trajectory encoder ({arch}, {cfg.get('feature_set', '?')} motion features, "
-               f"{cfg.get('num_layers', '?')} layers of {cfg.get('hidden_size', '?')}): action sequences on the "
-               f"R2R lattice (forward 0.25 m, turns of 15 degrees) to a {_z_words(cfg)}; trained with "
-               "multi-positive InfoNCE on R2R train groups. Memory mode: "
+               f"{cfg.get('num_layers', '?')} layers of {cfg.get('hidden_size', '?')}): {reads} to a {_z_words(cfg)}; "
+               "trained with multi-positive InfoNCE on R2R train groups. Memory mode: "
                f"{'incremental (O(1) a step)' if arch in ('gru', 'lstm') else 'exact (re-reads the prefix)'}.")
     load = (f'from bitnav.models import TrajectoryEncoder\nfrom bitnav.memory import TrajectoryMemory\n\n'
             f'encoder = TrajectoryEncoder.from_pretrained("{folder}")\nmemory = TrajectoryMemory(encoder)\n'
