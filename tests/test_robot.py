@@ -197,3 +197,17 @@ def test_questions_under_noise_through_the_shipped_pair(smollm2):
     lo, hi = harsh["odometry oracle"]["ci95"]
     assert 0 <= lo <= harsh["odometry oracle"]["accuracy"] <= hi + 1e-12 <= 1 + 1e-12
     assert "| harsh | q1 |" in robustness_qa_table(res)
+
+
+def test_a_noise_sweep_draws_a_panel_per_preset(tmp_path):
+    from bitnav.evaluation.robustness import plot_robustness, robustness_table
+
+    cell = lambda v: {"top1": v, "top5": v, "mean_rank": 1.0, "map": v}  # noqa: E731
+    rows = [{"preset": p, "level": lv, "a/measured": cell(0.9 / lv), "b/measured": cell(0.95), "a/commands": cell(0.97),
+             "odometry_oracle": cell(0.8 / lv), "command_oracle": cell(0.96), "true_end_drift_m": {"p50": lv, "p90": 2 * lv}}
+            for p in ("exact", "harsh") for lv in (1.0, 2.0)]
+    result = {"paths": 5, "rows": rows}
+    plot_robustness(result, ["a", "b"], tmp_path / "sweep.png")
+    assert (tmp_path / "sweep.png").stat().st_size > 10_000
+    table = robustness_table(result, ["a", "b"])
+    assert "memory on measured poses (b)" in table and "| harsh | 2 | 0.450 | 0.950 | 0.400 |" in table

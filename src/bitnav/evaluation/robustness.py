@@ -103,23 +103,43 @@ def robustness_table(result: dict, encoders: Sequence[str]) -> str:
 
 
 def plot_robustness(result: dict, encoders: Sequence[str], path) -> None:
-    """Top-1 against the motion model (in the order given), each memory beside the oracles."""
+    """Top-1 of each memory beside the oracles: against the motion model (in the order given)
+    with one noise level, and against the noise level, a panel per preset, with several."""
     from ..plotting import pyplot, save_figure
 
     encoders = [encoders] if isinstance(encoders, str) else list(encoders)
     plt = pyplot()
     rows = result["rows"]
-    labels = [r["preset"] if r["level"] == 1.0 else f"{r['preset']} x{r['level']:g}" for r in rows]
-    x = np.arange(len(rows))
-    fig, ax = plt.subplots(figsize=(max(6, 1.1 * len(rows)), 4))
     lines = [(f"{e}/measured", f"memory on measured poses ({e})" if len(encoders) > 1 else "memory on measured poses",
               "o-") for e in encoders]
     lines += [("odometry_oracle", "odometry oracle (end pose)", "s--"),
               (f"{encoders[0]}/commands", "memory on the commands", "^:"),
               ("command_oracle", "command oracle (end pose)", "v:")]
+    presets = list(dict.fromkeys(r["preset"] for r in rows))
+    if len(rows) > len(presets):  # a sweep: accuracy against the noise level, a panel per preset
+        cols = min(4, len(presets))
+        n_rows = (len(presets) + cols - 1) // cols
+        fig, axes = plt.subplots(n_rows, cols, figsize=(3.2 * cols, 2.6 * n_rows + 0.4), squeeze=False, sharey=True)
+        for ax, name in zip(axes.flat, presets):
+            mine = [r for r in rows if r["preset"] == name]
+            for key, label, style in lines:
+                ax.plot([r["level"] for r in mine], [r[key]["top1"] for r in mine], style, label=label, ms=4)
+            ax.set_title(name, fontsize=9)
+            ax.set_ylim(0, 1.02)
+            ax.set_xlabel("noise level (x the preset)", fontsize=8)
+            ax.grid(alpha=0.3)
+        for ax in axes.flat[len(presets):]:
+            ax.axis("off")
+        axes[0, 0].set_ylabel("cross-source top-1")
+        axes[0, 0].legend(fontsize=6, loc="lower left")  # the first panel is exact or mild: its lower half is free
+        fig.suptitle(f"{result['paths']} val_unseen paths, motion models of bitnav.data.robot", fontsize=10)
+        save_figure(fig, path)
+        return
+    x = np.arange(len(rows))
+    fig, ax = plt.subplots(figsize=(max(6, 1.1 * len(rows)), 4))
     for key, label, style in lines:
         ax.plot(x, [r[key]["top1"] for r in rows], style, label=label)
-    ax.set_xticks(x, labels, rotation=30, ha="right")
+    ax.set_xticks(x, [r["preset"] for r in rows], rotation=30, ha="right")
     ax.set_ylim(0, 1.02)
     ax.set_ylabel("cross-source top-1")
     ax.set_title(f"{result['paths']} val_unseen paths, motion models of bitnav.data.robot")
