@@ -148,6 +148,7 @@ def test_the_noisy_odometry_example_asks_q1_along_the_path():
     assert done.returncode == 0, done.stderr[-2000:]
     lines = [ln for ln in done.stdout.splitlines() if ln.startswith("step ")]
     assert len(lines) >= 2 and all("model says" in ln and "truth" in ln and "odometry off by" in ln for ln in lines)
+    assert "pair projector_smollm2_robot (7d_cmd features)" in done.stdout  # a robot's loop loads the robot pair
 
 
 def test_one_call_loads_the_shipped_pair_and_asks_as_the_projector_was_aligned(smollm2):

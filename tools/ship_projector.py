@@ -57,6 +57,10 @@ def main() -> None:
     source = best if a.step is None else export_step(a.run, a.step)
     check_projector_encoder(a.encoder, TrajectoryProjector.from_pretrained(source))  # the pair, before anything is written
     start_model_folder(a.run, a.dest, ("projector.safetensors", "projector_config.json"), "align_results.json", source)
+    cfg_file = a.dest / "projector_config.json"  # the pair names the shipped encoder, not the run it was aligned on
+    cfg = json.loads(cfg_file.read_text())
+    cfg["encoder"] = f"models/{Path(a.encoder).name}"
+    write_json(cfg_file, cfg)
     subprocess.run([sys.executable, "-m", "bitnav", "eval", "curve", str(a.run), "--out",
                     str(a.dest / "alignment_curve.png"), "--metric", "q1,q2,mean,balanced_mean"], check=True)
     record = projector_fixed_input_record(TrajectoryEncoder.from_pretrained(a.encoder),

@@ -74,15 +74,15 @@ def encoder_folder(name_or_path, needed_by) -> Path:
 
 
 def projector_encoder(projector_dir) -> Path:
-    """The encoder folder a projector folder was aligned to (``projector.encoder``, else the
-    alignment run's ``checkpoint``)."""
+    """The encoder folder a projector folder was aligned to: the shipped folder it names
+    (``encoder``, written when it is shipped), else the alignment run's ``checkpoint``."""
     cfg_file = Path(projector_dir) / "projector_config.json"
     try:
         cfg = json.loads(cfg_file.read_text())
     except (OSError, ValueError) as e:
         raise InputError(f"{cfg_file}: cannot read the projector config ({type(e).__name__})") from None
     run = cfg.get("align") or cfg.get("nav") or {}
-    name = (cfg.get("projector") or {}).get("encoder") or run.get("checkpoint")
+    name = cfg.get("encoder") or run.get("checkpoint")
     if not isinstance(name, str) or not name:
         raise InputError(f"{cfg_file}: names no encoder folder (pass the encoder to load_trajectory_lm)")
     return encoder_folder(name, f"projector {Path(projector_dir).name}")
