@@ -8,6 +8,7 @@ from pathlib import Path
 import yaml
 
 from ..configs import check_float, check_int, check_type, from_known_keys
+from ..data.follower import parse_policy
 from ..data.robot import NoisyExecutions
 from ..errors import InputError
 from ..losses.summary import HEADING_CLASSES, SUMMARY_TARGET_SETS
@@ -81,7 +82,7 @@ class TrainConfig:
         if self.summary_targets not in SUMMARY_TARGET_SETS:
             raise InputError(f"unknown summary_targets {self.summary_targets!r} (choose {', '.join(SUMMARY_TARGET_SETS)})")
         if self.summary_weight and self.encoder.feature_set not in ("7d", "7d_cmd"):
-            raise InputError("summary_weight needs the 7d feature set (its targets are read from the 7-D features)")
+            raise InputError("summary_weight needs the 7d or 7d_cmd feature set (its targets are read from the 7-D features)")
         if self.heading_grad and not self.encoder.heading_dims:
             raise InputError("training option heading_grad is for an encoder with a heading slot (encoder option heading_dims)")
         if self.encoder.heading_dims and not (self.summary_weight and self.summary_targets == "heading_class"):
@@ -95,10 +96,12 @@ class TrainConfig:
         if self.backward_init and not self.init_from:
             raise InputError("training option backward_init needs init_from (a causal GRU the Bi-GRU starts from)")
         if self.route_weight and self.encoder.feature_set not in ("7d", "7d_cmd"):
-            raise InputError("route_weight needs the 7d feature set (the routes are read from its positions)")
+            raise InputError("route_weight needs the 7d or 7d_cmd feature set (the routes are read from its positions)")
         if not isinstance(self.val_cross_source, list) or not all(isinstance(p, str) for p in self.val_cross_source):
             raise InputError(f"training option val_cross_source: expected a list of follower settings, got "
                              f"{self.val_cross_source!r}")
+        for policy in self.val_cross_source:
+            parse_policy(policy)  # an unknown setting fails before the run folder is made
         if not isinstance(self.motion_noise, list) or not all(isinstance(p, str) for p in self.motion_noise):
             raise InputError(f"training option motion_noise: expected a list of motion model names, got {self.motion_noise!r}")
         self.noise()  # unknown presets and bad levels fail here, by name

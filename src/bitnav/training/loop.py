@@ -49,7 +49,8 @@ def init_weights(model: TrajectoryEncoder, start: TrajectoryEncoder, name: str, 
     init) and may widen a ``mean`` pooling to ``mean_last`` or ``mean_ends``: the columns of W_1
     (and W_3) that read the new part of h-bar start at zero, so the run starts from exactly
     the start's z. A ``7d_cmd`` run may start from a ``7d`` encoder: the input weights of the
-    commands' columns start at zero (z as the start's on the measured motion). A Bi-GRU run may also start from a causal GRU (``_init_bigru_from_gru``)."""
+    commands' columns start at zero (z as the start's on the measured motion). A Bi-GRU run
+    may also start from a causal GRU (``_init_bigru_from_gru``)."""
     cfg, src = model.config, start.config
     if src.arch == "gru" and cfg.arch == "bigru":
         return _init_bigru_from_gru(model, start, name, backward_init)
@@ -253,7 +254,8 @@ def _train(cfg: TrainConfig, resume: bool, interrupt_after, rank: int, world: in
     def step(global_step: int) -> dict:
         epoch, s = divmod(global_step, spe)
         micro = batches_of(epoch)[s * cfg.accum_steps:(s + 1) * cfg.accum_steps]
-        return train_step(model, opt, [batch(m, (global_step, i)) for i, m in enumerate(micro)], cfg.tau, cfg.grad_clip, cfg.bf16,
+        return train_step(model, opt, [batch(m, (global_step, i)) for i, m in enumerate(micro)], cfg.tau,
+                          cfg.grad_clip, cfg.bf16,
                           readout, cfg.summary_weight, cfg.summary_targets, teacher, cfg.distill_weight,
                           cfg.route_weight, cfg.route_sigma, route_columns)
 
