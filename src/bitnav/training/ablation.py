@@ -92,7 +92,7 @@ def read_cells(out: str | Path) -> list[dict]:
                       "seed": cfg["seed"], "steps": summary["global_step"], "best_step": summary.get("best_step"),
                       "stopped_early": summary.get("stopped_early", False), "train_seconds": seconds,
                       "parameters": stored.get("parameters"),
-                      "timesteps_per_second": summary["timesteps"] / seconds if summary.get("timesteps") and seconds else None,
+                      "timesteps_per_second": summary.get("timesteps_per_second"),
                       **{k: v for k, v in best.items() if k in METRICS or k.startswith("cross_source/")}})
     return cells
 

@@ -294,6 +294,8 @@ def _train(cfg: TrainConfig, resume: bool, interrupt_after, rank: int, world: in
                "best_epoch": None if state["best_step"] is None else state["best_step"] / spe,
                "stopped_early": state["stopped_early"],
                "train_seconds": round(state["train_seconds"], 1), "timesteps": state.get("timesteps"),
+               "timesteps_per_second": (state["timesteps"] / state["train_seconds"]
+                                        if state.get("timesteps") and state["train_seconds"] > 0 else None),
                "config": cfg.to_dict()}
     if main_proc:
         write_json(run_dir / "results.json", summary)
