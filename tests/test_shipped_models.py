@@ -80,7 +80,7 @@ NAVIGATORS = sorted(p.name for p in MODELS.iterdir() if (p / "nav_config.json").
 
 
 def test_the_shipped_table_names_every_model_folder():
-    """models/ holds the shipped set and nothing else; every memory-token part pairs with the default."""
+    """models/ holds the shipped set and nothing else; the QA projector and every navigator pair with the default (the robot pair with its own encoder, by digest)."""
     from bitnav.bridge.pairing import encoder_config_sha, encoder_sha
     from bitnav.models.api import SHIPPED
 
