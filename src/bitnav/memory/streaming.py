@@ -195,12 +195,12 @@ class TrajectoryMemory:
             raise InputError(f"a {self.feature_set} memory reads the command as well as the pose: "
                              "step(action, pose=...); the memory was not changed")
         if pose is None:
-            d_k = 1 if a == TURN_LEFT else (-1 if a == TURN_RIGHT else 0)
+            self._cmd = self._advance_commands(a)
+            d_k = self._cmd[2]
             self._k += d_k
             theta = self._k * self.kin.turn_angle
             delta = self.kin.step_length if a == FORWARD else 0.0
             self._c = self._c + delta * np.array([math.cos(theta), math.sin(theta)])
-            self._cmd = self._advance_commands(a)
             row = self._row(self._c, theta, d_k * self.kin.turn_angle, float(a == FORWARD),
                             float(a in (TURN_LEFT, TURN_RIGHT)), delta, cmd=self._cmd_state(self._cmd))
         else:

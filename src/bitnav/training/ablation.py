@@ -127,7 +127,8 @@ def summarise(cells: list[dict]) -> list[dict]:
     for fs, arch in keys:
         mine = [c for c in cells if (c["features"], c["arch"]) == (fs, arch)]
         row = {"features": fs, "arch": arch, "seeds": sorted(c["seed"] for c in mine)}
-        for k in ("infonce", "recall@9", "map@r", "cross_source/min", "train_seconds", "best_step"):
+        for k in ("infonce", "recall@1", "recall@5", "recall@9", "map@r", "cross_source/min", "train_seconds",
+                  "best_step"):
             v = np.array([c[k] for c in mine if c.get(k) is not None], float)
             if v.size:
                 row[k] = {"mean": float(v.mean()), "sd": float(v.std(ddof=1)) if v.size > 1 else None,
@@ -195,9 +196,11 @@ def plot_ablation(cells: list[dict], out: Path) -> None:
     feats = [f for f in FEATURE_ORDER if any(c["features"] == f for c in cells)]
     archs = [a for a in ARCHS if any(c["arch"] == a for c in cells)]
 
-    def stat(fs, arch, k):
-        v = np.array([c[k] for c in cells if (c["features"], c["arch"]) == (fs, arch) and c.get(k) is not None], float)
-        return (np.nan, 0.0) if not v.size else (float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else 0.0)
+    rows = {(r["features"], r["arch"]): r for r in summarise(cells)}
+
+    def stat(fs, arch, k):  # mean and sd over the cell's seeds
+        v = rows.get((fs, arch), {}).get(k)
+        return (np.nan, 0.0) if v is None else (v["mean"], v["sd"] or 0.0)
 
     fig, ax = plt.subplots(figsize=(6.5, 3.8), dpi=120)
     w = 0.8 / max(1, len(feats))
