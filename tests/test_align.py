@@ -453,3 +453,45 @@ def test_query_means_average_the_queries_each_setup_asked():
     assert "| q1 | 0.900 (0.500) | 0.500 (0.250) |" in md
     assert "| **mean, path-shape (2)** | **0.450** (0.300) | **0.750** (0.500) |" in md
     assert "path-shape" not in means_markdown({s: {"q1": v["q1"]} for s, v in acc.items()})
+
+
+def test_noisy_executions_join_the_pool_read_from_measured_poses_answered_from_true_ones(parts, tmp_path):
+    """Exact executions add copies equal to their lattice items (inputs, answers, headings);
+    noisy ones keep the commands' prompts and the answers of what was done, and read the
+    geometry from the true poses."""
+    from bitnav.queries import answer_from_poses
+    from bitnav.training.align import AlignConfig, _alignment_pool, build_model, noisy_pool
+
+    kw = dict(checkpoint=str(parts / "enc"), lm="hf:" + str(parts / "lm"), random_trajectories=10,
+              train_groups=str(parts / "g.parquet"), queries=("q1", "q2", "distance"), progress=False,
+              aux_weight=0.1, aux_heading=True, motion_noise_share=0.5)
+    exact = AlignConfig(out=str(tmp_path / "e"), motion_noise=("exact",), **kw)
+    tlm = build_model(exact)
+    pool, feats, targets, _, labels = _alignment_pool(exact, tlm, True, True)
+    plain = AlignConfig(out=str(tmp_path / "p"), **kw)
+    pool0, feats0, targets0, _, labels0 = _alignment_pool(plain, tlm, True, True)
+    n0, n_r2r = len(pool0), len(pool0) - 10
+    chosen, _ = noisy_pool(exact, pool0, tlm.encoder.kinematics)
+    assert len(pool) == n0 + round(0.5 * n_r2r) == n0 + len(chosen) and all(i >= 10 for i in chosen)
+    idx = torch.as_tensor(chosen)
+    torch.testing.assert_close(feats[n0:], feats0[idx], atol=1e-5, rtol=1e-5)
+    for q in exact.queries:
+        assert targets[q][n0:] == [targets0[q][i] for i in chosen]
+    assert torch.equal(labels["heading"][n0:], labels0["heading"][idx])
+
+    harsh = AlignConfig(out=str(tmp_path / "h"), motion_noise=("harsh",), motion_noise_levels=(3.0, 3.0), **kw)
+    pool, feats, targets, _, labels = _alignment_pool(harsh, tlm, True, True)
+    _, runs = noisy_pool(harsh, pool0, tlm.encoder.kinematics)
+    assert [p.tolist() for p in pool[n0:]] == [pool0[i].tolist() for i in chosen]  # the commands, for the prompts
+    assert targets["q2"][n0:] == [targets0["q2"][i] for i in chosen]
+    assert targets["distance"][n0:] == [answer_from_poses("distance", r.commands, r.true_poses)[0] for r in runs]
+    assert targets["distance"][n0:] != [targets0["distance"][i] for i in chosen]  # at 3x harsh, some paths change bins
+    assert (feats[n0:] - feats0[idx]).abs().max() > 1e-3
+    with pytest.raises(InputError, match="motion model"):
+        AlignConfig(out=str(tmp_path / "x"), motion_noise=("no_such_robot",), **kw)
+    with pytest.raises(InputError, match="summary"):
+        AlignConfig(out=str(tmp_path / "x"), motion_noise=("exact",), projector_input="summary",
+                    **{k: v for k, v in kw.items()})
+    r = subprocess.run([sys.executable, "-m", "bitnav", *_align_args(parts, tmp_path / "bad", "--motion-noise", "mars")],
+                       capture_output=True, text=True)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr, r.stderr

@@ -19,6 +19,7 @@ from .common import (
 
 _FLAGS = ("steps", "batch_size", "lr", "seed", "threads", "random_trajectories", "val_trajectories",
           "val_every", "checkpoint_every", "warmup_steps", "class_balance", "select_metric", "aux_weight", "aux_batch",
+          "motion_noise_share",
           "device")
 
 
@@ -58,6 +59,10 @@ def register(sub) -> None:
                    help="weight of linear answer heads on the token (default 0)")
     p.add_argument("--aux-batch", type=positive_int, metavar="N", help="their trajectories a step (256)")
     p.add_argument("--aux-heading", action="store_true", help="and a head for the 24 headings")
+    p.add_argument("--motion-noise", nargs="+", metavar="PRESET",
+                   help="noisy executions of R2R paths join the pool (bitnav.data.robot presets)")
+    p.add_argument("--motion-noise-share", type=probability, metavar="S",
+                   help="share of the pool's R2R paths executed with noise (default 0.5)")
     p.add_argument("--select-metric", choices=("mean", "balanced_mean"), metavar="M",
                    help="mean (default) or balanced_mean: picks best/")
     p.add_argument("--val-every", type=positive_int, metavar="N")
@@ -97,14 +102,15 @@ def cmd_align(args) -> dict:
     if args.resume:
         d = stored_config(args.resume, "align", given, RESUMABLE,
                           bool(args.checkpoint or args.lm or args.config or args.force or args.init_from
-                               or args.query_weights or args.boundary_weights or args.source_classes))
+                               or args.query_weights or args.boundary_weights or args.source_classes
+                               or args.motion_noise))
         cfg, resume = AlignConfig.from_dict(d), True
     else:
         d = load_yaml(args.config) if args.config else {}
         for k, attr in (("checkpoint", "checkpoint"), ("lm", "lm"), ("out", "out"),
                         ("projector_input", "projector_input"), ("queries", "queries"),
                         ("train_groups", "train_groups"), ("init_from", "init_from"),
-                        ("source_classes", "source_classes")):
+                        ("source_classes", "source_classes"), ("motion_noise", "motion_noise")):
             if getattr(args, attr):
                 d[k] = getattr(args, attr)
         if args.query_weights:

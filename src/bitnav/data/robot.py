@@ -247,11 +247,15 @@ class NoisyExecutions:
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 <= lo <= hi):
             raise InputError(f"noise levels must be 0 <= lo <= hi, got {list(self.levels)}")
 
+    def execution(self, actions, rng: np.random.Generator, kin: Kinematics = Kinematics()) -> Execution:
+        """One noisy execution of ``actions``; every draw comes from ``rng``."""
+        model = scaled(get_model(self.presets[int(rng.integers(len(self.presets)))]), float(rng.uniform(*self.levels)))
+        return execute(actions, model, int(rng.integers(2**63)), kin)
+
     def features(self, actions, rng: np.random.Generator, feature_set: str = "7d",
                  kin: Kinematics = Kinematics()) -> np.ndarray:
-        """Features (T, F) of one noisy execution of ``actions``; every draw comes from ``rng``."""
+        """Features (T, F) of one noisy execution of ``actions`` (:meth:`execution`)."""
         from ..features.motion import motion_features_from_poses
 
-        model = scaled(get_model(self.presets[int(rng.integers(len(self.presets)))]), float(rng.uniform(*self.levels)))
-        run = execute(actions, model, int(rng.integers(2**63)), kin)
+        run = self.execution(actions, rng, kin)
         return motion_features_from_poses(run.measured_poses, run.commands, feature_set, kin=kin)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -27,11 +28,14 @@ from ..bridge.prompts import user_text
 from ..configs import field_defaults, from_known_keys
 from ..data.groups import read_groups
 from ..data.procedural import random_trajectories
+from ..data.robot import Execution, NoisyExecutions
 from ..errors import InputError
 from ..evaluation.qa import evaluate_qa
 from ..io import write_json
 from ..models.device import rank_device, resolve_device
-from ..queries import QUERIES, answers, heading_class, lattice_headings, on_boundary
+from ..evaluation.robustness import encoder_output
+from ..features.motion import motion_features_from_poses
+from ..queries import QUERIES, answer_from_poses, answers, heading_class, lattice_headings, on_boundary
 from .distributed import average_gradients, barrier, mean_scalar, sum_scalar
 from .runner import LoopHooks, LoopSettings, lr_at, run_folder, run_loop, write_config
 
@@ -64,6 +68,13 @@ class AlignConfig:
     # with aux_weight: one more head reads the net heading on the turn lattice (24 classes at 15
     # degrees; Q1 lumps 11 of them into `left`), its cross-entropy added to the queries' mean
     aux_heading: bool = False
+    # noisy executions in the pool (a robot's memory reads measured poses): this share of the
+    # pool's R2R trajectories joins it once more, executed by one of the motion_noise presets
+    # (bitnav.data.robot, noise scaled by U(motion_noise_levels)); the encoder reads the measured
+    # poses, the answers come from the true poses (bitnav.queries.answer_from_poses)
+    motion_noise: tuple[str, ...] = ()
+    motion_noise_levels: tuple[float, float] = (1.0, 1.0)
+    motion_noise_share: float = 0.5
     random_trajectories: int = 20000
     random_seed: int = 1000  # the evaluation set uses seed 0
     steps: int = 1500
@@ -90,6 +101,16 @@ class AlignConfig:
     def __post_init__(self):
         self.queries = tuple(self.queries)
         self.source_classes = tuple(self.source_classes)
+        self.motion_noise = tuple(self.motion_noise)
+        self.motion_noise_levels = tuple(float(v) for v in self.motion_noise_levels)
+        if not 0.0 <= self.motion_noise_share <= 1.0:
+            raise InputError(f"motion_noise_share must lie in [0, 1], got {self.motion_noise_share}")
+        if self.motion_noise:
+            if len(self.motion_noise_levels) != 2:
+                raise InputError(f"motion_noise_levels: expected [lo, hi], got {list(self.motion_noise_levels)}")
+            if self.projector_input == "summary":
+                raise InputError("motion_noise needs an encoder input: the summary baseline reads the commands only")
+            self.noisy_executions()  # unknown presets and bad levels fail here, before any work
         unknown = [q for q in self.queries if q not in QUERIES]
         if unknown:
             raise InputError(f"unknown query {unknown[0]!r} (choose from {', '.join(QUERIES)})")
@@ -121,6 +142,9 @@ class AlignConfig:
             raise InputError(f"{field} must be finite and {'>= 0' if zero_ok else '> 0'}")
         return weights
 
+    def noisy_executions(self) -> NoisyExecutions | None:
+        return NoisyExecutions(self.motion_noise, self.motion_noise_levels) if self.motion_noise else None
+
     @property
     def setup(self) -> str:
         """The prompt setup this projector fills: ``summary`` for the baseline, else ``bite``."""
@@ -129,6 +153,7 @@ class AlignConfig:
     def to_dict(self) -> dict:
         d = asdict(self)
         d["queries"] = list(self.queries)
+        d["motion_noise"], d["motion_noise_levels"] = list(self.motion_noise), list(self.motion_noise_levels)
         return d
 
     @classmethod
@@ -149,6 +174,24 @@ def trajectory_pool(cfg: AlignConfig) -> list[np.ndarray]:
     if not pool:
         raise InputError("the alignment pool is empty: give --train-groups or --random-trajectories > 0")
     return pool
+
+
+def noisy_pool(cfg: AlignConfig, pool: Sequence[np.ndarray], kin) -> tuple[list[int], list[Execution]]:
+    """The pool's R2R trajectories (after the random ones) that join it once more as noisy
+    executions, and those executions; deterministic in ``cfg.seed``."""
+    noisy = cfg.noisy_executions()
+    r2r = np.arange(min(cfg.random_trajectories, len(pool)), len(pool))
+    if noisy is None or not len(r2r):
+        return [], []
+    rng = np.random.default_rng([cfg.seed, 19])
+    chosen = np.sort(rng.choice(r2r, size=int(round(cfg.motion_noise_share * len(r2r))), replace=False))
+    return [int(i) for i in chosen], [noisy.execution(pool[i], rng, kin) for i in chosen]
+
+
+def pose_heading_class(poses: np.ndarray, kin) -> int:
+    """The net heading of ``poses`` (T+1, 3) rounded to the turn lattice, as :func:`heading_class`."""
+    theta = np.unwrap(np.asarray(poses, np.float64)[:, 2])
+    return int(round(math.degrees(theta[-1] - theta[0]) / kin.turn_angle_deg)) % lattice_headings(kin)
 
 
 def initial_projector(cfg: AlignConfig) -> tuple[TrajectoryProjector | None, bool]:
@@ -275,18 +318,35 @@ def _alignment_pool(cfg: AlignConfig, tlm: TrajectoryLM, answer_heads: bool, sta
     kin = tlm.encoder.kinematics
     pool = trajectory_pool(cfg)
     feats = tlm.encoder_inputs_batched(pool)  # (N, in_dim)
+    targets = {q: answers(q, pool, kin)[0] for q in cfg.queries}
+    heading = [heading_class(a, kin) for a in pool]
+    chosen, runs = noisy_pool(cfg, pool, kin)
+    if runs:  # the commands join the pool again: their prompts and the answers of what was done are unchanged
+        fs = tlm.encoder.config.feature_set
+        noisy = [motion_features_from_poses(r.measured_poses, r.commands, fs, kin=kin) for r in runs]
+        order = np.argsort([len(f) for f in noisy], kind="stable")
+        part = torch.empty((len(noisy), feats.shape[1]), dtype=feats.dtype)
+        for s in range(0, len(order), 512):
+            idx = order[s:s + 512]
+            part[torch.as_tensor(idx)] = encoder_output(tlm.encoder, [noisy[k] for k in idx],
+                                                        tlm.projector.config.input).to(feats.dtype).cpu()
+        feats = torch.cat([feats, part.to(feats.device)])
+        for q in cfg.queries:
+            targets[q] = targets[q] + [answer_from_poses(q, r.commands, r.true_poses, kin)[0] for r in runs]
+        heading += [pose_heading_class(r.true_poses, kin) for r in runs]
+        pool = pool + [pool[i] for i in chosen]
     if standardise:
         tlm.projector.set_input_statistics(feats)  # mu, sigma of the input standardisation
-    targets = {q: answers(q, pool, kin)[0] for q in cfg.queries}
-    boundary = {q: on_boundary(q, pool, kin) for q in (cfg.boundary_weights or {})}
+    boundary = {q: on_boundary(q, pool, kin) for q in (cfg.boundary_weights or {})}  # from the commands
     sampler = BalancedQuerySampler(draw_classes(targets, cfg.source_classes, cfg.random_trajectories),
                                    cfg.class_balance, cfg.query_weights, boundary, cfg.boundary_weights)
     labels = ({q: torch.as_tensor([QUERIES[q].choices.index(t) for t in targets[q]]) for q in cfg.queries}
               if answer_heads else {})
     if cfg.aux_heading:
-        labels["heading"] = torch.as_tensor([heading_class(a, kin) for a in pool])
-    log.info("alignment pool: %d trajectories embedded in %.0f s; projector %d parameters (%s input)",
-             len(pool), time.perf_counter() - t0, tlm.projector.num_parameters(), tlm.projector.config.input)
+        labels["heading"] = torch.as_tensor(heading)
+    log.info("alignment pool: %d trajectories (%d of them noisy executions) embedded in %.0f s; projector %d "
+             "parameters (%s input)", len(pool), len(runs), time.perf_counter() - t0,
+             tlm.projector.num_parameters(), tlm.projector.config.input)
     return pool, feats, targets, sampler, labels
 
 
