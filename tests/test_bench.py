@@ -27,3 +27,22 @@ def test_interleaved_times_keeps_every_round_but_the_warm_up_and_alternates_the_
     assert calls == ["a", "b"] * 4  # one warm-up round, then three, cell after cell
     assert {c: len(t) for c, t in times.items()} == {"a": 3, "b": 3}
     assert last == {"a": 7, "b": 8} and all(t >= 0 for v in times.values() for t in v)
+
+
+def test_memory_costs_time_the_windowed_exact_mode_where_no_o1_memory_exists():
+    import torch
+
+    from bitnav.bench.streaming import memory_costs
+    from bitnav.models import EncoderConfig, TrajectoryEncoder
+
+    torch.manual_seed(0)
+    small = dict(hidden_size=8, head_hidden=8, embed_dim=8, d_model=8, nhead=2, dim_feedforward=16)
+    encs = {a: TrajectoryEncoder(EncoderConfig(arch=a, **small)) for a in ("transformer", "bigru", "gru")}
+    r = memory_costs(encs, ts=(5, 30), window=8, repeats=2)
+    for name, enc in encs.items():
+        row = r["encoders"][name]
+        assert row["parameters"] == sum(p.numel() for p in enc.parameters())
+        fast = "incremental_ms" if name == "gru" else "window_ms"
+        assert set(row[fast]) == set(row["exact_ms"]) == set(row["reencode_ms"]) == {5, 30}
+        assert ("window_ms" in row) == (name != "gru")
+    assert r["window"] == 8 and r["threads"] == 1

@@ -188,3 +188,10 @@ def test_the_converged_grid_keeps_seeds_curves_and_a_report(tmp_path, encoder_di
     again = main(["ablate", "--report", "--out", str(grid)])
     assert again["cells"] == r["cells"] and "Over seeds" in (grid / "ablation.md").read_text()
     assert (grid / "curves.png").exists()
+    costed = main(["ablate", "--report", "--costs", "--out", str(grid)])["costs"]
+    assert set(costed["encoders"]) == {"gru", "lstm"} and costed["ts"] == [10, 124, 1000]
+    for arch, row in costed["encoders"].items():  # the memory's own count is the training run's
+        assert row["parameters"] == next(c["parameters"] for c in r["cells"] if c["arch"] == arch)
+        assert set(row) >= {"incremental_ms", "exact_ms", "reencode_ms"} and "window_ms" not in row
+        assert all(v > 0 for d in (row["incremental_ms"], row["exact_ms"], row["reencode_ms"]) for v in d.values())
+    assert "Cost per architecture" in (grid / "ablation.md").read_text()

@@ -131,3 +131,48 @@ def _bench(ts, repeats, seed, bigru, gru, incremental_ts) -> dict:
     # max over min t, as before, now over all incremental t (up to 10,000 by default)
     out["incremental_flatness"] = round(out["incremental_gru_ms"][inc_t[-1]] / out["incremental_gru_ms"][inc_t[0]], 2)
     return out
+
+
+def memory_costs(encoders: dict[str, TrajectoryEncoder], ts=(10, 124, 1000), window: int = 124, repeats: int = 5,
+                 seed: int = 0, threads: int = 1) -> dict:
+    """The streaming memory's cost per decision step (milliseconds, step + read) of each
+    encoder, by name: the exact mode at each t, the incremental mode where the encoder is
+    causal (gru, lstm: O(1) a step), and otherwise the exact mode over the last ``window``
+    steps (O(window)); beside the obvious alternative, the encoder's own forward over the
+    whole prefix at each step. Also its parameters."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        longest = max(ts) + repeats
+        actions = random_trajectories(1, seed, longest, longest)[0]
+        out = {"ts": list(ts), "window": window, "threads": threads, "encoders": {}}
+        for name, enc in encoders.items():
+            enc = enc.eval()
+            arch = enc.config.arch
+            row = {"arch": arch, "parameters": sum(p.numel() for p in enc.parameters()),
+                   "exact_ms": {}, "reencode_ms": {}}
+            causal = arch in ("gru", "lstm")
+            row["incremental_ms" if causal else "window_ms"] = {}
+            exact = TrajectoryMemory(enc, "exact")
+            other = TrajectoryMemory(enc, "incremental") if causal else TrajectoryMemory(enc, "exact", window=window)
+            for t in ts:
+                row["exact_ms"][t] = round(1000 * _step_latency(exact, actions, t, repeats), 3)
+                row["incremental_ms" if causal else "window_ms"][t] = round(
+                    1000 * _step_latency(other, actions, t, repeats), 3)
+                row["reencode_ms"][t] = round(1000 * _reencode_latency(enc, actions, t, repeats), 3)
+            out["encoders"][name] = row
+        return out
+    finally:
+        torch.set_num_threads(before)
+
+
+@torch.no_grad()
+def _reencode_latency(enc: TrajectoryEncoder, actions, t: int, repeats: int) -> float:
+    """Median seconds of featurising the prefix 1..t and running the encoder over it."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        x, lengths = enc.featurize([actions[:t]])
+        enc(x, lengths)
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times))

@@ -22,6 +22,9 @@ def register(sub) -> None:
                         "within-group and on the cross-source benchmark, for one --archs architecture")
     p.add_argument("--report", action="store_true",
                    help="draw ablation.json, ablation.md and the figures from the cells --out holds; train nothing")
+    p.add_argument("--costs", action="store_true",
+                   help="with --report: also time the streaming memory of each architecture's first cell "
+                        "(a one-thread benchmark of about a minute; run it on an idle machine)")
     p.add_argument("--data", help="training group file")
     p.add_argument("--exec-data", help="recipe grid: group file built with `bitnav data build --executions`")
     p.add_argument("--hard-ratio", type=probability, default=0.5, help="recipe grid: share of hard batches (default 0.5)")
@@ -47,7 +50,7 @@ def cmd_ablate(args) -> dict:
 
     check_run_folder(args.out, "ablation folder")
     if args.report:
-        result = grid_report(args.out)
+        result = grid_report(args.out, costs=_costs(args.out) if args.costs else None)
         print(markdown_table(result["cells"]))
         print(f"wrote {args.out}/ablation.json, ablation.md, arch_loss.png, feature_recall.png, curves.png")
         return result
@@ -69,3 +72,18 @@ def cmd_ablate(args) -> dict:
     print(markdown_table(result["cells"]))
     print(f"wrote {args.out}/ablation.json, ablation.md, arch_loss.png, feature_recall.png, curves.png")
     return result
+
+
+def _costs(out: str) -> dict:
+    """:func:`~bitnav.bench.streaming.memory_costs` of the best encoder of each architecture's
+    first finished cell in ``out``."""
+    from pathlib import Path
+
+    from ..bench.streaming import memory_costs
+    from ..models import TrajectoryEncoder
+    from ..training.ablation import read_cells
+
+    first = {}
+    for c in read_cells(out):
+        first.setdefault(c["arch"], Path(out) / c["cell"] / "best")
+    return memory_costs({arch: TrajectoryEncoder.from_pretrained(d) for arch, d in first.items()})

@@ -101,17 +101,20 @@ METRICS = ("infonce", "recall@1", "recall@5", "recall@9", "recall@1_paper", "rec
            "map@r", "precision@1")
 
 
-def grid_report(out: str | Path, base: TrainConfig | None = None) -> dict:
-    """ablation.json, ablation.md and the figures, from every finished cell in ``out``."""
+def grid_report(out: str | Path, base: TrainConfig | None = None, costs: dict | None = None) -> dict:
+    """ablation.json, ablation.md and the figures, from every finished cell in ``out``;
+    ``costs``: the memory's cost per step of each architecture
+    (:func:`bitnav.bench.streaming.memory_costs`), tabled beside the cells' training speed."""
     out = Path(out)
     cells = read_cells(out)
     if not cells:
         raise InputError(f"{out}: no finished cell (no */results.json)")
     result = {"config": base.to_dict() if base is not None else None, "cells": cells,
-              "summary": summarise(cells)}
+              "summary": summarise(cells), **({"costs": costs} if costs else {})}
     write_json(out / "ablation.json", result)
-    write_text(out / "ablation.md", markdown_table(cells) + ("\n" + summary_table(result["summary"])
-                                                             if any(c["seed"] != cells[0]["seed"] for c in cells) else ""))
+    write_text(out / "ablation.md", markdown_table(cells)
+               + ("\n" + summary_table(result["summary"]) if any(c["seed"] != cells[0]["seed"] for c in cells) else "")
+               + ("\n" + cost_table(cells, costs) if costs else ""))
     plot_ablation(cells, out)
     plot_curves(out, cells)
     return result
@@ -149,6 +152,27 @@ def summary_table(rows: list[dict]) -> str:
     for r in rows:
         lines.append(f"| {r['features']} | {r['arch']} | {len(r['seeds'])} | {cell(r, 'infonce')} | {cell(r, 'recall@9')} | "
                      f"{cell(r, 'map@r')} | {cell(r, 'cross_source/min', 3)} |")
+    return "\n".join(lines) + "\n"
+
+
+def cost_table(cells: list[dict], costs: dict) -> str:
+    """Per architecture: parameters, training timesteps a second (mean over its cells), and
+    the streaming memory's milliseconds a step: the O(1) incremental mode of a causal encoder
+    or the windowed exact mode of the others, the exact mode, and re-encoding the prefix."""
+    import numpy as np
+
+    ts, w = costs["ts"], costs["window"]
+    lines = [f"Cost per architecture (memory: ms per step + read at t = {', '.join(map(str, ts))}; "
+             f"{costs['threads']} thread):", "",
+             "| arch | parameters | train timesteps/s | O(1) or last-" + str(w) + " steps | exact | re-encode the prefix |",
+             "|---|---|---|---|---|---|"]
+    ms = lambda d: " / ".join(f"{d[t] if t in d else d[str(t)]:.2f}" for t in ts)  # noqa: E731 (JSON keys are str)
+    for name, r in costs["encoders"].items():
+        tps = [c["timesteps_per_second"] for c in cells if c["arch"] == r["arch"] and c.get("timesteps_per_second")]
+        fast = ("incremental " + ms(r["incremental_ms"])) if "incremental_ms" in r else f"window {ms(r['window_ms'])}"
+        lines.append(f"| {name} | {r['parameters']:,} | {np.mean(tps):,.0f} |" if tps else f"| {name} | "
+                     f"{r['parameters']:,} | - |")
+        lines[-1] += f" {fast} | {ms(r['exact_ms'])} | {ms(r['reencode_ms'])} |"
     return "\n".join(lines) + "\n"
 
 
