@@ -197,6 +197,13 @@ def test_questions_under_noise_through_the_shipped_pair(smollm2):
     lo, hi = harsh["odometry oracle"]["ci95"]
     assert 0 <= lo <= harsh["odometry oracle"]["accuracy"] <= hi + 1e-12 <= 1 + 1e-12
     assert "| harsh | q1 |" in robustness_qa_table(res)
+    for row in res["rows"]:  # the per-prefix records give back the accuracies
+        assert len(row["items"]) == len(row["true_heading_deg"]) == len(row["truth"]) == row["n"]
+        for k, given in row["answers"].items():
+            assert sum(a in t for a, t in zip(given, row["truth"])) == row[k]["right"]
+    turned = [sum({2: 15, 3: -15}.get(int(a), 0) for a in paths[i][:t]) for i, t in exact["items"]]
+    off = [abs((h - d + 180) % 360 - 180) for h, d in zip(exact["true_heading_deg"], turned)]
+    assert max(off) < 1e-6 and all(-180 <= h <= 180 for h in exact["true_heading_deg"])  # the turns' sum on the lattice
 
 
 def test_a_noise_sweep_draws_a_panel_per_preset(tmp_path):

@@ -188,8 +188,18 @@ def robustness_qa(tlm, commands: Sequence[np.ndarray], presets: Sequence[str], q
             answers = {k: [parse_answer(q, r) for r in v] for k, v in replies.items()}
             answers.update({"odometry oracle": odometry, "command oracle": lattice})
             rows.append({"preset": name, "query": q, "n": len(items), "paths": len(commands),
-                         **{k: _accuracy(v, truth) for k, v in answers.items()}})
+                         **{k: _accuracy(v, truth) for k, v in answers.items()},
+                         # per prefix, for reading where the errors lie: (path, t), the true
+                         # heading turned since the start (degrees, in [-180, 180)), the truth, each answer
+                         "items": [list(it) for it in items], "true_heading_deg": [_heading(runs[i].true_poses[:t + 1])
+                                                                                   for i, t in items],
+                         "truth": [sorted(t) for t in truth], "answers": answers})
     return {"every": every, "seed": seed, "rows": rows}
+
+
+def _heading(poses: np.ndarray) -> float:
+    theta = np.unwrap(np.asarray(poses, np.float64)[:, 2])
+    return round((float(np.degrees(theta[-1] - theta[0])) + 180.0) % 360.0 - 180.0, 3)
 
 
 def _accuracy(answers: Sequence, truth: Sequence[frozenset]) -> dict:
