@@ -143,6 +143,25 @@ def test_eval_robustness_on_real_paths(vlnce_small, tmp_path):
     assert not (tmp_path / "x.json").exists()
 
 
+def test_the_questions_go_through_the_pair_of_the_encoder_compared(tmp_path, capsys):
+    """Without --projector the QA pair is the shipped projector aligned to the first
+    --checkpoint; an encoder no shipped projector is aligned to is refused before any work."""
+    from bitnav.cli.evaluate import _qa_projector
+    from bitnav.models import EncoderConfig, TrajectoryEncoder
+    from bitnav.models.api import shipped_model
+
+    assert _qa_projector(None, str(shipped_model("robot"))) == str(shipped_model("robot_projector"))
+    assert _qa_projector(None, str(shipped_model("default"))) == str(shipped_model("projector"))
+    assert _qa_projector("elsewhere", str(shipped_model("robot"))) == "elsewhere"
+    TrajectoryEncoder(EncoderConfig(hidden_size=8, head_hidden=8, embed_dim=8)).save_pretrained(tmp_path / "mine")
+    with pytest.raises(SystemExit) as e:
+        main(["eval", "robustness", "--checkpoint", str(tmp_path / "mine"), "--qa", "q1", "--presets", "exact",
+              "--vlnce", str(tmp_path / "no_data_needed_yet"), "--json", str(tmp_path / "x.json")])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and err.count("\n") == 1 and "give --projector" in err, err
+    assert not (tmp_path / "x.json").exists()
+
+
 def test_answers_from_noiseless_poses_are_the_lattice_answers():
     from bitnav.queries import QUERIES, answer_from_poses
 

@@ -74,10 +74,11 @@ def register(sub) -> None:
     rb.add_argument("--seed", type=nonnegative_int, default=0, metavar="N")
     rb.add_argument("--max-paths", type=positive_int, metavar="N", help="the first N paths only")
     rb.add_argument("--qa", nargs="+", metavar="QUERY", choices=list(QUERIES),
-                    help="also ask these queries through the shipped pair (--projector) along the paths")
+                    help="also ask these queries along the paths, through a pair (see --projector)")
     rb.add_argument("--qa-paths", type=positive_int, default=60, metavar="N", help="paths asked (default 60)")
     rb.add_argument("--every", type=positive_int, default=10, metavar="N", help="ask every N steps (default 10)")
-    rb.add_argument("--projector", help="the QA pair's projector (default: the shipped one)")
+    rb.add_argument("--projector", help="the QA pair's projector (default: the shipped projector aligned to the "
+                                        "first --checkpoint)")
     rb.add_argument("--json", required=True, metavar="OUT.json")
     add_device_arg(rb)
     rb.add_argument("--no-progress", action="store_true")
@@ -197,6 +198,21 @@ def cmd_cross_source(args) -> dict:
     return result
 
 
+def _qa_projector(given: str | None, checkpoint: str) -> str:
+    """The projector of the QA pair: ``given``, else the shipped projector aligned to
+    ``checkpoint`` (the first --checkpoint), so that the questions read the encoder compared."""
+    from ..bridge.pairing import projector_encoder
+    from ..models.api import shipped_model
+
+    if given:
+        return given
+    want = resolve_checkpoint(checkpoint).resolve()
+    for key in ("projector", "robot_projector"):
+        if projector_encoder(shipped_model(key)).resolve() == want:
+            return str(shipped_model(key))
+    raise InputError(f"--qa: no shipped projector is aligned to {checkpoint}; give --projector")
+
+
 def cmd_robustness(args) -> dict:
     from pathlib import Path
 
@@ -214,6 +230,7 @@ def cmd_robustness(args) -> dict:
         for level in args.levels:
             scaled(get_model(name), level)  # an unknown preset, or one that cannot scale that far, fails before any work
     checkpoints = args.checkpoint or [str(shipped_model("default"))]
+    projector = _qa_projector(args.projector, checkpoints[0]) if args.qa else None  # before any work
     encoders = _named_encoders(checkpoints, args.device)
     names = list(encoders)
     execs = real_executions(args.vlnce, args.split, ["greedy"], progress=not args.no_progress,
@@ -226,7 +243,8 @@ def cmd_robustness(args) -> dict:
         from ..bridge.alignment import TrajectoryLM
         from ..evaluation.robustness import robustness_qa, robustness_qa_table
 
-        tlm = TrajectoryLM.from_pretrained(args.projector or shipped_model("projector"), device=args.device)
+        tlm = TrajectoryLM.from_pretrained(projector, device=args.device)
+        res["qa_projector"] = _shown(Path(projector))
         res["qa"] = robustness_qa(tlm, execs["queries"]["greedy"][:args.qa_paths], args.presets, args.qa,
                                   args.every, args.seed, progress=not args.no_progress,
                                   bf16=bf16_is_native(tlm.device.type))
