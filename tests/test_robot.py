@@ -237,3 +237,15 @@ def test_a_noise_sweep_draws_a_panel_per_preset(tmp_path):
     assert (tmp_path / "sweep.png").stat().st_size > 10_000
     table = robustness_table(result, ["a", "b"])
     assert "memory on measured poses (b)" in table and "| harsh | 2 | 0.450 | 0.950 | 0.400 |" in table
+
+
+def test_q1_accuracy_by_the_distance_to_its_edges():
+    from bitnav.evaluation.robustness import q1_edge_accuracy
+
+    row = {"true_heading_deg": [0.0, 8.0, -6.5, 171.0, -179.0, 40.0, 7.4],
+           "truth": [["same"], ["left"], ["same"], ["left"], ["behind"], ["left"], ["same"]],
+           "answers": {"memory on measured poses": ["same", "same", "same", "behind", "behind", "left", "same"]}}
+    bins = {(b["from_deg"], b["to_deg"]): (b["n"], b["accuracy"]) for b in q1_edge_accuracy(row)}
+    # distances to the nearest edge: 7.5, 0.5, 1.0, 1.5, 6.5, 32.5, 0.1
+    assert bins[(0.0, 2.0)] == (4, 0.5) and bins[(4.0, 7.5)] == (1, 1.0)
+    assert bins[(7.5, 30.0)] == (1, 1.0) and bins[(30.0, 180.0)] == (1, 1.0) and bins[(2.0, 4.0)] == (0, None)

@@ -209,6 +209,24 @@ def _accuracy(answers: Sequence, truth: Sequence[frozenset]) -> dict:
     return {"accuracy": right / len(truth), "ci95": wilson_interval(right, len(truth)), "right": right}
 
 
+Q1_EDGES_DEG = (7.5, 172.5)  # |heading| at which Q1's answer changes (half a lattice turn from 0 and 180)
+EDGE_BINS_DEG = (0.0, 2.0, 4.0, 7.5, 30.0, 180.0)
+
+
+def q1_edge_accuracy(row: dict, source: str = "memory on measured poses") -> list[dict]:
+    """Accuracy of ``source``'s Q1 answers of a QA row by the true heading's distance to the
+    nearest Q1 edge, in :data:`EDGE_BINS_DEG` bins: where a memory's heading is too coarse."""
+    h = np.abs(np.asarray(row["true_heading_deg"], float))
+    dist = np.abs(h[:, None] - np.asarray(Q1_EDGES_DEG)[None, :]).min(axis=1)
+    right = np.array([a in t for a, t in zip(row["answers"][source], row["truth"])])
+    out = []
+    for lo, hi in zip(EDGE_BINS_DEG[:-1], EDGE_BINS_DEG[1:]):
+        m = (dist >= lo) & (dist < hi) if hi < EDGE_BINS_DEG[-1] else dist >= lo
+        out.append({"from_deg": lo, "to_deg": hi, "n": int(m.sum()),
+                    "accuracy": float(right[m].mean()) if m.any() else None})
+    return out
+
+
 def robustness_qa_table(result: dict) -> str:
     keys = ("memory on measured poses", "odometry oracle", "memory on the commands", "command oracle")
     lines = [f"answers along {result['rows'][0]['paths']} real paths (prefixes every {result['every']} steps), "
@@ -217,4 +235,14 @@ def robustness_qa_table(result: dict) -> str:
     for r in result["rows"]:
         cells = [f"{r[k]['accuracy']:.3f} [{r[k]['ci95'][0]:.3f}, {r[k]['ci95'][1]:.3f}]" for k in keys]
         lines.append(f"| {r['preset']} | {r['query']} | {r['n']} | " + " | ".join(cells) + " |")
+    q1 = [r for r in result["rows"] if r["query"] == "q1" and "true_heading_deg" in r]
+    if q1:
+        bins = q1_edge_accuracy(q1[0])
+        lines += ["", "Q1 of the memory on measured poses by the true heading's distance to Q1's nearest edge "
+                  "(±7.5°, ±172.5°): accuracy (prefixes)", "",
+                  "| motion model | " + " | ".join(f"{b['from_deg']:g}-{b['to_deg']:g}°" for b in bins) + " |",
+                  "|---|" + "---|" * len(bins)]
+        for r in q1:
+            cells = [f"{b['accuracy']:.3f} ({b['n']})" if b["n"] else "- (0)" for b in q1_edge_accuracy(r)]
+            lines.append(f"| {r['preset']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
