@@ -31,10 +31,10 @@ from ..data.procedural import random_trajectories
 from ..data.robot import Execution, NoisyExecutions
 from ..errors import InputError
 from ..evaluation.qa import evaluate_qa
-from ..io import write_json
-from ..models.device import rank_device, resolve_device
 from ..evaluation.robustness import encoder_output
 from ..features.motion import motion_features_from_poses
+from ..io import write_json
+from ..models.device import rank_device, resolve_device
 from ..queries import QUERIES, answer_from_poses, answers, heading_class, lattice_headings, on_boundary
 from .distributed import average_gradients, barrier, mean_scalar, sum_scalar
 from .runner import LoopHooks, LoopSettings, lr_at, run_folder, run_loop, write_config
