@@ -1,4 +1,4 @@
-# Issue 56, the robot projector, stage 1 of 2: the default pair's projector realigned to the
+# Issue 56, the robot projector, stage 1 of 3: the default pair's projector realigned to the
 # robot encoder on lattice inputs (300 steps). Stage 2 (configs/projector_smollm2_robot_s2.yaml)
 # adds noisy executions to the pool.
 #   bitnav align --config configs/projector_smollm2_robot_s1.yaml

@@ -1,7 +1,7 @@
 # Issue 56, the robot projector: the shipped robot encoder's projector realigned with noisy
 # executions in its pool (half of the R2R paths once more, executed by one of the robot
 # encoder's training presets at 0.5-2x their noise, read from the measured poses, answered
-# from the true poses). Stage 2 of 2: from stage 1 (configs/projector_smollm2_robot_s1.yaml).
+# from the true poses). Stage 2 of 3: from stage 1 (configs/projector_smollm2_robot_s1.yaml).
 #   bitnav align --config configs/projector_smollm2_robot_s2.yaml
 checkpoint: models/bite_r2r_7d_cmd_robot
 lm: smollm2

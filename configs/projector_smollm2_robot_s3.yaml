@@ -1,4 +1,4 @@
-# Issue 56, a trial stage 3 of the robot projector: every R2R path of the pool once more as a
+# Issue 56, the robot projector, stage 3 of 3 (shipped): every R2R path of the pool once more as a
 # noisy execution, Q1's items one action from another answer drawn 3x within their class,
 # Q1 asked more often. From stage 2 (configs/projector_smollm2_robot_s2.yaml).
 #   bitnav align --config configs/projector_smollm2_robot_s3.yaml
