@@ -19,7 +19,6 @@ from .common import (
 
 _FLAGS = ("steps", "batch_size", "lr", "seed", "threads", "random_trajectories", "val_trajectories",
           "val_every", "checkpoint_every", "warmup_steps", "class_balance", "select_metric", "aux_weight", "aux_batch",
-          "motion_noise_share",
           "device")
 
 
@@ -31,7 +30,8 @@ def register(sub) -> None:
     p.add_argument("--checkpoint", metavar="DIR", help="frozen encoder: run or saved encoder folder")
     p.add_argument("--lm", help="smollm2 (default), qwen3-vl:PATH or hf:PATH")
     p.add_argument("--out", help="run folder (default runs/align)")
-    p.add_argument("--projector-input", choices=PROJECTOR_INPUTS, help="encoder output fed to the projector")
+    p.add_argument("--projector-input", choices=PROJECTOR_INPUTS, metavar="IN",
+                   help="encoder output fed to it: " + ", ".join(PROJECTOR_INPUTS))
     p.add_argument("--queries", nargs="+", choices=list(QUERIES), metavar="QUERY",
                    help="queries to train on (default: all eleven)")
     p.add_argument("--query-weights", nargs="+", metavar="Q=W", type=_query_weight,
@@ -43,7 +43,7 @@ def register(sub) -> None:
     p.add_argument("--init-from", metavar="DIR", help="a projector to start from (another encoder's too)")
     p.add_argument("--train-groups", metavar="FILE", help="R2R groups whose trajectories join the pool")
     p.add_argument("--config", metavar="YAML", help="options from a YAML file (AlignConfig fields)")
-    p.add_argument("--resume", metavar="RUN_DIR", help="continue it; --steps/--val-every/--threads/--device may change")
+    p.add_argument("--resume", metavar="RUN_DIR", help="continue it (--steps, --threads, ... may change)")
     p.add_argument("--force", action="store_true", help="clear --out if it holds another run")
     p.add_argument("--steps", type=positive_int, metavar="N")
     p.add_argument("--batch-size", type=positive_int, metavar="N")
@@ -59,10 +59,8 @@ def register(sub) -> None:
                    help="weight of linear answer heads on the token (default 0)")
     p.add_argument("--aux-batch", type=positive_int, metavar="N", help="their trajectories a step (256)")
     p.add_argument("--aux-heading", action="store_true", help="and a head for the 24 headings")
-    p.add_argument("--motion-noise", nargs="+", metavar="PRESET",
-                   help="noisy executions of R2R paths join the pool (bitnav.data.robot presets)")
-    p.add_argument("--motion-noise-share", type=probability, metavar="S",
-                   help="share of the pool's R2R paths executed with noise (default 0.5)")
+    p.add_argument("--motion-noise", nargs="+", metavar="P",
+                   help="robot presets: noisy executions join the pool")
     p.add_argument("--select-metric", choices=("mean", "balanced_mean"), metavar="M",
                    help="mean (default) or balanced_mean: picks best/")
     p.add_argument("--val-every", type=positive_int, metavar="N")
