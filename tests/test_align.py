@@ -397,6 +397,44 @@ def test_align_init_from_a_projector_of_another_encoder_realigns_it(parts, tmp_p
         check_projector_encoder(parts / "enc", moved)
 
 
+def test_a_pooled_projector_widens_to_read_the_heading_slot_beside_h_bar(parts, tmp_path):
+    """--projector-input pooled_slot from a pooled projector, on an encoder that is the old one
+    plus a heading slot: the slot's columns of W_1 start at zero, so the first tokens are the
+    old projector's; the result reads [h-bar; v / |v|] through the memory as in batch."""
+    from bitnav.bridge.alignment import TrajectoryLM
+    from bitnav.bridge.projector import TrajectoryProjector
+    from bitnav.memory import TrajectoryMemory
+
+    first = _projector(parts, tmp_path)
+    old = TrajectoryEncoder.from_pretrained(parts / "enc")
+    torch.manual_seed(1)
+    enc = TrajectoryEncoder(EncoderConfig(hidden_size=16, head_hidden=16, embed_dim=8, heading_dims=24,
+                                          slot_input="heading"))
+    enc.load_state_dict({**enc.state_dict(), **old.state_dict()})
+    enc.save_pretrained(tmp_path / "slot_enc")
+    args = _align_args(parts, tmp_path / "wide", "--init-from", str(first), "--projector-input", "pooled_slot",
+                       "--steps", "1", "--lr", "1e-12", "--warmup-steps", "0", "--val-trajectories", "0")
+    args[args.index("--checkpoint") + 1] = str(tmp_path / "slot_enc")
+    main(args)
+    wide, narrow = TrajectoryProjector.from_pretrained(tmp_path / "wide"), TrajectoryProjector.from_pretrained(first)
+    P = old.config.pooled_dim
+    assert wide.config.input == "pooled_slot" and wide.config.in_dim == P + 24
+    assert float(wide.mlp[0].weight[:, P:].detach().abs().max()) < 1e-6
+    acts = [[1, 2, 1, 1, 3, 1], [3, 3, 1, 1, 1, 1, 1, 2]]
+    x, lengths = enc.featurize(acts)
+    with torch.no_grad():
+        out = enc(x, lengths)
+        torch.testing.assert_close(wide(out.pooled_slot), narrow(out.pooled), atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(out.pooled_slot[:, P:], enc.heading_slot(out.z))
+    tlm = TrajectoryLM.from_pretrained(tmp_path / "wide" / "best", lm="hf:" + str(parts / "lm"))
+    mem = TrajectoryMemory(tlm.encoder)
+    for a in acts[1]:
+        mem.step(a)
+    torch.testing.assert_close(mem.embedding("pooled_slot"), out.pooled_slot[1], atol=1e-5, rtol=1e-5)
+    with pytest.raises(InputError, match="pooled_slot needs an encoder with a heading slot"):
+        old.config.output_dim("pooled_slot")
+
+
 def test_parse_answer_and_scoring():
     assert parse_answer("q1", "The robot is facing to the left.") == "left"
     assert parse_answer("q1", "right, then left") == "right"

@@ -188,6 +188,39 @@ def test_heading_slot_never_sends_gradient_into_the_memory():
     assert trained == {"head.fc3.weight", "head.fc3.bias", "head.fc4.weight", "head.fc4.bias"}
 
 
+def test_a_heading_input_slot_reads_only_the_last_rows_heading():
+    """``slot_input: heading``: v = W_4 sigma(W_3 [sin theta_T, cos theta_T] + b_3) + b_4 of the
+    last valid feature row, by hand; two paths that end facing the same way share the slot
+    whatever else they did; a loss on the slot trains only W_3 and W_4."""
+    torch.manual_seed(4)
+    m = TrajectoryEncoder(EncoderConfig(arch="gru", hidden_size=16, head_hidden=16, embed_dim=8, heading_dims=4,
+                                        slot_input="heading")).eval()
+    acts = [[1, 2, 1, 2, 1, 0], [2, 2, 1, 1, 1, 3, 2, 1], [1, 1, 1, 3, 3, 3, 3]]  # end headings +30, +30, -60 degrees
+    z = m.embed_actions(acts)
+    theta = np.radians([30.0, 30.0, -60.0])
+    inp = torch.tensor(np.column_stack([np.sin(theta), np.cos(theta)]), dtype=torch.float32)
+    with torch.no_grad():
+        v = (torch.relu(inp @ m.head.fc3.weight.T + m.head.fc3.bias) @ m.head.fc4.weight.T + m.head.fc4.bias).numpy()
+    np.testing.assert_allclose(m.heading_slot(torch.as_tensor(z)).numpy(), v / np.linalg.norm(v, axis=1, keepdims=True),
+                               atol=1e-6)
+    np.testing.assert_allclose(z[0, 8:], z[1, 8:], atol=1e-6)
+    assert np.abs(z[0, :8] - z[1, :8]).max() > 1e-3  # the rest of z still tells the paths apart
+    m.train()
+    x, lengths = m.featurize(acts)
+    m.heading_slot(m(x, lengths).z).pow(2).mul(torch.arange(4.0)).sum().backward()
+    trained = {n for n, p in m.named_parameters() if p.grad is not None and p.grad.abs().sum() > 0}
+    assert trained == {"head.fc3.weight", "head.fc3.bias", "head.fc4.weight", "head.fc4.bias"}
+    with pytest.raises(InputError, match="pass slot_from"):
+        m.head_outputs(torch.zeros(1, 16))
+
+
+@pytest.mark.parametrize("cfg", [dict(slot_input="heading"), dict(slot_input="heading", heading_dims=4, feature_set="5d"),
+                                 dict(slot_input="end")])
+def test_a_heading_input_slot_needs_a_slot_and_heading_columns(cfg):
+    with pytest.raises(InputError, match="slot_input"):
+        EncoderConfig(**cfg)
+
+
 @pytest.mark.parametrize("field,value", [("heading_dims", -1), ("heading_scale", 0.0), ("heading_scale", 1.0),
                                          ("heading_dims", 2.5)])
 def test_bad_heading_slot_options_are_refused_by_name(field, value):

@@ -35,10 +35,11 @@ def test_streaming_equals_batch_encoding_of_every_prefix(arch, mode, pooling):
 @pytest.mark.parametrize("arch,mode,pooling", [("gru", "incremental", "mean_last"), ("bigru", "exact", "mean"),
                                                ("lstm", "incremental", "mean"), ("bigru", "exact", "mean_ends")])
 @pytest.mark.parametrize("backend", ["numpy", "numba"])
-def test_streaming_equals_batch_encoding_with_a_heading_slot(arch, mode, pooling, backend):
+@pytest.mark.parametrize("slot_input", ["pooled", "heading"])
+def test_streaming_equals_batch_encoding_with_a_heading_slot(arch, mode, pooling, backend, slot_input):
     torch.manual_seed(2)
     enc = TrajectoryEncoder(EncoderConfig(arch=arch, hidden_size=32, head_hidden=32, embed_dim=16, pooling=pooling,
-                                          heading_dims=4, heading_scale=0.1)).eval()
+                                          heading_dims=4, heading_scale=0.1, slot_input=slot_input)).eval()
     mem = TrajectoryMemory(enc, mode, backend=backend)
     acts = np.random.default_rng(5).integers(0, 4, size=40)
     ref = enc.prefix_embeddings(list(acts)) if arch != "bigru" else None

@@ -196,6 +196,12 @@ def test_a_heading_slot_fine_tunes_from_an_encoder_without_one(groups, tmp_path)
     tuned = TrajectoryEncoder.from_pretrained(tmp_path / "slot")
     assert tuned.config.heading_dims == 24 and tuned.embed_actions([[1, 2, 0]]).shape == (1, TINY["embed_dim"] + 24)
     assert all(torch.equal(tuned.state_dict()[k], ref[k]) for k in ref)
+    # the slot may start again reading the last row's heading: all but W_3, W_4 carried over
+    heading = TrajectoryEncoder(EncoderConfig(**{**slot, "slot_input": "heading"}))
+    init_weights(heading, tuned, "slot")
+    new, old = heading.state_dict(), tuned.state_dict()
+    assert new["head.fc3.weight"].shape == (8, 2)
+    assert all(torch.equal(new[k], old[k]) for k in old if not k.startswith(("head.fc3.", "head.fc4.")))
     with pytest.raises(InputError, match="'head.fc9' names no parameter"):
         train(_cfg(groups, tmp_path / "bad", **kw, freeze=["head.fc9"]))
     with pytest.raises(InputError, match="nothing would train"):

@@ -292,6 +292,13 @@ def on_boundary(name: str, actions_list: Sequence[Sequence[int]], kin: Kinematic
 POSE_QUERIES = ("q1", "net_turn", "distance", "home_direction", "farthest", "revisit")
 
 
+def turned_degrees(poses) -> float:
+    """How far ``poses`` (T+1, 3) turned from the first to the last, in degrees, unwrapped
+    (a full circle left is +360): the net heading every pose-based answer reads."""
+    theta = np.unwrap(np.asarray(poses, np.float64)[:, 2])
+    return math.degrees(theta[-1] - theta[0])
+
+
 def answer_from_poses(name: str, actions, poses, kin: Kinematics = Kinematics()) -> tuple[str, frozenset]:
     """(canonical, all correct) of query ``name`` for commands ``actions`` (T,) executed along
     ``poses`` (T+1, 3) as (x, y, theta) from the start (any frame: read in the start's)."""
@@ -308,7 +315,7 @@ def answer_from_poses(name: str, actions, poses, kin: Kinematics = Kinematics())
     c = np.column_stack([rel[:, 0] * c0[0] + rel[:, 1] * c0[1], -rel[:, 0] * c0[1] + rel[:, 1] * c0[0]])
     c = np.round(c, 9)  # a frame change must not move a point across a bin edge by rounding error
     half = kin.turn_angle_deg / 2
-    turned = math.degrees(theta[-1])
+    turned = turned_degrees(p)
     if name == "q1":
         h = (turned + 180.0) % 360.0 - 180.0  # [-180, 180)
         h = 180.0 if h == -180.0 else h

@@ -53,7 +53,7 @@ def _nn_gru_step_latency(gru: TrajectoryEncoder, actions, at: int, repeats: int)
         pooled = total / (s + 1)
         if gru.config.pooling == "mean_last":
             pooled = torch.cat([pooled, y[0, 0]])
-        gru.head_outputs(pooled[None])
+        gru.head_outputs(pooled[None], gru.slot_from(x[:, s:s + 1], torch.ones(1, dtype=torch.long)))
         times.append(time.perf_counter() - t0)
     return float(np.median(times))
 

@@ -7,6 +7,8 @@ Its input is one of the frozen encoder's outputs, chosen by ``input``:
   reading under which the paper's W_1 in R^{1024 x 256} and its count of 4,461,568
   parameters hold (for a 4096-D model);
 - ``pooled`` -- the 512-D masked mean-pool h-bar of Eq. (10);
+- ``pooled_slot`` -- h-bar and, beside it, the unit vector of the encoder's heading slot
+  (its 24 heading-class scores), for an encoder that has one;
 - ``summary`` -- not the encoder at all: the fixed 9-D summary of
   :mod:`bitnav.features.summary` (end pose, action counts, turns, length), the baseline
   that shows what the learned memory adds. It is tied to no encoder checkpoint.
@@ -36,7 +38,7 @@ from ..errors import InputError
 from ..features.summary import SUMMARY_DIM
 from ..io import atomic_folder, atomic_path, file_sha256, write_json
 
-PROJECTOR_INPUTS = ("z", "hidden", "pooled", "summary")
+PROJECTOR_INPUTS = ("z", "hidden", "pooled", "pooled_slot", "summary")
 PROJECTOR_TYPES = ("mlp2x_gelu", "linear")
 WEIGHTS_NAME = "projector.safetensors"
 CONFIG_NAME = "projector_config.json"

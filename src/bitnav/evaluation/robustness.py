@@ -198,8 +198,9 @@ def robustness_qa(tlm, commands: Sequence[np.ndarray], presets: Sequence[str], q
 
 
 def _heading(poses: np.ndarray) -> float:
-    theta = np.unwrap(np.asarray(poses, np.float64)[:, 2])
-    return round((float(np.degrees(theta[-1] - theta[0])) + 180.0) % 360.0 - 180.0, 3)
+    from ..queries import turned_degrees
+
+    return round((turned_degrees(poses) + 180.0) % 360.0 - 180.0, 3)
 
 
 def _accuracy(answers: Sequence, truth: Sequence[frozenset]) -> dict:

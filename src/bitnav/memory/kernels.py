@@ -383,7 +383,8 @@ class Head:
     ``ProjectionHead``: h-bar (pooled_dim,) -> (z, u, hidden), NumPy or one numba call.
 
     ``scales`` are the encoder config's ``z_scales``: the norms of z's two parts. A heading
-    slot (``fc3``, ``fc4``) is read with NumPy after the main head."""
+    slot (``fc3``, ``fc4``) is read with NumPy after the main head, from h-bar or from
+    ``slot_from`` (a ``slot_input: heading`` slot's last feature row heading)."""
 
     def __init__(self, head: nn.Module, backend: str | None = None, weights: str = "float32",
                  scales: tuple[float, float] = (1.0, 0.0)):
@@ -400,35 +401,36 @@ class Head:
         fc3 = getattr(head, "fc3", None)
         self._slot = None if fc3 is None else (get(fc3).T.copy(), bias(fc3), get(head.fc4).T.copy(), bias(head.fc4))
 
-    def __call__(self, pooled: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def __call__(self, pooled: np.ndarray, slot_from: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         pooled = np.ascontiguousarray(pooled, np.float32)
         if self.backend == "numba":
             hidden, u, z = self._outputs()
             _head(pooled, self._k_W1, self.b1, self._k_W2, self.b2, self.scale, hidden, u, z)
         else:
             z, u, hidden = self._numpy(pooled)
-        return (*self._with_slot(pooled, z, u), hidden)
+        return (*self._with_slot(pooled if slot_from is None else slot_from, z, u), hidden)
 
-    def of_stack(self, stack: GRUStack, t: int, mean_last: bool) -> dict[str, np.ndarray]:
+    def of_stack(self, stack: GRUStack, t: int, mean_last: bool,
+                 slot_from: np.ndarray | None = None) -> dict[str, np.ndarray]:
         """The outputs of an incremental memory after ``t`` steps, h-bar included: with
         numba one call for the mean-pool and the head (the read of every decision)."""
         if self.backend != "numba" or stack.backend != "numba":
             pooled = stack.pooled(t, mean_last)
-            z, u, hidden = self(pooled)
+            z, u, hidden = self(pooled, slot_from)
         else:
             pooled = np.empty(2 * stack.H if mean_last else stack.H, np.float32)
             hidden, u, z = self._outputs()
             _pooled_head(stack.total, t, stack.last, mean_last, self._k_W1, self.b1, self._k_W2, self.b2,
                          self.scale, pooled, hidden, u, z)
-            z, u = self._with_slot(pooled, z, u)
+            z, u = self._with_slot(pooled if slot_from is None else slot_from, z, u)
         return {"z": z, "u": u, "hidden": hidden, "pooled": pooled}
 
-    def _with_slot(self, pooled: np.ndarray, z: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(z, u) with the heading slot's part appended, if the head has one."""
+    def _with_slot(self, into: np.ndarray, z: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(z, u) with the heading slot's part appended, if the head has one (``into``: what it reads)."""
         if self._slot is None:
             return z, u
         W3_T, b3, W4_T, b4 = self._slot
-        v = np.maximum(pooled @ W3_T + b3, 0.0) @ W4_T + b4
+        v = np.maximum(np.asarray(into, np.float32) @ W3_T + b3, 0.0) @ W4_T + b4
         unit = v / (max(float(np.sqrt(v @ v)), 1e-12) / self.slot_scale)  # F.normalize's eps
         return np.concatenate([z, unit.astype(np.float32)]), np.concatenate([u, v])
 

@@ -126,8 +126,13 @@ class TrajectoryMemory:
 
     def _head_outputs(self, pooled: np.ndarray) -> dict[str, np.ndarray]:
         """Eq. (11)-(12) on h-bar (pooled_dim,); the numbers of ``TrajectoryEncoder.head_outputs``."""
-        z, u, hidden = self._head(pooled)
+        z, u, hidden = self._head(pooled, self._slot_from())
         return {"z": z, "u": u, "hidden": hidden, "pooled": pooled}
+
+    def _slot_from(self) -> np.ndarray | None:
+        """What a ``slot_input: heading`` slot reads: the newest feature row's heading columns."""
+        cols = self.encoder.config.slot_columns
+        return None if cols is None else self._last_row[list(cols)]
 
     def _build_cells(self):
         """NumPy copies of the recurrences this mode steps (None: stay with torch)."""
@@ -154,6 +159,7 @@ class TrajectoryMemory:
         self._pose0 = None if start_pose is None else _pose_array(start_pose, "start_pose")
         self._last_raw_theta = None if start_pose is None else float(self._pose0[2])
         self._rows = Rows(len(self.columns))
+        self._last_row = None  # the newest feature row
         self._per_step = [self._rows]  # every per-step buffer, for the window to trim
         self._h = None  # incremental lstm: recurrent state; exact bigru: layer-1 forward state
         self._sum = None  # incremental lstm: running sum of top-layer outputs (float64); a GRU's lives in its GRUStack
@@ -207,6 +213,7 @@ class TrajectoryMemory:
             cmd = self._advance_commands(a) if a is not None else self._cmd
             row = self._pose_row(pose, a, cmd)
             self._cmd = cmd
+        self._last_row = row
         if self._keep_rows:
             self._rows.append(row)
         if self.window is not None:  # a window reads only the last rows: memory stays O(window)
@@ -299,7 +306,7 @@ class TrajectoryMemory:
         n = self.t if self.window is None else min(self.t, self.window)  # steps re-encoded
         mean_last = enc.config.pooling == "mean_last"
         if self.mode == "incremental" and self._cells is not None:  # GRU kernels
-            out = self._head.of_stack(self._cells, self.t, mean_last)
+            out = self._head.of_stack(self._cells, self.t, mean_last, self._slot_from())
         elif self.mode == "incremental":  # LSTM
             pooled = self._sum / self.t
             out = self._head_outputs((np.concatenate([pooled, self._last]) if mean_last else pooled).astype(np.float32))
@@ -310,6 +317,9 @@ class TrajectoryMemory:
             with torch.no_grad():
                 o = enc(x, torch.tensor([n]))
             out = {k: getattr(o, k)[0].numpy() for k in ("z", "u", "hidden", "pooled")}
+        if enc.config.heading_dims:  # h-bar beside the slot's unit vector
+            E, s = enc.config.embed_dim, enc.config.heading_scale
+            out["pooled_slot"] = np.concatenate([out["pooled"], out["z"][E:] / np.float32(s)]).astype(np.float32)
         self._cache = out
         return out
 
@@ -338,6 +348,6 @@ class TrajectoryMemory:
         return self._head_outputs(pooled.astype(np.float32))
 
     def embedding(self, output: str = "z") -> torch.Tensor:
-        """The memory vector: ``z`` (default), ``hidden`` or ``pooled``; shape (D,)."""
+        """The memory vector: ``z`` (default), ``hidden``, ``pooled`` or ``pooled_slot``; shape (D,)."""
         self.encoder.config.output_dim(output)  # an unknown name is refused here
         return torch.from_numpy(self._read()[output])

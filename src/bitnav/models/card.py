@@ -48,7 +48,8 @@ def _z_words(cfg: dict) -> str:
     embed, slot = cfg.get("embed_dim", 128), cfg.get("heading_dims", 0)
     if not slot:
         return f"{embed}-D unit vector z"
-    return (f"{embed + slot}-D unit vector z ({embed} dimensions of u, then a {slot}-D end-heading slot at norm "
+    reads = (", read from the last feature row's heading (sin, cos)" if cfg.get("slot_input") == "heading" else "")
+    return (f"{embed + slot}-D unit vector z ({embed} dimensions of u, then a {slot}-D end-heading slot{reads} at norm "
             f"{cfg.get('heading_scale')}, so that cosine similarity sees it at weight {cfg.get('heading_scale') ** 2:g})")
 
 

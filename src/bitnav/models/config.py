@@ -11,6 +11,8 @@ from ..features.motion import FEATURE_SETS, feature_dim
 
 ARCHS = ("bigru", "gru", "lstm", "transformer")
 POOLINGS = ("mean", "mean_last", "mean_ends")
+SLOT_INPUTS = ("pooled", "heading")
+SLOT_HEADING_COLUMNS = ("sin_theta", "cos_theta")  # what a slot_input "heading" slot reads of the last row
 
 
 # upper bounds of the size fields (a config of the user's or a damaged one must not allocate
@@ -53,6 +55,10 @@ class EncoderConfig:
     heading_dims: int = 0
     heading_hidden: int = 64
     heading_scale: float = 0.1
+    # what the slot's W_3 reads: "pooled" (sg(h-bar), as above) or "heading": the last input
+    # row's (sin theta, cos theta), the heading the features integrate (the odometry's, on a
+    # robot), so that the recurrence need not carry the heading to the slot's precision (issue 56)
+    slot_input: str = "pooled"
 
     def __post_init__(self):
         check_type("encoder", "arch", self.arch, str)
@@ -71,6 +77,13 @@ class EncoderConfig:
         if self.feature_set not in FEATURE_SETS:
             raise InputError(f"unknown feature set {self.feature_set!r} (choose from {', '.join(FEATURE_SETS)})")
         self._check_numbers()
+        check_type("encoder", "slot_input", self.slot_input, str)
+        if self.slot_input not in SLOT_INPUTS:
+            raise InputError(f"unknown slot_input {self.slot_input!r} (choose from {', '.join(SLOT_INPUTS)})")
+        if self.slot_input == "heading" and not (self.heading_dims and
+                                                 set(SLOT_HEADING_COLUMNS) <= set(FEATURE_SETS[self.feature_set])):
+            raise InputError(f"slot_input heading needs a heading slot (heading_dims > 0) and a feature set with "
+                             f"{' and '.join(SLOT_HEADING_COLUMNS)} columns (7d, 3d, 7d_cmd), not {self.feature_set!r}")
 
     def _check_numbers(self) -> None:
         """Sizes and kinematics by type and range: a checkpoint's config.json with
@@ -102,7 +115,14 @@ class EncoderConfig:
             return self.d_model
         return self.hidden_size * (2 if self.arch == "bigru" else 1)
 
-    OUTPUTS = ("z", "u", "hidden", "pooled")
+    @property
+    def slot_columns(self) -> tuple[int, ...] | None:
+        """Columns of the feature row a ``slot_input: heading`` slot reads (None: it reads h-bar)."""
+        if self.slot_input != "heading":
+            return None
+        return tuple(FEATURE_SETS[self.feature_set].index(c) for c in SLOT_HEADING_COLUMNS)
+
+    OUTPUTS = ("z", "u", "hidden", "pooled", "pooled_slot")
 
     @property
     def z_dim(self) -> int:
@@ -119,9 +139,12 @@ class EncoderConfig:
 
     def output_dim(self, name: str) -> int:
         """Size of one of the encoder's outputs: ``z``/``u`` (Eq. 11-12), ``hidden``, ``pooled`` (Eq. 10)."""
-        dims = {"z": self.z_dim, "u": self.z_dim, "hidden": self.head_hidden, "pooled": self.pooled_dim}
+        dims = {"z": self.z_dim, "u": self.z_dim, "hidden": self.head_hidden, "pooled": self.pooled_dim,
+                "pooled_slot": self.pooled_dim + self.heading_dims}
         if name not in dims:
             raise InputError(f"unknown encoder output {name!r} (choose from {', '.join(dims)})")
+        if name == "pooled_slot" and not self.heading_dims:
+            raise InputError("encoder output pooled_slot needs an encoder with a heading slot (heading_dims > 0)")
         return dims[name]
 
     @property

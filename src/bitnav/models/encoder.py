@@ -35,6 +35,9 @@ class EncoderOutput:
     u: torch.Tensor  # (B, z_dim) before normalisation, Eq. (11) (and v beside it)
     hidden: torch.Tensor  # (B, head_hidden) sigma(W_1 h-bar + b_1)
     pooled: torch.Tensor  # (B, pooled_dim) masked mean-pool h-bar, Eq. (10)
+    # (B, pooled_dim + heading_dims) [h-bar; v / |v|]: h-bar and the heading slot's unit vector
+    # (None without a slot), a projector input that sees the slot at full weight
+    pooled_slot: torch.Tensor | None = None
 
 
 def masked_mean(h: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
@@ -63,26 +66,36 @@ class ProjectionHead(nn.Module):
     """Eq. (11): u = W_2 sigma(W_1 h-bar + b_1) + b_2, with sigma = ReLU; with a heading
     slot also v = W_4 sigma(W_3 sg(h-bar) + b_3) + b_4, returned after u. The slot reads
     h-bar through a stop-gradient: what trains it never changes the rest of the encoder,
-    unless training sets ``slot_grad`` (the share of the slot's gradient let through to h-bar)."""
+    unless training sets ``slot_grad`` (the share of the slot's gradient let through to h-bar).
+    With ``slot_in`` the slot reads an input of that size instead (``slot_from``: the last
+    feature row's heading, ``EncoderConfig.slot_input``)."""
 
     slot_grad: float = 0.0
 
-    def __init__(self, in_dim: int, hidden_dim: int, out_dim: int, slot_dim: int = 0, slot_hidden: int = 64):
+    def __init__(self, in_dim: int, hidden_dim: int, out_dim: int, slot_dim: int = 0, slot_hidden: int = 64,
+                 slot_in: int | None = None):
         super().__init__()
         self.fc1 = nn.Linear(in_dim, hidden_dim)  # W_1
         self.fc2 = nn.Linear(hidden_dim, out_dim)  # W_2
-        self.fc3 = nn.Linear(in_dim, slot_hidden) if slot_dim else None  # W_3: the heading slot
+        self.fc3 = nn.Linear(slot_in or in_dim, slot_hidden) if slot_dim else None  # W_3: the heading slot
         self.fc4 = nn.Linear(slot_hidden, slot_dim) if slot_dim else None  # W_4
+        self.slot_in = slot_in
 
-    def forward(self, pooled: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, pooled: torch.Tensor, slot_from: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """h-bar (B, in_dim) -> (hidden (B, hidden_dim), [u, v] (B, out_dim + slot_dim))."""
         hidden = torch.relu(self.fc1(pooled))
         u = self.fc2(hidden)
         if self.fc3 is None:
             return hidden, u
-        into = pooled.detach()
-        if self.slot_grad:  # the value of h-bar, slot_grad times its gradient
-            into = self.slot_grad * pooled + (1.0 - self.slot_grad) * into
+        if self.slot_in:
+            if slot_from is None or slot_from.shape[-1] != self.slot_in:
+                raise InputError(f"this encoder's heading slot reads the last feature row's heading ({self.slot_in} "
+                                 "numbers): pass slot_from")
+            into = slot_from.to(pooled.dtype)
+        else:
+            into = pooled.detach()
+            if self.slot_grad:  # the value of h-bar, slot_grad times its gradient
+                into = self.slot_grad * pooled + (1.0 - self.slot_grad) * into
         return hidden, torch.cat([u, self.fc4(torch.relu(self.fc3(into)))], dim=-1)
 
 
@@ -104,8 +117,9 @@ class TrajectoryEncoder(nn.Module):
         super().__init__()
         self.config = cfg
         self.backbone = build_backbone(cfg)
+        slot_in = len(cfg.slot_columns) if cfg.slot_columns else None
         self.head = ProjectionHead(cfg.pooled_dim, cfg.head_hidden, cfg.embed_dim, cfg.heading_dims,
-                                   cfg.heading_hidden)
+                                   cfg.heading_hidden, slot_in)
         self._register_load_state_dict_pre_hook(_rename_legacy_head)
 
     # ------------------------------------------------------------------ forward
@@ -120,7 +134,15 @@ class TrajectoryEncoder(nn.Module):
             raise InputError(f"expected features of shape (B, T, {self.config.input_dim}) for feature set "
                              f"{self.config.feature_set!r}, got {tuple(x.shape)}")
         h = self.backbone(x, lengths)  # (B, T, step_dim)
-        return self.head_outputs(self.pool(h.float(), lengths))  # h-bar (B, pooled_dim), Eq. (10)
+        return self.head_outputs(self.pool(h.float(), lengths), self.slot_from(x, lengths))  # h-bar: Eq. (10)
+
+    def slot_from(self, x: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor | None:
+        """What a ``slot_input: heading`` slot reads: each row's last valid (sin, cos) (B, 2); else None."""
+        cols = self.config.slot_columns
+        if cols is None:
+            return None
+        last = x[torch.arange(x.shape[0], device=x.device), lengths.to(x.device) - 1]
+        return last[:, list(cols)].float()
 
     def pool(self, h: torch.Tensor, lengths: torch.Tensor) -> torch.Tensor:
         """h-bar from per-step outputs (B, T, step_dim): the masked mean of Eq. (10), and with
@@ -138,11 +160,14 @@ class TrajectoryEncoder(nn.Module):
             return torch.cat([mean, last[:, :H], h[:, 0, H:]], dim=-1)
         return torch.cat([mean, last], dim=-1)
 
-    def head_outputs(self, pooled: torch.Tensor) -> EncoderOutput:
-        """Eq. (11)-(12) on an already pooled h-bar (B, pooled_dim)."""
-        hidden, u = self.head(pooled)  # (B, head_hidden), (B, z_dim)
+    def head_outputs(self, pooled: torch.Tensor, slot_from: torch.Tensor | None = None) -> EncoderOutput:
+        """Eq. (11)-(12) on an already pooled h-bar (B, pooled_dim) (and, for a ``slot_input:
+        heading`` slot, the last feature rows' heading columns, :meth:`slot_from`)."""
+        hidden, u = self.head(pooled, slot_from)  # (B, head_hidden), (B, z_dim)
         u = u.float()
-        return EncoderOutput(z=self.normalize(u), u=u, hidden=hidden.float(), pooled=pooled)
+        z = self.normalize(u)
+        with_slot = torch.cat([pooled, self.heading_slot(z)], dim=-1) if self.config.heading_dims else None
+        return EncoderOutput(z=z, u=u, hidden=hidden.float(), pooled=pooled, pooled_slot=with_slot)
 
     def normalize(self, u: torch.Tensor) -> torch.Tensor:
         """Eq. (12): z = u / |u|; with a heading slot each part on its own sphere, the slot at
@@ -221,7 +246,8 @@ class TrajectoryEncoder(nn.Module):
             pooled = h.cumsum(0) / torch.arange(1, T + 1, dtype=h.dtype, device=h.device)[:, None]  # (T, step_dim)
             if self.config.pooling == "mean_last":
                 pooled = torch.cat([pooled, h], dim=1)  # each prefix's last output is its row
-            out = getattr(self.head_outputs(pooled), output).cpu().numpy()
+            slot_from = None if self.config.slot_columns is None else x[0][:, list(self.config.slot_columns)].float()
+            out = getattr(self.head_outputs(pooled, slot_from), output).cpu().numpy()  # row t is prefix t's last
         else:
             out = self.embed_actions([actions[:t] for t in range(1, T + 1)], output=output)
         self.train(was_training)

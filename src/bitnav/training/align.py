@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -35,7 +34,8 @@ from ..evaluation.robustness import encoder_output
 from ..features.motion import motion_features_from_poses
 from ..io import write_json
 from ..models.device import rank_device, resolve_device
-from ..queries import QUERIES, answer_from_poses, answers, heading_class, lattice_headings, on_boundary
+from ..models.encoder import TrajectoryEncoder
+from ..queries import QUERIES, answer_from_poses, answers, heading_class, lattice_headings, on_boundary, turned_degrees
 from .distributed import average_gradients, barrier, mean_scalar, sum_scalar
 from .runner import LoopHooks, LoopSettings, lr_at, run_folder, run_loop, write_config
 
@@ -190,8 +190,7 @@ def noisy_pool(cfg: AlignConfig, pool: Sequence[np.ndarray], kin) -> tuple[list[
 
 def pose_heading_class(poses: np.ndarray, kin) -> int:
     """The net heading of ``poses`` (T+1, 3) rounded to the turn lattice, as :func:`heading_class`."""
-    theta = np.unwrap(np.asarray(poses, np.float64)[:, 2])
-    return int(round(math.degrees(theta[-1] - theta[0]) / kin.turn_angle_deg)) % lattice_headings(kin)
+    return int(round(turned_degrees(poses) / kin.turn_angle_deg)) % lattice_headings(kin)
 
 
 def initial_projector(cfg: AlignConfig) -> tuple[TrajectoryProjector | None, bool]:
@@ -201,6 +200,8 @@ def initial_projector(cfg: AlignConfig) -> tuple[TrajectoryProjector | None, boo
     if not cfg.init_from:
         return None, False
     projector = TrajectoryProjector.from_pretrained(cfg.init_from)
+    if (projector.config.input, cfg.projector_input) == ("pooled", "pooled_slot"):
+        return _widened_to_slot(projector, cfg), True
     if projector.config.input != cfg.projector_input or projector.config.hidden_dim != cfg.projector_hidden:
         raise InputError(f"{cfg.init_from}: a {projector.config.input} projector with {projector.config.hidden_dim} "
                          f"hidden units, not the {cfg.projector_input} / {cfg.projector_hidden} of this run")
@@ -214,6 +215,29 @@ def initial_projector(cfg: AlignConfig) -> tuple[TrajectoryProjector | None, boo
     projector.config = dataclasses.replace(projector.config, encoder_sha256=sha,
                                            encoder_config_sha256=encoder_config_sha(cfg.checkpoint))
     return projector, True
+
+
+def _widened_to_slot(projector: TrajectoryProjector, cfg: AlignConfig) -> TrajectoryProjector:
+    """A ``pooled`` projector as a ``pooled_slot`` one: W_1's columns for the heading slot start
+    at zero, so the run starts from the given projector's tokens (its input statistics are
+    recomputed on this run's pool)."""
+    if projector.config.hidden_dim != cfg.projector_hidden:
+        raise InputError(f"{cfg.init_from}: {projector.config.hidden_dim} hidden units, not the "
+                         f"{cfg.projector_hidden} of this run")
+    enc = TrajectoryEncoder.from_pretrained(cfg.checkpoint).config
+    wide = TrajectoryProjector(dataclasses.replace(projector.config, input="pooled_slot",
+                                                   in_dim=enc.output_dim("pooled_slot"),
+                                                   encoder_sha256=encoder_sha(cfg.checkpoint),
+                                                   encoder_config_sha256=encoder_config_sha(cfg.checkpoint)))
+    state = projector.state_dict()
+    first = next(k for k, v in state.items() if v.ndim == 2)  # W_1 (the first layer's weight)
+    extra = wide.config.in_dim - projector.config.in_dim
+    state[first] = torch.cat([state[first], state[first].new_zeros(state[first].shape[0], extra)], dim=1)
+    state["input_mean"] = torch.cat([state["input_mean"], state["input_mean"].new_zeros(extra)])
+    state["input_std"] = torch.cat([state["input_std"], state["input_std"].new_ones(extra)])
+    wide.load_state_dict(state)
+    log.info("%s reads pooled: W_1's %d columns for the heading slot start at zero", cfg.init_from, extra)
+    return wide
 
 
 def build_model(cfg: AlignConfig, projector=None) -> TrajectoryLM:

@@ -45,8 +45,8 @@ def build_optimizer(cfg: TrainConfig, params) -> torch.optim.Optimizer:
 
 def init_weights(model: TrajectoryEncoder, start: TrajectoryEncoder, name: str, backward_init: float = 0.0) -> None:
     """Fine-tuning's start: ``start``'s weights into ``model``. The configs must be equal,
-    except that the run may add a heading slot the start lacks (its W_3, W_4 keep their random
-    init) and may widen a ``mean`` pooling to ``mean_last`` or ``mean_ends``: the columns of W_1
+    except that the run may add a heading slot the start lacks, or give the start's slot another
+    ``slot_input`` (either way its W_3, W_4 keep their random init), and may widen a ``mean`` pooling to ``mean_last`` or ``mean_ends``: the columns of W_1
     (and W_3) that read the new part of h-bar start at zero, so the run starts from exactly
     the start's z. A ``7d_cmd`` run may start from a ``7d`` encoder: the input weights of the
     commands' columns start at zero (z as the start's on the measured motion). A Bi-GRU run
@@ -58,9 +58,12 @@ def init_weights(model: TrajectoryEncoder, start: TrajectoryEncoder, name: str, 
         raise InputError(f"training option backward_init is for a Bi-GRU run that starts from a causal GRU; "
                          f"{name} is a {src.arch} and the run a {cfg.arch}")
     bare, adds_slot = cfg, bool(cfg.heading_dims and not src.heading_dims)
+    new_slot = bool(cfg.heading_dims and src.heading_dims and cfg.slot_input != src.slot_input)
     if adds_slot:
         bare = dataclasses.replace(bare, heading_dims=0, heading_hidden=src.heading_hidden,
-                                   heading_scale=src.heading_scale)
+                                   heading_scale=src.heading_scale, slot_input=src.slot_input)
+    if new_slot:
+        bare = dataclasses.replace(bare, slot_input=src.slot_input)
     widen = src.pooling == "mean" and cfg.pooling != "mean"
     if widen:
         bare = dataclasses.replace(bare, pooling="mean")
@@ -82,12 +85,14 @@ def init_weights(model: TrajectoryEncoder, start: TrajectoryEncoder, name: str, 
                 w = state[key]
                 state[key] = torch.cat([w, w.new_zeros(w.shape[0], cfg.pooled_dim - w.shape[1])], dim=1)
         log.info("%s pools by mean: W_1's columns for the rest of the run's %s h-bar start at zero", name, cfg.pooling)
-    if not adds_slot:
+    if not (adds_slot or new_slot):
         model.load_state_dict(state)
         return
+    state = {k: v for k, v in state.items() if not k.startswith(("head.fc3.", "head.fc4."))}
     missing, unexpected = model.load_state_dict(state, strict=False)
     assert not unexpected and all(k.startswith(("head.fc3.", "head.fc4.")) for k in missing), (missing, unexpected)
-    log.info("%s has no heading slot: the slot's %d weights start at random", name,
+    log.info("%s has %s: the slot's %d weights start at random", name,
+             "no heading slot" if adds_slot else f"a slot that reads {src.slot_input}",
              sum(model.state_dict()[k].numel() for k in missing))
 
 
