@@ -525,6 +525,19 @@ def test_noisy_executions_join_the_pool_read_from_measured_poses_answered_from_t
     assert targets["distance"][n0:] == [answer_from_poses("distance", r.commands, r.true_poses)[0] for r in runs]
     assert targets["distance"][n0:] != [targets0["distance"][i] for i in chosen]  # at 3x harsh, some paths change bins
     assert (feats[n0:] - feats0[idx]).abs().max() > 1e-3
+    # boundary items of the noisy executions by their true heading, the rest by their commands
+    from bitnav.queries import near_heading_edge, on_boundary
+    from bitnav.training.align import boundary_flags
+
+    edges = AlignConfig(out=str(tmp_path / "b"), motion_noise=("harsh",), motion_noise_levels=(3.0, 3.0),
+                        boundary_weights={"q1": 3.0, "q2": 2.0}, boundary_from_poses=True, **kw)
+    flags = boundary_flags(edges, pool, runs, tlm.encoder.kinematics)
+    assert flags["q1"][:n0].tolist() == on_boundary("q1", pool[:n0]).tolist()
+    assert flags["q1"][n0:].tolist() == [near_heading_edge("q1", r.true_poses) for r in runs]
+    assert flags["q1"][n0:].tolist() != on_boundary("q1", pool[n0:]).tolist()  # the poses' edges, not the commands'
+    assert flags["q2"].tolist() == on_boundary("q2", pool).tolist()
+    with pytest.raises(InputError, match="boundary_from_poses needs"):
+        AlignConfig(out=str(tmp_path / "x"), boundary_from_poses=True, **kw)
     with pytest.raises(InputError, match="motion model"):
         AlignConfig(out=str(tmp_path / "x"), motion_noise=("no_such_robot",), **kw)
     with pytest.raises(InputError, match="summary"):

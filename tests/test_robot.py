@@ -249,3 +249,20 @@ def test_q1_accuracy_by_the_distance_to_its_edges():
     # distances to the nearest edge: 7.5, 0.5, 1.0, 1.5, 6.5, 32.5, 0.1
     assert bins[(0.0, 2.0)] == (4, 0.5) and bins[(4.0, 7.5)] == (1, 1.0)
     assert bins[(7.5, 30.0)] == (1, 1.0) and bins[(30.0, 180.0)] == (1, 1.0) and bins[(2.0, 4.0)] == (0, None)
+
+
+def test_near_heading_edge_flags_headings_within_half_a_turn_of_an_answer_edge():
+    """q1's edges at +-7.5 and +-172.5 degrees, net_turn's at +-7.5; the lattice's own headings
+    (multiples of 15) lie half a turn from each edge, so none of them is near one."""
+    from bitnav.queries import near_heading_edge
+
+    def poses(deg):  # a start pose, then one turned by deg (any frame)
+        return np.array([[1.0, 2.0, 0.3], [1.0, 2.0, 0.3 + np.radians(deg)]])
+
+    for deg, q1, net in [(0, False, False), (4, True, True), (11, True, True), (-6, True, True), (15, False, False),
+                         (170, True, False), (-176, True, False), (180, False, False), (90, False, False),
+                         (-3.9, True, True)]:
+        assert near_heading_edge("q1", poses(deg)) is q1, deg
+        assert near_heading_edge("net_turn", poses(deg)) is net, deg
+    with pytest.raises(InputError, match="no heading edges"):
+        near_heading_edge("distance", poses(0))

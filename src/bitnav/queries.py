@@ -299,6 +299,24 @@ def turned_degrees(poses) -> float:
     return math.degrees(theta[-1] - theta[0])
 
 
+HEADING_EDGE_QUERIES = ("q1", "net_turn")  # queries whose answer changes at a heading edge
+
+
+def near_heading_edge(name: str, poses, kin: Kinematics = Kinematics()) -> bool:
+    """Whether the net heading of ``poses`` lies within half a lattice turn of an edge of
+    ``name``'s answers (q1: +-7.5 and +-172.5 degrees, net_turn: +-7.5): a noisy execution's
+    counterpart of :func:`on_boundary`, the items a memory gets wrong when it knows the heading
+    only roughly."""
+    if name not in HEADING_EDGE_QUERIES:
+        raise InputError(f"{name} has no heading edges (only {', '.join(HEADING_EDGE_QUERIES)})")
+    half, turned = kin.turn_angle_deg / 2, turned_degrees(poses)
+    near = half - 1e-6  # the lattice's headings, exactly half a turn from an edge, are not near it
+    if name == "net_turn":
+        return abs(abs(turned) - half) < near
+    h = abs((turned + 180.0) % 360.0 - 180.0)
+    return min(abs(h - half), abs(h - (180.0 - half))) < near
+
+
 def answer_from_poses(name: str, actions, poses, kin: Kinematics = Kinematics()) -> tuple[str, frozenset]:
     """(canonical, all correct) of query ``name`` for commands ``actions`` (T,) executed along
     ``poses`` (T+1, 3) as (x, y, theta) from the start (any frame: read in the start's)."""

@@ -35,7 +35,17 @@ from ..features.motion import motion_features_from_poses
 from ..io import write_json
 from ..models.device import rank_device, resolve_device
 from ..models.encoder import TrajectoryEncoder
-from ..queries import QUERIES, answer_from_poses, answers, heading_class, lattice_headings, on_boundary, turned_degrees
+from ..queries import (
+    HEADING_EDGE_QUERIES,
+    QUERIES,
+    answer_from_poses,
+    answers,
+    heading_class,
+    lattice_headings,
+    near_heading_edge,
+    on_boundary,
+    turned_degrees,
+)
 from .distributed import average_gradients, barrier, mean_scalar, sum_scalar
 from .runner import LoopHooks, LoopSettings, lr_at, run_folder, run_loop, write_config
 
@@ -75,6 +85,10 @@ class AlignConfig:
     motion_noise: tuple[str, ...] = ()
     motion_noise_levels: tuple[float, float] = (1.0, 1.0)
     motion_noise_share: float = 0.5
+    # with boundary_weights: a noisy execution counts as a boundary item of q1 / net_turn when its
+    # true heading lies within half a lattice turn of an answer edge (queries.near_heading_edge),
+    # not when its commands do
+    boundary_from_poses: bool = False
     random_trajectories: int = 20000
     random_seed: int = 1000  # the evaluation set uses seed 0
     steps: int = 1500
@@ -124,6 +138,8 @@ class AlignConfig:
         if not (np.isfinite(self.aux_weight) and self.aux_weight >= 0) or self.aux_batch < 1:
             raise InputError(f"aux_weight must be finite and >= 0 and aux_batch >= 1, got {self.aux_weight} "
                              f"and {self.aux_batch}")
+        if self.boundary_from_poses and not (self.motion_noise and self.boundary_weights):
+            raise InputError("boundary_from_poses needs motion_noise and boundary_weights (it flags noisy executions)")
         if self.aux_heading and self.aux_weight == 0:
             raise InputError("aux_heading needs aux_weight > 0 (the heading head is part of the auxiliary loss)")
         if not 0.0 <= self.class_balance <= 1.0:
@@ -186,6 +202,17 @@ def noisy_pool(cfg: AlignConfig, pool: Sequence[np.ndarray], kin) -> tuple[list[
     rng = np.random.default_rng([cfg.seed, 19])
     chosen = np.sort(rng.choice(r2r, size=int(round(cfg.motion_noise_share * len(r2r))), replace=False))
     return [int(i) for i in chosen], [noisy.execution(pool[i], rng, kin) for i in chosen]
+
+
+def boundary_flags(cfg: AlignConfig, pool: list, runs: Sequence[Execution], kin) -> dict[str, np.ndarray]:
+    """Per query of ``boundary_weights``, which pool items sit next to an answer boundary: by
+    their commands (``queries.on_boundary``), or, with ``boundary_from_poses``, the noisy
+    executions (the last ``len(runs)`` items) of q1 and net_turn by their true heading."""
+    boundary = {q: on_boundary(q, pool, kin) for q in (cfg.boundary_weights or {})}
+    if cfg.boundary_from_poses and runs:
+        for q in set(boundary) & set(HEADING_EDGE_QUERIES):
+            boundary[q][len(pool) - len(runs):] = [near_heading_edge(q, r.true_poses, kin) for r in runs]
+    return boundary
 
 
 def pose_heading_class(poses: np.ndarray, kin) -> int:
@@ -361,7 +388,7 @@ def _alignment_pool(cfg: AlignConfig, tlm: TrajectoryLM, answer_heads: bool, sta
         pool = pool + [pool[i] for i in chosen]
     if standardise:
         tlm.projector.set_input_statistics(feats)  # mu, sigma of the input standardisation
-    boundary = {q: on_boundary(q, pool, kin) for q in (cfg.boundary_weights or {})}  # from the commands
+    boundary = boundary_flags(cfg, pool, runs, kin)
     sampler = BalancedQuerySampler(draw_classes(targets, cfg.source_classes, cfg.random_trajectories),
                                    cfg.class_balance, cfg.query_weights, boundary, cfg.boundary_weights)
     labels = ({q: torch.as_tensor([QUERIES[q].choices.index(t) for t in targets[q]]) for q in cfg.queries}
