@@ -7,7 +7,7 @@
 #   bitnav train --config configs/bite_r2r_7d_cmd_robot_s5.yaml
 data: data/r2r_train_groups_exec_wide.parquet
 out: runs/bite_r2r_7d_cmd_robot_s5
-init_from: models/bite_r2r_7d_cmd_robot
+init_from: runs/bite_r2r_7d_cmd_robot_s4/best  # stage 4 (in models/ until session 44: git checkout 6e912fa -- models/bite_r2r_7d_cmd_robot)
 freeze: [backbone, head.fc1, head.fc2]
 summary_weight: 1.0
 summary_targets: heading_class

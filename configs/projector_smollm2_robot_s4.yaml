@@ -6,7 +6,7 @@
 checkpoint: runs/bite_r2r_7d_cmd_robot_s5/best
 lm: smollm2
 out: runs/align_robot_s4
-init_from: models/projector_smollm2_robot
+init_from: runs/align_robot_s3/best  # stage 3 (in models/ until session 44: git checkout 6e912fa -- models/projector_smollm2_robot)
 projector_input: pooled_slot
 train_groups: data/r2r_train_groups_exec.parquet
 queries: [q1, q2, net_turn, turn_count, distance, last_turn, home_direction, first_turn, farthest, revisit, turning_half]

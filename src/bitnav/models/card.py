@@ -60,7 +60,8 @@ def encoder_card(folder: str | Path, train_command: str) -> Path:
     cfg = (_read(folder, "config.json") or {}).get("encoder", {})
     train = _read(folder, "train_results.json") or {}
     step = (_read(folder, "config.json") or {}).get("step")
-    which = (f"the checkpoint with the best validation Recall@9 (step {train.get('best_step', '?')})"
+    which = ("its last step (a run without validation)" if not train.get("best") else
+             f"the checkpoint with the best validation Recall@9 (step {train.get('best_step', '?')})"
              if step is None or step == train.get("best_step") else
              f"the checkpoint of step {step}, the end of the run (best validation Recall@9 at step "
              f"{train.get('best_step', '?')}: {train.get('best', {}).get('recall@9', float('nan')):.4f})")
