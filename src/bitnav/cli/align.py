@@ -31,7 +31,7 @@ def register(sub) -> None:
     p.add_argument("--lm", help="smollm2 (default), qwen3-vl:PATH or hf:PATH")
     p.add_argument("--out", help="run folder (default runs/align)")
     p.add_argument("--projector-input", choices=PROJECTOR_INPUTS, metavar="IN",
-                   help="encoder output fed to it: " + ", ".join(PROJECTOR_INPUTS))
+                   help="what it reads: " + ", ".join(PROJECTOR_INPUTS))
     p.add_argument("--queries", nargs="+", choices=list(QUERIES), metavar="QUERY",
                    help="queries to train on (default: all eleven)")
     p.add_argument("--query-weights", nargs="+", metavar="Q=W", type=_query_weight,
