@@ -318,8 +318,8 @@ class TrajectoryMemory:
                 o = enc(x, torch.tensor([n]))
             out = {k: getattr(o, k)[0].numpy() for k in ("z", "u", "hidden", "pooled")}
         if enc.config.heading_dims:  # h-bar beside the slot's unit vector
-            E, s = enc.config.embed_dim, enc.config.heading_scale
-            out["pooled_slot"] = np.concatenate([out["pooled"], out["z"][E:] / np.float32(s)]).astype(np.float32)
+            slot = enc.heading_slot(torch.from_numpy(out["z"])).numpy()
+            out["pooled_slot"] = np.concatenate([out["pooled"], slot]).astype(np.float32)
         self._cache = out
         return out
 

@@ -223,15 +223,17 @@ def pose_heading_class(poses: np.ndarray, kin) -> int:
 def initial_projector(cfg: AlignConfig) -> tuple[TrajectoryProjector | None, bool]:
     """The projector ``cfg.init_from`` names (None without one), and whether its input
     statistics must be recomputed: a projector aligned to another encoder of the same shape
-    (a fine-tune of the one it was trained on) may start a realignment to this one."""
+    (a fine-tune of the one it was trained on) may start a realignment to this one, and a
+    ``pooled`` projector may start a ``pooled_slot`` run (:func:`_widened_to_slot`)."""
     if not cfg.init_from:
         return None, False
     projector = TrajectoryProjector.from_pretrained(cfg.init_from)
-    if (projector.config.input, cfg.projector_input) == ("pooled", "pooled_slot"):
-        return _widened_to_slot(projector, cfg), True
-    if projector.config.input != cfg.projector_input or projector.config.hidden_dim != cfg.projector_hidden:
+    widen = (projector.config.input, cfg.projector_input) == ("pooled", "pooled_slot")
+    if (projector.config.input != cfg.projector_input and not widen) or projector.config.hidden_dim != cfg.projector_hidden:
         raise InputError(f"{cfg.init_from}: a {projector.config.input} projector with {projector.config.hidden_dim} "
                          f"hidden units, not the {cfg.projector_input} / {cfg.projector_hidden} of this run")
+    if widen:
+        return _widened_to_slot(projector, cfg), True
     sha = encoder_sha(cfg.checkpoint)
     if not projector.config.encoder_sha256 or projector.config.encoder_sha256 == sha:
         projector.config = dataclasses.replace(projector.config, encoder_sha256=sha,
@@ -248,9 +250,6 @@ def _widened_to_slot(projector: TrajectoryProjector, cfg: AlignConfig) -> Trajec
     """A ``pooled`` projector as a ``pooled_slot`` one: W_1's columns for the heading slot start
     at zero, so the run starts from the given projector's tokens (its input statistics are
     recomputed on this run's pool)."""
-    if projector.config.hidden_dim != cfg.projector_hidden:
-        raise InputError(f"{cfg.init_from}: {projector.config.hidden_dim} hidden units, not the "
-                         f"{cfg.projector_hidden} of this run")
     enc = TrajectoryEncoder.from_pretrained(cfg.checkpoint).config
     wide = TrajectoryProjector(dataclasses.replace(projector.config, input="pooled_slot",
                                                    in_dim=enc.output_dim("pooled_slot"),
